@@ -1,0 +1,3 @@
+from ndp_cli.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Thin typer commands, one module a subcommand; each exposes ``register(app)``."""

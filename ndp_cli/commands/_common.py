@@ -1,0 +1,58 @@
+"""Shared helpers for the thin CLI layer: error translation and progress."""
+
+from __future__ import annotations
+
+import functools
+import sys
+import traceback
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+
+from ndp_cli.errors import NdpError
+
+F = TypeVar("F", bound=Callable[..., Any])
+console = Console(highlight=False, markup=False)
+err_console = Console(stderr=True, highlight=False, markup=False)
+
+
+_cli_state = {"debug": False}
+
+
+def set_debug(enabled: bool) -> None:
+    """Set by the root ``--debug`` option before a command runs."""
+    _cli_state["debug"] = enabled
+
+
+def debug_enabled() -> bool:
+    return _cli_state["debug"]
+
+
+def _is_cli_exception(exc: BaseException) -> bool:
+    return type(exc).__module__.split(".")[0] in ("typer", "click")
+
+
+def stage_errors(fn: F) -> F:
+    """Turn stage exceptions into ``ERROR: <one line>`` and exit code 2 (tracebacks with --debug)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except KeyboardInterrupt:
+            err_console.print("interrupted")
+            raise typer.Exit(130) from None
+        except Exception as exc:  # noqa: BLE001 - the CLI boundary
+            if _is_cli_exception(exc):
+                raise
+            if debug_enabled():
+                traceback.print_exc(file=sys.stderr)
+            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if not isinstance(exc, NdpError):
+                message = f"{type(exc).__name__}: {message} (run 'ndp --debug ...' for the traceback)"
+            err_console.print(f"ERROR: {message}", markup=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+
+    return wrapper  # type: ignore[return-value]

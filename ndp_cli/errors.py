@@ -1,0 +1,40 @@
+"""Exceptions that the CLI turns into one-line messages with exit code 2.
+
+Every stage raises a subclass of :class:`NdpError` for bad input. The message
+names the file, the field and what was expected, so that it reads on one line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class NdpError(ValueError):
+    """Bad input to a stage: the CLI prints ``ERROR: <message>`` and exits 2."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None, field: str | None = None):
+        self.path = None if path is None else str(path)
+        self.field = field
+        parts = []
+        if self.path is not None:
+            parts.append(self.path)
+        if field is not None:
+            parts.append(f"field '{field}'")
+        prefix = ": ".join(parts)
+        super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+class VehicleFileError(NdpError):
+    """A vehicle TOML file is missing a key, has an unknown one or an invalid value."""
+
+
+class InputDataError(NdpError):
+    """A CSV, log or table does not have the columns, ordering or values a stage needs."""
+
+
+class ArtifactError(NdpError):
+    """An artifact on disk is missing, torn or of an unknown schema version."""
+
+
+class MissingExtraError(NdpError):
+    """An optional dependency is not installed; the message names the extra."""

@@ -1,0 +1,1 @@
+"""Frames, quaternions, vehicle parameters and the nominal quadrotor model."""

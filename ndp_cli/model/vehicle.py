@@ -1,0 +1,269 @@
+"""The vehicle: one frozen, validated object loaded from one TOML format.
+
+Rotor order and geometry follow PX4's quadrotor X: rotor 1 front-right,
+2 rear-left, 3 front-left, 4 rear-right, at ``arm_angle_deg`` from the body x
+axis. ``rotor_spin`` is +1 for a rotor turning counter-clockwise seen from
+above (its drag torque on the body is about -z) and -1 for clockwise.
+
+Thrust and drag torque per rotor: ``f_i = k_t * Omega_i^2`` and
+``tau_i = k_q * Omega_i^2`` with Omega in kRPM. The allocation matrix maps
+rotor thrusts to the collective thrust and body (FLU) torques:
+``[f_c, tau_x, tau_y, tau_z]^T = G [f_1 .. f_4]^T``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from ndp_cli.artifacts import write_text_atomic
+from ndp_cli.errors import VehicleFileError
+from ndp_cli.model.tomlio import dumps_toml, read_toml
+
+VEHICLE_SCHEMA_VERSION = 1
+DEFAULT_VEHICLE_PATH = Path(__file__).resolve().parents[2] / "datasets" / "vehicles" / "paper_quad.toml"
+
+# Position of each rotor's arm, as a multiple of pi minus/plus the arm angle (PX4 quad X order).
+_ROTOR_ARM_SIGNS = ((+1, -1), (-1, +1), (+1, +1), (-1, -1))  # (sign of x, sign of y)
+
+# File layout: table -> {key: (field name, kind)}; kind says how to parse and check it.
+_LAYOUT: dict[str, dict[str, tuple[str, str]]] = {
+    "body": {
+        "mass_kg": ("mass_kg", "positive"),
+        "gravity_mps2": ("gravity_mps2", "positive"),
+        "arm_length_m": ("arm_length_m", "positive"),
+        "arm_angle_deg": ("arm_angle_deg", "angle"),
+        "inertia_kgm2": ("inertia_kgm2", "vec3_positive"),
+    },
+    "rotors": {
+        "k_t_n_per_krpm2": ("k_t_n_per_krpm2", "positive"),
+        "k_q_nm_per_krpm2": ("k_q_nm_per_krpm2", "positive"),
+        "speed_min_krpm": ("rotor_speed_min_krpm", "nonnegative"),
+        "speed_max_krpm": ("rotor_speed_max_krpm", "positive"),
+        "spin": ("rotor_spin", "spin4"),
+    },
+}
+_OPTIONAL = {
+    "rotors": {"motor_time_constant_s": ("motor_time_constant_s", "positive")},
+}
+_TOP_LEVEL = {"schema_version", "name", "description", "body", "rotors", "provenance", "effects"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Vehicle:
+    """Quadrotor parameters in SI units (rotor speed in kRPM), each with its provenance."""
+
+    name: str
+    mass_kg: float
+    gravity_mps2: float
+    arm_length_m: float
+    arm_angle_deg: float
+    inertia_kgm2: tuple[float, float, float]
+    k_t_n_per_krpm2: float
+    k_q_nm_per_krpm2: float
+    rotor_speed_min_krpm: float
+    rotor_speed_max_krpm: float
+    rotor_spin: tuple[int, int, int, int] = (1, 1, -1, -1)
+    motor_time_constant_s: float | None = None
+    description: str = ""
+    provenance: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    effects: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "provenance", MappingProxyType(dict(self.provenance)))
+        object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
+        object.__setattr__(self, "inertia_kgm2", tuple(float(v) for v in self.inertia_kgm2))
+        object.__setattr__(self, "rotor_spin", tuple(int(v) for v in self.rotor_spin))
+        if self.rotor_speed_min_krpm >= self.rotor_speed_max_krpm:
+            raise VehicleFileError(
+                f"speed_min_krpm ({self.rotor_speed_min_krpm}) must be below speed_max_krpm "
+                f"({self.rotor_speed_max_krpm})",
+                field="rotors.speed_min_krpm",
+            )
+
+    # --- derived figures ----------------------------------------------------------------------
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_mps2
+
+    @property
+    def inertia_matrix_kgm2(self) -> np.ndarray:
+        return np.diag(self.inertia_kgm2)
+
+    @property
+    def rotor_positions_m(self) -> np.ndarray:
+        """Rotor hub positions in the body FLU frame, shape (4, 3)."""
+        a = math.radians(self.arm_angle_deg)
+        L = self.arm_length_m
+        return np.array([[sx * L * math.cos(a), sy * L * math.sin(a), 0.0] for sx, sy in _ROTOR_ARM_SIGNS])
+
+    @property
+    def allocation_matrix(self) -> np.ndarray:
+        """G, 4x4: rotor thrusts (N) -> [f_c (N), tau_x, tau_y, tau_z (N m)] in body FLU."""
+        pos = self.rotor_positions_m
+        ratio = self.k_q_nm_per_krpm2 / self.k_t_n_per_krpm2
+        spin = np.asarray(self.rotor_spin, dtype=float)
+        return np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], -spin * ratio])
+
+    @property
+    def hover_rotor_speed_krpm(self) -> float:
+        return math.sqrt(self.weight_n / (4.0 * self.k_t_n_per_krpm2))
+
+    @property
+    def hover_thrust_per_rotor_n(self) -> float:
+        return self.weight_n / 4.0
+
+    @property
+    def max_collective_thrust_n(self) -> float:
+        return 4.0 * self.k_t_n_per_krpm2 * self.rotor_speed_max_krpm**2
+
+    @property
+    def min_collective_thrust_n(self) -> float:
+        return 4.0 * self.k_t_n_per_krpm2 * self.rotor_speed_min_krpm**2
+
+    @property
+    def thrust_to_weight(self) -> float:
+        return self.max_collective_thrust_n / self.weight_n
+
+    def rotor_thrusts_n(self, rotor_speed_krpm: Any) -> np.ndarray:
+        return self.k_t_n_per_krpm2 * np.square(np.asarray(rotor_speed_krpm, dtype=float))
+
+    def wrench_from_rotor_speeds(self, rotor_speed_krpm: Any) -> np.ndarray:
+        """[f_c, tau_x, tau_y, tau_z] for rotor speeds of shape (..., 4)."""
+        return np.einsum("ij,...j->...i", self.allocation_matrix, self.rotor_thrusts_n(rotor_speed_krpm))
+
+    def rotor_speeds_from_wrench(self, wrench: Any) -> np.ndarray:
+        """Inverse allocation (unsaturated): rotor speeds in kRPM for a wrench of shape (..., 4)."""
+        f = np.einsum("ij,...j->...i", np.linalg.inv(self.allocation_matrix), np.asarray(wrench, float))
+        return np.sqrt(np.clip(f, 0.0, None) / self.k_t_n_per_krpm2)
+
+    # --- changes and files ----------------------------------------------------------------------
+    def replace(self, provenance: Mapping[str, Any] | None = None, **changes: Any) -> Vehicle:
+        """A copy with ``changes``; ``provenance`` entries are merged by field name."""
+        merged = dict(self.provenance)
+        merged.update(provenance or {})
+        return dataclasses.replace(self, provenance=merged, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {"schema_version": VEHICLE_SCHEMA_VERSION, "name": self.name}
+        if self.description:
+            data["description"] = self.description
+        for table, keys in _LAYOUT.items():
+            data[table] = {}
+            for key, (field, _) in keys.items():
+                value = getattr(self, field)
+                data[table][key] = list(value) if isinstance(value, tuple) else value
+        for table, keys in _OPTIONAL.items():
+            for key, (field, _) in keys.items():
+                if getattr(self, field) is not None:
+                    data[table][key] = getattr(self, field)
+        if self.provenance:
+            data["provenance"] = _plain(self.provenance)
+        if self.effects:
+            data["effects"] = _plain(self.effects)
+        return data
+
+    def to_toml(self) -> str:
+        return dumps_toml(self.to_dict(), header_comment=f"ndp vehicle file: {self.name}")
+
+    def save(self, path: str | Path) -> Path:
+        """Write atomically: the old file stays whole until the new one is complete."""
+        return write_text_atomic(path, self.to_toml())
+
+
+def _plain(m: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _plain(v) if isinstance(v, Mapping) else v for k, v in m.items()}
+
+
+def _parse_value(value: Any, kind: str, key: str, path: Path) -> Any:
+    def fail(expected: str) -> VehicleFileError:
+        return VehicleFileError(f"expected {expected}, got {value!r}", path=path, field=key)
+
+    def number(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise fail("a finite number")
+        return float(v)
+
+    if kind == "positive":
+        v = number(value)
+        if v <= 0:
+            raise fail("a positive number")
+        return v
+    if kind == "nonnegative":
+        v = number(value)
+        if v < 0:
+            raise fail("a number >= 0")
+        return v
+    if kind == "angle":
+        v = number(value)
+        if not 0 < v < 90:
+            raise fail("an angle between 0 and 90 degrees")
+        return v
+    if kind == "vec3_positive":
+        if not isinstance(value, list) or len(value) != 3:
+            raise fail("a list of 3 positive numbers [Ixx, Iyy, Izz]")
+        vals = tuple(number(v) for v in value)
+        if min(vals) <= 0:
+            raise fail("a list of 3 positive numbers [Ixx, Iyy, Izz]")
+        return vals
+    if kind == "spin4":
+        if not isinstance(value, list) or len(value) != 4 or any(v not in (1, -1) for v in value):
+            raise fail("a list of four +1/-1 spin directions")
+        if sum(value) != 0:
+            raise fail("two rotors of each spin direction")
+        return tuple(int(v) for v in value)
+    raise AssertionError(kind)
+
+
+def vehicle_from_dict(data: Mapping[str, Any], path: str | Path = "<vehicle>") -> Vehicle:
+    path = Path(path)
+    unknown = sorted(set(data) - _TOP_LEVEL)
+    if unknown:
+        raise VehicleFileError(f"unknown key (allowed: {sorted(_TOP_LEVEL)})", path=path, field=unknown[0])
+    version = data.get("schema_version", VEHICLE_SCHEMA_VERSION)
+    if version != VEHICLE_SCHEMA_VERSION:
+        raise VehicleFileError(
+            f"schema version {version} is not supported (expected {VEHICLE_SCHEMA_VERSION})",
+            path=path,
+            field="schema_version",
+        )
+    fields: dict[str, Any] = {"name": str(data.get("name", path.stem))}
+    if "description" in data:
+        fields["description"] = str(data["description"])
+    for table, keys in _LAYOUT.items():
+        section = data.get(table)
+        if not isinstance(section, Mapping):
+            raise VehicleFileError("missing table", path=path, field=table)
+        allowed = {**keys, **_OPTIONAL.get(table, {})}
+        extra = sorted(set(section) - set(allowed))
+        if extra:
+            raise VehicleFileError(
+                f"unknown key (allowed: {sorted(allowed)})", path=path, field=f"{table}.{extra[0]}"
+            )
+        for key, (field, kind) in allowed.items():
+            if key not in section:
+                if key in keys:
+                    raise VehicleFileError("missing key", path=path, field=f"{table}.{key}")
+                continue
+            fields[field] = _parse_value(section[key], kind, f"{table}.{key}", path)
+    for table in ("provenance", "effects"):
+        if table in data:
+            if not isinstance(data[table], Mapping):
+                raise VehicleFileError("expected a table", path=path, field=table)
+            fields[table] = data[table]
+    try:
+        return Vehicle(**fields)
+    except VehicleFileError as exc:
+        raise VehicleFileError(str(exc).split(": ", 1)[-1], path=path, field=exc.field) from None
+
+
+def load_vehicle(path: str | Path | None = None) -> Vehicle:
+    """Load and validate a vehicle file (the paper's Table I vehicle when ``path`` is None)."""
+    path = Path(path) if path is not None else DEFAULT_VEHICLE_PATH
+    return vehicle_from_dict(read_toml(path, VehicleFileError), path)
