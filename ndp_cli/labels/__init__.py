@@ -1,0 +1,1 @@
+"""Disturbance labels: measured minus nominal force, and the relative features."""

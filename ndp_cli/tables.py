@@ -1,0 +1,31 @@
+"""Column names of the canonical tables: the one place they are defined.
+
+Flight table: one row per sample of one vehicle, world ENU, body FLU,
+``q`` body to world (Hamilton ``[w, x, y, z]``). Label table: one row per
+sample of an ordered (ego, neighbour) pair.
+"""
+
+from __future__ import annotations
+
+FLIGHT_TABLE_SCHEMA_VERSION = 1
+LABEL_TABLE_SCHEMA_VERSION = 1
+
+POSITION = ("px_m", "py_m", "pz_m")
+VELOCITY = ("vx_mps", "vy_mps", "vz_mps")
+QUATERNION = ("qw", "qx", "qy", "qz")
+BODY_RATE = ("wx_radps", "wy_radps", "wz_radps")
+ROTOR_SPEED = ("rotor1_krpm", "rotor2_krpm", "rotor3_krpm", "rotor4_krpm")
+SPECIFIC_FORCE = ("ax_mps2", "ay_mps2", "az_mps2")  # IMU specific force, body FLU
+BATTERY = ("vbat_v",)
+
+FLIGHT_KEYS = ("vehicle", "segment", "t_s")
+FLIGHT_REQUIRED = FLIGHT_KEYS + POSITION + VELOCITY + QUATERNION + BODY_RATE
+FLIGHT_OPTIONAL = ROTOR_SPEED + SPECIFIC_FORCE + BATTERY
+FLIGHT_COLUMNS = FLIGHT_REQUIRED + FLIGHT_OPTIONAL
+
+REL_POSITION = ("dpx_m", "dpy_m", "dpz_m")  # neighbour - ego, world ENU
+REL_VELOCITY = ("dvx_mps", "dvy_mps", "dvz_mps")  # neighbour - ego, world ENU
+DISTURBANCE_FORCE = ("fdx_n", "fdy_n", "fdz_n")  # on the ego vehicle, world ENU
+LABEL_FEATURES = REL_POSITION + REL_VELOCITY
+LABEL_TARGETS = DISTURBANCE_FORCE
+LABEL_COLUMNS = ("t_s", "vehicle", "neighbor") + LABEL_FEATURES + LABEL_TARGETS + ("split",)
