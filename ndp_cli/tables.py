@@ -29,3 +29,14 @@ DISTURBANCE_FORCE = ("fdx_n", "fdy_n", "fdz_n")  # on the ego vehicle, world ENU
 LABEL_FEATURES = REL_POSITION + REL_VELOCITY
 LABEL_TARGETS = DISTURBANCE_FORCE
 LABEL_COLUMNS = ("t_s", "vehicle", "neighbor") + LABEL_FEATURES + LABEL_TARGETS + ("split",)
+
+# Tracking table written by `ndp fly` per round (one row per control step per vehicle) and read by
+# `ndp report`: flown position against the reference, in world ENU.
+TRACKING_TABLE_SCHEMA_VERSION = 1
+REF_POSITION = ("ref_px_m", "ref_py_m", "ref_pz_m")
+TRACKING_COLUMNS = (
+    ("vehicle", "t_s")
+    + POSITION
+    + REF_POSITION
+    + ("in_downwash_zone", "solve_time_us", "deadline_missed", "solver_status")
+)
