@@ -1,0 +1,171 @@
+"""Fixed byte layouts of serialized ROS messages, for vectorized encoding and decoding.
+
+A message whose strings and sequences have the same lengths in every sample of
+a topic (frame ids, the four ESC items) has every primitive field at the same
+byte offset. :func:`message_layout` walks one serialized sample with the type's
+field definitions and returns those offsets; :func:`decode_fixed` then reads a
+field of many messages at once with numpy, and :func:`encode_fixed` writes
+them into copies of a template message. Messages that do not match the layout
+(other lengths) are left to the full deserializer.
+
+Serialization rules: ROS2 CDR (4-byte encapsulation header, little-endian,
+each primitive aligned to its size from the end of that header, strings with a
+terminating NUL) and ROS1 (no alignment, strings without NUL).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+_PRIMITIVES = {
+    "bool": "u1",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "<i2",
+    "uint16": "<u2",
+    "int32": "<i4",
+    "uint32": "<u4",
+    "int64": "<i8",
+    "uint64": "<u8",
+    "float32": "<f4",
+    "float64": "<f8",
+}
+
+_NODE_BASE, _NODE_NAME, _NODE_ARRAY, _NODE_SEQUENCE = 1, 2, 3, 4
+
+
+class LayoutError(ValueError):
+    """The sample cannot be walked (truncated, big-endian, or an unsupported field)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Offsets of every primitive leaf of one message shape."""
+
+    size: int  # bytes of the whole serialized message
+    fields: dict[str, tuple[int, str]]  # dotted path -> (offset, numpy dtype)
+    length_prefixes: tuple[tuple[int, int], ...]  # (offset, value) of every string/sequence length
+
+    def matches(self, rows: np.ndarray) -> np.ndarray:
+        """Which rows of an ``(n, size)`` uint8 array share this layout's string and sequence lengths."""
+        ok = np.ones(rows.shape[0], dtype=bool)
+        for offset, value in self.length_prefixes:
+            ok &= rows[:, offset : offset + 4].copy().view("<u4")[:, 0] == value
+        return ok
+
+
+class _Walker:
+    def __init__(self, fielddefs: dict, data: bytes, cdr: bool):
+        self.fielddefs = fielddefs
+        self.data = data
+        self.cdr = cdr
+        self.origin = 4 if cdr else 0
+        self.pos = self.origin
+        self.fields: dict[str, tuple[int, str]] = {}
+        self.prefixes: list[tuple[int, int]] = []
+
+    def _align(self, size: int) -> None:
+        if self.cdr and size > 1:
+            rel = self.pos - self.origin
+            self.pos += (-rel) % size
+
+    def _take(self, name: str, typ: str) -> None:
+        dtype = _PRIMITIVES[typ]
+        size = np.dtype(dtype).itemsize
+        self._align(size)
+        if self.pos + size > len(self.data):
+            raise LayoutError("message shorter than its definition")
+        self.fields[name] = (self.pos, dtype)
+        self.pos += size
+
+    def _length(self) -> int:
+        self._align(4)
+        if self.pos + 4 > len(self.data):
+            raise LayoutError("message shorter than its definition")
+        value = int.from_bytes(self.data[self.pos : self.pos + 4], "little")
+        self.prefixes.append((self.pos, value))
+        self.pos += 4
+        return value
+
+    def _string(self) -> None:
+        n = self._length()
+        self.pos += n
+        if self.pos > len(self.data):
+            raise LayoutError("string runs past the end of the message")
+
+    def node(self, name: str, node: tuple) -> None:
+        kind, arg = node
+        if kind == _NODE_BASE:
+            typ = arg[0]
+            if typ == "string":
+                self._string()
+            elif typ in _PRIMITIVES:
+                self._take(name, typ)
+            else:
+                raise LayoutError(f"unsupported primitive {typ}")
+        elif kind == _NODE_NAME:
+            self.message(name, arg)
+        elif kind in (_NODE_ARRAY, _NODE_SEQUENCE):
+            sub, count = arg
+            if kind == _NODE_SEQUENCE:
+                count = self._length()
+            for i in range(count):
+                self.node(f"{name}[{i}]", sub)
+        else:
+            raise LayoutError(f"unsupported node {kind}")
+
+    def message(self, prefix: str, msgtype: str) -> None:
+        _, fields = self.fielddefs[msgtype]
+        for fname, node in fields:
+            self.node(f"{prefix}.{fname}" if prefix else fname, node)
+
+
+def message_layout(fielddefs: dict, msgtype: str, sample: bytes, cdr: bool) -> Layout:
+    """Layout of ``msgtype`` as serialized in ``sample`` (CDR if ``cdr`` else ROS1)."""
+    sample = bytes(sample)
+    if cdr:
+        if len(sample) < 4 or sample[:2] != b"\x00\x01":
+            raise LayoutError("not little-endian CDR")
+    walker = _Walker(fielddefs, sample, cdr)
+    walker.message("", msgtype)
+    end = walker.pos
+    if cdr:
+        # CDR pads the message to a multiple of 4 bytes after the last field.
+        if len(sample) < end or len(sample) - end >= 4 + ((-(end - 4)) % 4):
+            raise LayoutError("message longer than its definition")
+    elif len(sample) != end:
+        raise LayoutError("message length differs from its definition")
+    return Layout(len(sample), walker.fields, tuple(walker.prefixes))
+
+
+def rows_of(messages: list[bytes], size: int) -> np.ndarray:
+    """Stack messages of one length into an ``(n, size)`` uint8 array."""
+    return np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(len(messages), size)
+
+
+def decode_fixed(rows: np.ndarray, layout: Layout, name: str) -> np.ndarray:
+    """Field ``name`` of every row, as float64 ``(n,)``."""
+    offset, dtype = layout.fields[name]
+    size = np.dtype(dtype).itemsize
+    return np.ascontiguousarray(rows[:, offset : offset + size]).view(dtype)[:, 0].astype(np.float64)
+
+
+def decode_many(rows: np.ndarray, layout: Layout, names: list[str]) -> np.ndarray:
+    """Fields ``names`` of every row as float64 ``(n, len(names))``."""
+    return np.stack([decode_fixed(rows, layout, n) for n in names], axis=1) if names else np.empty((len(rows), 0))
+
+
+def encode_fixed(template: bytes, layout: Layout, values: dict[str, Any], n: int) -> np.ndarray:
+    """``n`` copies of ``template`` with the named fields set from arrays of length ``n``."""
+    rows = np.tile(np.frombuffer(template, dtype=np.uint8), (n, 1))
+    for name, column in values.items():
+        offset, dtype = layout.fields[name]
+        size = np.dtype(dtype).itemsize
+        arr = np.ascontiguousarray(np.broadcast_to(np.asarray(column).astype(dtype), (n,)))
+        rows[:, offset : offset + size] = arr.view(np.uint8).reshape(n, size)
+    return rows
