@@ -1,0 +1,115 @@
+"""CasADi functions compiled to a shared library and called through ctypes with fixed buffers.
+
+``compile_functions`` writes the C code of a set of CasADi functions, compiles
+it with ``gcc -O3`` into a shared library kept in a user cache folder
+(``$NDP_CACHE_DIR`` or ``$XDG_CACHE_HOME/ndp`` or ``~/.cache/ndp``) under the
+hash of the C source, and returns one :class:`BoundFunction` per function. A
+bound function owns numpy buffers for every input and output (C-ordered
+``(cols, rows)``, which is CasADi's column-major ``rows x cols``): fill the
+inputs in place, call it, read the outputs; no allocation or conversion on the
+way. Without a C compiler, :class:`BoundFunction` evaluates the CasADi function
+in its virtual machine behind the same interface (slower, same numbers).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_REAL_P = ctypes.POINTER(ctypes.c_double)
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("NDP_CACHE_DIR")
+    if base:
+        return Path(base) / "nmpc"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "ndp" / "nmpc"
+
+
+def _buffer(sp: ca.Sparsity) -> np.ndarray:
+    if not sp.is_dense():
+        raise ValueError(f"only dense inputs and outputs are supported, got {sp.dim()}")
+    return np.zeros((sp.size2(), sp.size1()))
+
+
+class BoundFunction:
+    """A CasADi function with its own input/output buffers, compiled or interpreted."""
+
+    def __init__(self, function: ca.Function, library: ctypes.CDLL | None = None):
+        self.function = function
+        self.name = function.name()
+        self.compiled = library is not None
+        self.inputs = {function.name_in(i): _buffer(function.sparsity_in(i)) for i in range(function.n_in())}
+        self.outputs = {function.name_out(i): _buffer(function.sparsity_out(i)) for i in range(function.n_out())}
+        self._in_list = list(self.inputs.values())
+        self._out_list = list(self.outputs.values())
+        if library is None:
+            return
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        getattr(library, f"{self.name}_work")(*[ctypes.byref(s) for s in sz])
+        n_arg, n_res, n_iw, n_w = (int(s.value) for s in sz)
+        self._arg = (_REAL_P * max(n_arg, 1))()
+        self._res = (_REAL_P * max(n_res, 1))()
+        for i, buf in enumerate(self._in_list):
+            self._arg[i] = buf.ctypes.data_as(_REAL_P)
+        for i, buf in enumerate(self._out_list):
+            self._res[i] = buf.ctypes.data_as(_REAL_P)
+        self._iw = (ctypes.c_longlong * max(n_iw, 1))()
+        self._w = (ctypes.c_double * max(n_w, 1))()
+        self._fn = getattr(library, self.name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._ptrs = (ctypes.addressof(self._arg), ctypes.addressof(self._res), ctypes.addressof(self._iw),
+                      ctypes.addressof(self._w), 0)
+
+    def __call__(self) -> int:
+        """Evaluate on the current input buffers into the output buffers; returns the C status (0 = ok)."""
+        if self.compiled:
+            return int(self._fn(*self._ptrs))
+        out = self.function.call([ca.DM(b.T) for b in self._in_list])
+        for buf, val in zip(self._out_list, out, strict=True):
+            buf[...] = np.asarray(val).T
+        return 0
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = True) -> dict[str, BoundFunction]:
+    """Bound functions for ``functions``, compiled once per distinct C source and cached on disk."""
+    cc = _compiler() if use_c else None
+    if cc is None:
+        return {f.name(): BoundFunction(f) for f in functions}
+    with tempfile.TemporaryDirectory(prefix="ndp_cg_") as tmp:
+        gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False, "casadi_int": "long long int"})
+        for f in functions:
+            gen.add(f)
+        src_path = Path(gen.generate(tmp + os.sep))
+        source = src_path.read_bytes()
+        key = hashlib.sha256(source + cc.encode() + ca.__version__.encode()).hexdigest()[:20]
+        target = cache_dir() / f"{prefix}_{key}.so"
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            partial = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+            cmd = [cc, "-O3", "-fPIC", "-shared", "-fno-math-errno", str(src_path), "-o", str(partial), "-lm"]
+            try:
+                subprocess.run(cmd, check=True, capture_output=True)
+            except (OSError, subprocess.CalledProcessError):
+                partial.unlink(missing_ok=True)
+                return {f.name(): BoundFunction(f) for f in functions}
+            os.replace(partial, target)
+    library = ctypes.CDLL(str(target))
+    return {f.name(): BoundFunction(f, library) for f in functions}
