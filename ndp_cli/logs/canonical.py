@@ -1,0 +1,301 @@
+"""Raw vehicle streams to the canonical flight table on a common time base.
+
+Per vehicle: samples with NaN/inf (or a zero quaternion) are dropped, then
+every sample whose stamp does not exceed all earlier stamps (duplicates, out
+of order); the odometry twist (body FLU, as MAVROS publishes it) is rotated to
+world ENU with the sample's attitude; all streams are interpolated onto one
+grid (default 100 Hz over the vehicles' overlap) -- linearly, quaternions by
+slerp -- and never across a gap longer than ``max_gap_periods`` sample
+periods: the table is split into ``segment``s there (odometry gaps) or holds
+NaN (gaps of the optional streams). Clocks are aligned by the header stamps;
+an optional refinement shifts each vehicle's clock by the lag that maximizes
+the cross-correlation of its world velocity with the first vehicle's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ndp_cli import tables
+from ndp_cli.errors import InputDataError
+from ndp_cli.logs.streams import (
+    AttitudeSetpointStream,
+    BatteryStream,
+    EscStream,
+    ImuStream,
+    OdometryStream,
+    VehicleStreams,
+)
+from ndp_cli.model.frames import quat_normalize, quat_rotate, quat_slerp
+
+
+@dataclasses.dataclass(frozen=True)
+class CanonicalOptions:
+    rate_hz: float = 100.0
+    max_gap_periods: float = 3.0
+    refine_clock: bool = False
+    max_clock_lag_s: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamReport:
+    vehicle: str
+    stream: str
+    samples: int
+    kept: int
+    dropped: dict[str, int]  # reason -> count
+    rate_hz: float  # measured: 1 / median sample period of the kept samples
+    t_first_s: float
+    t_last_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightTable:
+    table: pd.DataFrame  # columns from ndp_cli.tables (FLIGHT_REQUIRED + the optional ones present)
+    streams: tuple[StreamReport, ...]
+    clock_offsets_s: dict[str, float]  # correction added to each vehicle's stamps
+    t_start_s: float
+    t_end_s: float
+    segments: dict[str, int]  # vehicle -> number of segments
+
+
+# --- cleaning ---------------------------------------------------------------------------------
+
+
+def clean_mask(t_s: np.ndarray, values: list[np.ndarray]) -> tuple[np.ndarray, dict[str, int]]:
+    """Rows to keep and the counts dropped per reason (``nan_or_inf``, ``duplicate``, ``out_of_order``)."""
+    t_s = np.asarray(t_s, dtype=np.float64)
+    finite = np.isfinite(t_s)
+    for v in values:
+        v = np.asarray(v, dtype=np.float64)
+        finite &= np.all(np.isfinite(v.reshape(len(t_s), -1)), axis=1)
+    t = t_s[finite]
+    prev_max = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]]) if len(t) else t
+    dup = t == prev_max
+    ooo = t < prev_max
+    keep = np.zeros(len(t_s), dtype=bool)
+    keep[np.flatnonzero(finite)[~(dup | ooo)]] = True
+    return keep, {"nan_or_inf": int((~finite).sum()), "duplicate": int(dup.sum()), "out_of_order": int(ooo.sum())}
+
+
+def _quat_valid(q: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(q, dtype=np.float64), axis=1) > 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class _Clean:
+    t_s: np.ndarray
+    columns: dict[str, np.ndarray]  # name -> (n,) or (n, k)
+    report: StreamReport
+
+
+def _clean(ns: str, stream: str, t_s: np.ndarray, columns: dict[str, np.ndarray]) -> _Clean:
+    t_s = np.asarray(t_s, dtype=np.float64)
+    for name, col in columns.items():
+        if len(col) != len(t_s):
+            raise InputDataError(f"{ns}/{stream}: '{name}' has {len(col)} samples, times have {len(t_s)}")
+    keep, dropped = clean_mask(t_s, list(columns.values()))
+    if "q" in columns:
+        bad_q = keep & ~_quat_valid(np.nan_to_num(columns["q"]))
+        dropped["invalid_quaternion"] = int(bad_q.sum())
+        keep &= ~bad_q
+    t = t_s[keep]
+    cols = {k: np.asarray(v, dtype=np.float64)[keep] for k, v in columns.items()}
+    if "q" in cols:
+        cols["q"] = quat_normalize(cols["q"]) if len(t) else cols["q"]
+    rate = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else float("nan")
+    report = StreamReport(
+        ns,
+        stream,
+        len(t_s),
+        int(keep.sum()),
+        dropped,
+        rate,
+        float(t[0]) if len(t) else float("nan"),
+        float(t[-1]) if len(t) else float("nan"),
+    )
+    return _Clean(t, cols, report)
+
+
+def _streams_columns(vs: VehicleStreams) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]:
+    o: OdometryStream = vs.odometry
+    out = {"odometry": (o.t_s, {"p": o.position_W_m, "q": o.q_WB, "v_B": o.velocity_B_mps, "w": o.omega_B_radps})}
+    if vs.esc is not None:
+        e: EscStream = vs.esc
+        out["esc"] = (e.t_s, {"rpm": e.rpm})
+    if vs.imu is not None:
+        i: ImuStream = vs.imu
+        out["imu"] = (i.t_s, {"f": i.specific_force_B_mps2})
+    if vs.setpoint is not None:
+        s: AttitudeSetpointStream = vs.setpoint
+        out["setpoint"] = (s.t_s, {"rate": s.body_rate_B_radps, "thrust": s.thrust_normalized})
+    if vs.battery is not None:
+        b: BatteryStream = vs.battery
+        out["battery"] = (b.t_s, {"v": b.voltage_v})
+    return out
+
+
+# --- resampling -------------------------------------------------------------------------------
+
+
+def _bracket(t_src: np.ndarray, grid: np.ndarray, max_gap_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Left index, fraction and validity of each grid time within the source samples."""
+    n = len(t_src)
+    if n == 0:
+        return np.zeros(len(grid), int), np.zeros(len(grid)), np.zeros(len(grid), bool)
+    i = np.searchsorted(t_src, grid, side="right") - 1
+    at_end = (i == n - 1) & (grid == t_src[-1])
+    i = np.clip(i, 0, max(n - 2, 0))
+    if n == 1:
+        return i, np.zeros(len(grid)), grid == t_src[0]
+    span = t_src[i + 1] - t_src[i]
+    s = (grid - t_src[i]) / span
+    valid = ((s >= 0) & (s <= 1) & (span <= max_gap_s)) | at_end
+    s = np.where(at_end, 1.0, s)
+    return i, s, valid
+
+
+def _lerp(x: np.ndarray, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) == 1:
+        return np.repeat(x, len(i), axis=0)
+    ss = s.reshape((-1,) + (1,) * (x.ndim - 1))
+    return x[i] * (1 - ss) + x[np.minimum(i + 1, len(x) - 1)] * ss
+
+
+def _max_gap(t: np.ndarray, grid_period_s: float, periods: float) -> float:
+    src = float(np.median(np.diff(t))) if len(t) > 1 else grid_period_s
+    return periods * max(grid_period_s, src) * (1 + 1e-9)
+
+
+def _world_velocity(odo: _Clean) -> np.ndarray:
+    return quat_rotate(odo.columns["q"], odo.columns["v_B"])
+
+
+# --- clock refinement -------------------------------------------------------------------------
+
+
+def cross_correlation_lag(
+    t_a: np.ndarray, x_a: np.ndarray, t_b: np.ndarray, x_b: np.ndarray, rate_hz: float, max_lag_s: float
+) -> float:
+    """Lag ``L`` (s) maximizing the correlation of ``x_a(t)`` with ``x_b(t + L)`` (multi-column, summed)."""
+    t0, t1 = max(t_a[0], t_b[0]), min(t_a[-1], t_b[-1])
+    if t1 - t0 <= 2 * max_lag_s:
+        raise InputDataError(f"clock refinement needs more than {2 * max_lag_s:g} s of overlap")
+    grid = np.arange(t0, t1, 1.0 / rate_hz)
+    a = np.stack([np.interp(grid, t_a, col) for col in np.atleast_2d(x_a.T)], axis=1)
+    b = np.stack([np.interp(grid, t_b, col) for col in np.atleast_2d(x_b.T)], axis=1)
+    a -= a.mean(axis=0)
+    b -= b.mean(axis=0)
+    k = int(round(max_lag_s * rate_hz))
+    n = len(grid)
+    lags = np.arange(-k, k + 1)
+    score = np.empty(len(lags))
+    for j, lag in enumerate(lags):
+        if lag >= 0:
+            score[j] = np.sum(a[: n - lag] * b[lag:]) / (n - lag)
+        else:
+            score[j] = np.sum(a[-lag:] * b[: n + lag]) / (n + lag)
+    j = int(np.argmax(score))
+    frac = 0.0
+    if 0 < j < len(lags) - 1:
+        y0, y1, y2 = score[j - 1], score[j], score[j + 1]
+        den = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+    return float((lags[j] + frac) / rate_hz)
+
+
+# --- the table ---------------------------------------------------------------------------------
+
+
+def build_flight_table(streams: list[VehicleStreams], options: CanonicalOptions = CanonicalOptions()) -> FlightTable:
+    """The canonical flight table of ``streams`` (one or more vehicles) and what was dropped."""
+    if not streams:
+        raise InputDataError("no vehicles to ingest")
+    if options.rate_hz <= 0 or options.max_gap_periods < 1:
+        raise InputDataError("rate_hz must be > 0 and max_gap_periods >= 1")
+    streams = sorted(streams, key=lambda s: s.ns)
+    names = [s.ns for s in streams]
+    if len(set(names)) != len(names):
+        raise InputDataError(f"vehicle namespaces appear more than once: {names}")
+    period = 1.0 / options.rate_hz
+
+    cleaned: dict[str, dict[str, _Clean]] = {}
+    for vs in streams:
+        cleaned[vs.ns] = {k: _clean(vs.ns, k, t, cols) for k, (t, cols) in _streams_columns(vs).items()}
+        if len(cleaned[vs.ns]["odometry"].t_s) < 2:
+            raise InputDataError(f"vehicle '{vs.ns}': fewer than 2 valid odometry samples")
+
+    offsets = {ns: 0.0 for ns in names}
+    if options.refine_clock and len(names) > 1:
+        ref = cleaned[names[0]]["odometry"]
+        for ns in names[1:]:
+            odo = cleaned[ns]["odometry"]
+            lag = cross_correlation_lag(
+                ref.t_s, _world_velocity(ref), odo.t_s, _world_velocity(odo), options.rate_hz, options.max_clock_lag_s
+            )
+            offsets[ns] = -lag
+            cleaned[ns] = {k: dataclasses.replace(c, t_s=c.t_s - lag) for k, c in cleaned[ns].items()}
+
+    ranges = {ns: (c["odometry"].t_s[0], c["odometry"].t_s[-1]) for ns, c in cleaned.items()}
+    t0 = max(r[0] for r in ranges.values())
+    t1 = min(r[1] for r in ranges.values())
+    if t1 < t0 + period:
+        listed = ", ".join(f"{ns} [{a:.3f}, {b:.3f}] s" for ns, (a, b) in ranges.items())
+        raise InputDataError(f"vehicles never overlap in time: {listed}")
+    n_grid = int(np.floor((t1 - t0) * options.rate_hz + 1e-6)) + 1
+    grid = t0 + np.arange(n_grid) * period
+
+    frames = []
+    segments: dict[str, int] = {}
+    present_optional: set[str] = set()
+    for ns in names:
+        c = cleaned[ns]
+        odo = c["odometry"]
+        i, s, valid = _bracket(odo.t_s, grid, _max_gap(odo.t_s, period, options.max_gap_periods))
+        if not valid.any():
+            raise InputDataError(f"vehicle '{ns}': no odometry samples on the common time base")
+        g = grid[valid]
+        iv, sv = i[valid], s[valid]
+        starts = np.ones(len(g), dtype=bool)
+        idx = np.flatnonzero(valid)
+        starts[1:] = np.diff(idx) > 1
+        segment = np.cumsum(starts) - 1
+        segments[ns] = int(segment[-1]) + 1
+        q = odo.columns["q"]
+        q_g = quat_slerp(q[iv], q[np.minimum(iv + 1, len(q) - 1)], sv)
+        data: dict[str, Any] = {"vehicle": ns, "segment": segment.astype(np.int64), "t_s": g}
+        for name, col in zip(tables.POSITION, _lerp(odo.columns["p"], iv, sv).T, strict=True):
+            data[name] = col
+        for name, col in zip(tables.VELOCITY, _lerp(_world_velocity(odo), iv, sv).T, strict=True):
+            data[name] = col
+        for name, col in zip(tables.QUATERNION, q_g.T, strict=True):
+            data[name] = col
+        for name, col in zip(tables.BODY_RATE, _lerp(odo.columns["w"], iv, sv).T, strict=True):
+            data[name] = col
+        optional = (
+            ("esc", "rpm", tables.ROTOR_SPEED, 1e-3),
+            ("imu", "f", tables.SPECIFIC_FORCE, 1.0),
+            ("battery", "v", tables.BATTERY, 1.0),
+        )
+        for stream, key, cols, scale in optional:
+            if stream not in c or len(c[stream].t_s) == 0:
+                continue
+            st = c[stream]
+            j, u, ok = _bracket(st.t_s, g, _max_gap(st.t_s, period, options.max_gap_periods))
+            vals = np.atleast_2d(_lerp(st.columns[key], j, u).T).T * scale
+            vals[~ok] = np.nan
+            for k, name in enumerate(cols):
+                data[name] = vals[:, k]
+            present_optional.update(cols)
+        frames.append(pd.DataFrame(data))
+
+    table = pd.concat(frames, ignore_index=True)
+    order = list(tables.FLIGHT_REQUIRED) + [c for c in tables.FLIGHT_OPTIONAL if c in present_optional]
+    table = table.reindex(columns=order)
+    reports = tuple(c.report for ns in names for c in cleaned[ns].values())
+    return FlightTable(table, reports, offsets, float(grid[0]), float(grid[-1]), segments)

@@ -1,0 +1,255 @@
+"""Read MAVROS topics from ROS1 bags, ROS2 bags (.db3 or .mcap storage) and bare MCAP files.
+
+Message definitions embedded in the log are used as they are; the mavros_msgs
+types are registered from the shipped ``.msg`` files when the log does not
+embed them. Known message types are decoded in bulk from the raw bytes
+(:mod:`ndp_cli.logs.layout`); a message whose layout differs from its topic's
+first one is decoded by rosbags' full deserializer. Times are the header
+stamps (the receive time where a stamp is zero).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ndp_cli.errors import InputDataError
+from ndp_cli.logs import detect
+from ndp_cli.logs.layout import LayoutError, decode_many, message_layout, rows_of
+from ndp_cli.logs.source import LogSource, TopicUse
+from ndp_cli.logs.streams import (
+    AttitudeSetpointStream,
+    BatteryStream,
+    EscStream,
+    ImuStream,
+    OdometryStream,
+    VehicleStreams,
+)
+from ndp_cli.logs.topics import STREAM_TYPES, TopicLayout
+from ndp_cli.logs.typestore import mavros_fielddefs
+
+N_ESC = 4
+_XYZ = ("x", "y", "z")
+_WXYZ = ("w", "x", "y", "z")
+
+
+def stream_fields(stream: str) -> list[str]:
+    """Dotted field names decoded for a stream, after the two stamp fields."""
+    stamp = ["header.stamp.sec", "header.stamp.nanosec"]
+    if stream == "odometry":
+        return (
+            stamp
+            + [f"pose.pose.position.{c}" for c in _XYZ]
+            + [f"pose.pose.orientation.{c}" for c in _WXYZ]
+            + [f"twist.twist.linear.{c}" for c in _XYZ]
+            + [f"twist.twist.angular.{c}" for c in _XYZ]
+        )
+    if stream == "esc":
+        return stamp + [f"esc_status[{i}].rpm" for i in range(N_ESC)]
+    if stream == "imu":
+        return (
+            stamp
+            + [f"orientation.{c}" for c in _WXYZ]
+            + [f"angular_velocity.{c}" for c in _XYZ]
+            + [f"linear_acceleration.{c}" for c in _XYZ]
+        )
+    if stream == "setpoint":
+        return stamp + [f"body_rate.{c}" for c in _XYZ] + ["thrust"]
+    if stream == "battery":
+        return stamp + ["voltage"]
+    raise KeyError(stream)
+
+
+def _get_path(msg: Any, dotted: str) -> float:
+    obj = msg
+    for part in dotted.split("."):
+        if part.endswith("]"):
+            name, idx = part[:-1].split("[")
+            seq = getattr(obj, name)
+            if int(idx) >= len(seq):
+                raise InputDataError(f"field '{name}' has {len(seq)} items, expected at least {int(idx) + 1}")
+            obj = seq[int(idx)]
+        else:
+            obj = getattr(obj, part)
+    return float(obj)
+
+
+def decode_messages(store: Any, msgtype: str, stream: str, raws: list[bytes], cdr: bool) -> tuple[np.ndarray, int]:
+    """Decode ``raws`` into a float64 ``(n, fields)`` array; returns it and how many took the slow path."""
+    names = stream_fields(stream)
+    n = len(raws)
+    out = np.empty((n, len(names)))
+    if n == 0:
+        return out, 0
+    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=n)
+    values, counts = np.unique(lengths, return_counts=True)
+    common = int(values[np.argmax(counts)])
+    fast = np.zeros(n, dtype=bool)
+    first = int(np.argmax(lengths == common))
+    try:
+        layout = message_layout(store.fielddefs, msgtype, raws[first], cdr)
+        if not all(name in layout.fields for name in names):
+            raise LayoutError("fields missing")
+    except (LayoutError, KeyError):
+        layout = None
+    if layout is not None:
+        idx = np.flatnonzero(lengths == common)
+        rows = rows_of([raws[i] for i in idx], common)
+        ok = layout.matches(rows)
+        out[idx[ok]] = decode_many(rows[ok], layout, names)
+        fast[idx[ok]] = True
+    slow = np.flatnonzero(~fast)
+    if len(slow):
+        deser = store.deserialize_cdr if cdr else store.deserialize_ros1
+        for i in slow:
+            msg = deser(raws[i], msgtype)
+            out[i] = [_get_path(msg, name) for name in names]
+    return out, len(slow)
+
+
+def _stamps(values: np.ndarray, t_recv_ns: np.ndarray) -> np.ndarray:
+    t_ns = values[:, 0].astype(np.int64) * 1_000_000_000 + values[:, 1].astype(np.int64)
+    t_ns = np.where(t_ns == 0, t_recv_ns, t_ns)
+    return t_ns.astype(np.float64) * 1e-9
+
+
+def _build_streams(ns: str, decoded: dict[str, tuple[np.ndarray, np.ndarray]]) -> VehicleStreams:
+    def part(stream: str) -> tuple[np.ndarray, np.ndarray] | None:
+        if stream not in decoded:
+            return None
+        values, t_recv = decoded[stream]
+        return _stamps(values, t_recv), values[:, 2:]
+
+    t, v = part("odometry")
+    odometry = OdometryStream(t, v[:, 0:3], v[:, 3:7], v[:, 7:10], v[:, 10:13])
+    esc = imu = setpoint = battery = None
+    if (p := part("esc")) is not None:
+        esc = EscStream(p[0], p[1][:, 0:4])
+    if (p := part("imu")) is not None:
+        imu = ImuStream(p[0], p[1][:, 0:4], p[1][:, 4:7], p[1][:, 7:10])
+    if (p := part("setpoint")) is not None:
+        setpoint = AttitudeSetpointStream(p[0], p[1][:, 0:3], p[1][:, 3])
+    if (p := part("battery")) is not None:
+        battery = BatteryStream(p[0], p[1][:, 0])
+    return VehicleStreams(ns, odometry, esc=esc, imu=imu, setpoint=setpoint, battery=battery)
+
+
+@contextlib.contextmanager
+def _open_reader(path: Path, fmt: str) -> Iterator[Any]:
+    """A rosbags reader for the log; storage files without their usual suffix are linked to one."""
+    from rosbags.rosbag1 import Reader as Reader1
+    from rosbags.rosbag2 import Reader as Reader2
+
+    with contextlib.ExitStack() as stack:
+        target = path
+        suffix = {detect.MCAP: ".mcap", detect.DB3: ".db3"}.get(fmt)
+        if suffix and path.suffix != suffix:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ndp-log-")))
+            target = tmp / f"log{suffix}"
+            os.symlink(path.resolve(), target)
+        reader = Reader1(target) if fmt == detect.ROS1 else Reader2(target)
+        stack.enter_context(reader)
+        yield reader
+
+
+def _typestore(connections: list[Any], ros_version: int) -> Any:
+    """The log's embedded definitions when every connection has one, else stock types + mavros_msgs."""
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+    types: dict = {}
+    sep = "=" * 80 + "\n"
+    for conn in connections:
+        fmt, data = conn.msgdef.format, conn.msgdef.data
+        if fmt == MessageDefinitionFormat.MSG and data:
+            types.update(get_types_from_msg(data, conn.msgtype))
+        elif fmt == MessageDefinitionFormat.IDL and data:
+            chunks = data.split(sep)[1:] if data.startswith(sep + "IDL: ") else [data]
+            for chunk in chunks:
+                types.update(get_types_from_idl(chunk.split("\n", 1)[1] if chunk.startswith("IDL: ") else chunk))
+        else:
+            types = {}
+            break
+    if types:
+        store = get_typestore(Stores.EMPTY)
+    else:
+        store = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
+        types = mavros_fielddefs()
+    store.register(types)
+    return store
+
+
+def read_rosbag(path: str | Path, fmt: str, layout: TopicLayout | None = None) -> LogSource:
+    """Read the MAVROS topics of every vehicle namespace in a ROS1/ROS2/MCAP log."""
+    path = Path(path)
+    layout = layout or TopicLayout()
+    ros_version = 1 if fmt == detect.ROS1 else 2
+    cdr = ros_version == 2
+    try:
+        with _open_reader(path, fmt) as reader:
+            connections = list(reader.connections)
+            present = tuple(sorted({c.topic for c in connections}))
+            wanted: dict[tuple[str, str], list[Any]] = {}
+            for conn in connections:
+                hit = layout.split(conn.topic)
+                if hit is None:
+                    continue
+                ns, stream = hit
+                if conn.msgtype != STREAM_TYPES[stream]:
+                    continue
+                wanted.setdefault(hit, []).append(conn)
+            vehicles = sorted({ns for ns, stream in wanted if stream == "odometry"})
+            if not vehicles:
+                expected = layout.topic("<ns>", "odometry")
+                raise InputDataError(
+                    f"no odometry topic '{expected}' ({STREAM_TYPES['odometry']}); topics present: "
+                    + (", ".join(present) or "none"),
+                    path=path,
+                )
+            by_conn: dict[int, tuple[str, str]] = {}
+            use = [c for key, conns in wanted.items() if key[0] in vehicles for c in conns]
+            store = _typestore(use, ros_version)
+            for key, conns in wanted.items():
+                for c in conns:
+                    by_conn[id(c)] = key
+            raws: dict[tuple[str, str], list[bytes]] = {k: [] for k in wanted}
+            recv: dict[tuple[str, str], list[int]] = {k: [] for k in wanted}
+            for conn, t_ns, raw in reader.messages(connections=use):
+                key = by_conn[id(conn)]
+                raws[key].append(raw)
+                recv[key].append(t_ns)
+    except InputDataError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a bad log
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputDataError(f"cannot read log: {message}", path=path) from exc
+
+    streams, used, notes = [], [], []
+    for ns in vehicles:
+        decoded = {}
+        for (vns, stream), items in raws.items():
+            if vns != ns or not items:
+                continue
+            msgtype = STREAM_TYPES[stream]
+            try:
+                values, n_slow = decode_messages(store, msgtype, stream, items, cdr)
+            except InputDataError as exc:
+                raise InputDataError(f"{layout.topic(ns, stream)}: {exc}", path=path) from exc
+            except Exception as exc:  # noqa: BLE001 - a message that does not deserialize
+                raise InputDataError(
+                    f"{layout.topic(ns, stream)}: corrupt message ({type(exc).__name__}: {exc})", path=path
+                ) from exc
+            if n_slow:
+                notes.append(f"{layout.topic(ns, stream)}: {n_slow} messages decoded by full deserialization")
+            decoded[stream] = (values, np.asarray(recv[(vns, stream)], dtype=np.int64))
+            used.append(TopicUse(layout.topic(ns, stream), msgtype, ns, stream, len(items)))
+        if "odometry" not in decoded:
+            raise InputDataError(f"topic '{layout.topic(ns, 'odometry')}' has no messages", path=path)
+        streams.append(_build_streams(ns, decoded))
+    return LogSource(path, fmt, tuple(streams), tuple(used), present, tuple(notes))
