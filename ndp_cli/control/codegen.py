@@ -68,8 +68,13 @@ class BoundFunction:
         self._fn = getattr(library, self.name)
         self._fn.restype = ctypes.c_int
         self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        self._ptrs = (ctypes.addressof(self._arg), ctypes.addressof(self._res), ctypes.addressof(self._iw),
-                      ctypes.addressof(self._w), 0)
+        self._ptrs = (
+            ctypes.addressof(self._arg),
+            ctypes.addressof(self._res),
+            ctypes.addressof(self._iw),
+            ctypes.addressof(self._w),
+            0,
+        )
 
     def __call__(self) -> int:
         """Evaluate on the current input buffers into the output buffers; returns the C status (0 = ok)."""

@@ -1,0 +1,197 @@
+"""Minimum-snap position and minimum-acceleration yaw trajectories through waypoints.
+
+Each axis is a piecewise polynomial of degree ``2r - 1`` (r = 4 for snap,
+r = 2 for yaw acceleration) that minimizes ``sum_i int_0^T_i (d^r p / dt^r)^2 dt``
+subject to the waypoints, continuity of derivatives 1..r at interior waypoints
+and zero derivatives 1..r-1 at both ends. Coefficients are kept in each
+segment's normalized time ``tau = t / T_i`` and every derivative is scaled by
+``T_i^-k``, so continuity holds in real time for unequal durations. Durations
+are segment length over a given average speed (the paper's allocation). Yaw
+waypoints are unwrapped, so a turn through +-pi takes the short way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ndp_cli.errors import InputDataError
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryOptions:
+    average_speed_mps: float = 1.0
+    min_segment_s: float = 0.5  # lower bound on a segment's duration (e.g. a pure yaw turn)
+
+
+def _derivative_factors(degree: int, k: int) -> np.ndarray:
+    """``j! / (j - k)!`` for j = 0..degree (0 where j < k)."""
+    return np.array([math.perm(j, k) if j >= k else 0 for j in range(degree + 1)], dtype=float)
+
+
+@dataclasses.dataclass(frozen=True)
+class PiecewisePolynomial:
+    """Scalar piecewise polynomial; ``coefficients[i, j]`` multiplies ``tau^j`` in segment i."""
+
+    breaks_s: np.ndarray  # (M+1,) segment start times, increasing
+    coefficients: np.ndarray  # (M, degree+1) in normalized time
+
+    @property
+    def degree(self) -> int:
+        return self.coefficients.shape[1] - 1
+
+    def evaluate(self, t_s: np.ndarray | float, derivative: int = 0) -> np.ndarray:
+        """Value or derivative (per second^k) at ``t_s``; held constant outside the breaks."""
+        t = np.asarray(t_s, dtype=float)
+        inside = (t >= self.breaks_s[0]) & (t <= self.breaks_s[-1])
+        tc = np.clip(t, self.breaks_s[0], self.breaks_s[-1])
+        seg = np.clip(np.searchsorted(self.breaks_s, tc, side="right") - 1, 0, len(self.coefficients) - 1)
+        T = self.breaks_s[seg + 1] - self.breaks_s[seg]
+        tau = (tc - self.breaks_s[seg]) / T
+        n = self.degree
+        factors = _derivative_factors(n, derivative)
+        c = self.coefficients[seg] * factors  # (..., n+1)
+        powers = np.arange(n + 1) - derivative
+        tau_pow = np.where(powers >= 0, tau[..., None] ** np.clip(powers, 0, None), 0.0)
+        value = np.sum(c * tau_pow, axis=-1) / T**derivative
+        if derivative > 0:
+            value = np.where(inside, value, 0.0)
+        return value
+
+
+def min_derivative_polynomial(values: np.ndarray, durations_s: np.ndarray, order: int) -> PiecewisePolynomial:
+    """Piecewise polynomial through ``values`` minimizing the integral of the squared ``order``-th derivative."""
+    values = np.asarray(values, dtype=float)
+    durations = np.asarray(durations_s, dtype=float)
+    M = len(durations)
+    if values.shape != (M + 1,):
+        raise InputDataError(f"expected {M + 1} waypoint values for {M} segments, got {values.shape}", field="values")
+    if np.any(durations <= 0):
+        raise InputDataError("segment durations must be positive", field="durations_s")
+    n = 2 * order - 1
+    nc = n + 1
+    # Cost: T^(1-2r) int_0^1 (d^r/dtau^r)^2 dtau per segment.
+    f = _derivative_factors(n, order)
+    j = np.arange(nc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expo = j[:, None] + j[None, :] - 2 * order + 1
+        base = np.where((f[:, None] * f[None, :]) != 0, f[:, None] * f[None, :] / expo, 0.0)
+    H = np.zeros((M * nc, M * nc))
+    for i, T in enumerate(durations):
+        H[i * nc : (i + 1) * nc, i * nc : (i + 1) * nc] = base * T ** (1 - 2 * order)
+    rows: list[np.ndarray] = []
+    rhs: list[float] = []
+
+    def row(i: int, tau: float, k: int, T: float) -> np.ndarray:
+        r = np.zeros(M * nc)
+        fk = _derivative_factors(n, k)
+        pw = np.arange(nc) - k
+        r[i * nc : (i + 1) * nc] = np.where(pw >= 0, fk * tau ** np.clip(pw, 0, None), 0.0) / T**k
+        return r
+
+    for i, T in enumerate(durations):
+        rows += [row(i, 0.0, 0, T), row(i, 1.0, 0, T)]
+        rhs += [values[i], values[i + 1]]
+    for i in range(M - 1):
+        for k in range(1, order + 1):
+            rows.append(row(i, 1.0, k, durations[i]) - row(i + 1, 0.0, k, durations[i + 1]))
+            rhs.append(0.0)
+    for k in range(1, order):
+        rows += [row(0, 0.0, k, durations[0]), row(M - 1, 1.0, k, durations[-1])]
+        rhs += [0.0, 0.0]
+    A = np.array(rows)
+    b = np.array(rhs)
+    m = len(b)
+    kkt = np.block([[H, A.T], [A, np.zeros((m, m))]])
+    sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(M * nc), b]), rcond=None)[0]
+    coeffs = sol[: M * nc].reshape(M, nc)
+    breaks = np.concatenate([[0.0], np.cumsum(durations)])
+    return PiecewisePolynomial(breaks, coeffs)
+
+
+@dataclasses.dataclass(frozen=True)
+class FlatOutputs:
+    """Flat outputs and derivatives at times ``t_s`` (world ENU): arrays of shape (n, 3) or (n,)."""
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+    jerk_mps3: np.ndarray
+    yaw_rad: np.ndarray
+    yaw_rate_radps: np.ndarray
+
+
+class MinSnapTrajectory:
+    """Minimum-snap position and minimum-acceleration yaw through waypoints, starting at ``t = 0``."""
+
+    def __init__(
+        self,
+        waypoints_m: np.ndarray,
+        yaw_rad: np.ndarray | None = None,
+        options: TrajectoryOptions | None = None,
+    ):
+        self.options = opt = options or TrajectoryOptions()
+        wp = np.asarray(waypoints_m, dtype=float)
+        if wp.ndim != 2 or wp.shape[1] != 3 or len(wp) < 2:
+            raise InputDataError(f"expected waypoints of shape (n >= 2, 3), got {wp.shape}", field="waypoints_m")
+        if not opt.average_speed_mps > 0:
+            raise InputDataError(f"expected a positive speed, got {opt.average_speed_mps}", field="average_speed_mps")
+        yaw = np.zeros(len(wp)) if yaw_rad is None else np.unwrap(np.asarray(yaw_rad, dtype=float))
+        if yaw.shape != (len(wp),):
+            raise InputDataError(f"expected {len(wp)} yaw values, got {yaw.shape}", field="yaw_rad")
+        lengths = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+        self.durations_s = np.maximum(lengths / opt.average_speed_mps, opt.min_segment_s)
+        self.waypoints_m = wp
+        self.axes = [min_derivative_polynomial(wp[:, a], self.durations_s, 4) for a in range(3)]
+        self.yaw = min_derivative_polynomial(yaw, self.durations_s, 2)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.durations_s.sum())
+
+    def derivative(self, t_s: np.ndarray | float, k: int) -> np.ndarray:
+        """k-th derivative of the position, shape (n, 3)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        return np.stack([ax.evaluate(t, k) for ax in self.axes], axis=-1)
+
+    def flat_outputs(self, t_s: np.ndarray | float) -> FlatOutputs:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        return FlatOutputs(
+            t,
+            self.derivative(t, 0),
+            self.derivative(t, 1),
+            self.derivative(t, 2),
+            self.derivative(t, 3),
+            self.yaw.evaluate(t, 0),
+            self.yaw.evaluate(t, 1),
+        )
+
+
+class FigureEight:
+    """Lemniscate of Gerono-like figure eight ``x = a sin(w t), y = (a/2) sin(2 w t)`` at height z, yaw 0.
+
+    ``w`` is chosen so that one loop at the given mean speed takes its arc length over that speed.
+    """
+
+    def __init__(self, half_width_m: float = 1.5, height_m: float = 1.0, mean_speed_mps: float = 1.0):
+        self.a = float(half_width_m)
+        self.height_m = float(height_m)
+        s = np.linspace(0.0, 2 * np.pi, 4001)
+        speed = np.hypot(np.cos(s), np.cos(2 * s))  # |d/ds| for a = 1 (times a)
+        arc = self.a * float(np.sum(0.5 * (speed[1:] + speed[:-1]) * np.diff(s)))
+        self.period_s = arc / mean_speed_mps
+        self.w = 2 * np.pi / self.period_s
+
+    def flat_outputs(self, t_s: np.ndarray | float) -> FlatOutputs:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        a, w = self.a, self.w
+        z = np.zeros_like(t)
+        s1, c1, s2, c2 = np.sin(w * t), np.cos(w * t), np.sin(2 * w * t), np.cos(2 * w * t)
+        p = np.stack([a * s1, 0.5 * a * s2, z + self.height_m], axis=-1)
+        v = np.stack([a * w * c1, a * w * c2, z], axis=-1)
+        acc = np.stack([-a * w**2 * s1, -2 * a * w**2 * s2, z], axis=-1)
+        j = np.stack([-a * w**3 * c1, -4 * a * w**3 * c2, z], axis=-1)
+        return FlatOutputs(t, p, v, acc, j, z, z)
