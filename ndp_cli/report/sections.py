@@ -1,0 +1,277 @@
+"""The report's content as data: sections of text, tables and figures, rendered by markdown.py and html.py.
+
+Tables hold display strings; every number behind them is in ``metrics.json``. RMSE and
+deviations in metres, reductions in percent, solver times in µs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ndp_cli.report import metrics as m
+from ndp_cli.report.analysis import Reduction, RunResult
+
+DASH = "–"
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+    note: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class Figure:
+    path: Path  # relative to the report folder
+    caption: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Section:
+    title: str
+    paragraphs: tuple[str, ...] = ()
+    tables: tuple[Table, ...] = ()
+    figures: tuple[Figure, ...] = ()
+    preformatted: str = ""
+
+
+def fmt(x: float | None, digits: int = 4) -> str:
+    if x is None or not math.isfinite(float(x)):
+        return DASH
+    return f"{x:.{digits}f}"
+
+
+def fmt_stats(s: m.RoundStats, digits: int = 4) -> str:
+    if s.n_rounds == 0:
+        return DASH
+    if s.n_rounds == 1:
+        return fmt(s.mean, digits)
+    return f"{fmt(s.mean, digits)} [{fmt(s.min, digits)}, {fmt(s.max, digits)}]"
+
+
+def fmt_reduction(r: Reduction) -> str:
+    if not math.isfinite(r.pct):
+        return DASH
+    if math.isfinite(r.min_pct) and r.min_pct != r.max_pct:
+        return f"{r.pct:.2f} % [{r.min_pct:.2f}, {r.max_pct:.2f}]"
+    return f"{r.pct:.2f} %"
+
+
+def label(r: RunResult) -> str:
+    return r.name if r.name == r.run.controller else f"{r.name} ({r.run.controller})"
+
+
+def rmse_table(results: Sequence[RunResult]) -> Table:
+    rows = []
+    for r in results:
+        for veh, vr in r.vehicles.items():
+            for region, key in (("all", "all"), ("inside zone", "inside_zone"), ("outside zone", "outside_zone")):
+                o = vr.over_rounds
+                rows.append(
+                    (label(r), veh, region)
+                    + tuple(fmt_stats(o[f"{key}.{a}_m"]) for a in ("x", "y", "z", "xyz"))
+                    + (str(o[f"{key}.n_samples"].n_rounds),)
+                )
+    return Table(
+        "RMSE (m): mean over rounds [min, max]",
+        ("run", "vehicle", "region", "x", "y", "z", "3-D", "rounds"),
+        tuple(rows),
+    )
+
+
+def reduction_table(baseline: RunResult, reductions: dict[str, dict[str, dict[str, Reduction]]]) -> Table:
+    keys = (
+        ("all.z_m", "z"),
+        ("inside_zone.z_m", "z inside zone"),
+        ("outside_zone.z_m", "z outside zone"),
+        ("all.xyz_m", "3-D"),
+        ("inside_zone.xyz_m", "3-D inside zone"),
+        ("max_deviation.z_m", "max |z dev.|"),
+    )
+    rows = []
+    for run_name, per_vehicle in reductions.items():
+        for veh, red in per_vehicle.items():
+            rows.append((run_name, veh) + tuple(fmt_reduction(red[k]) for k, _ in keys))
+    return Table(
+        f"RMSE reduction against the baseline '{baseline.name}' (%): of the means [range over rounds]",
+        ("run", "vehicle") + tuple(name for _, name in keys),
+        tuple(rows),
+        "100 × (baseline − run) / baseline; positive means smaller errors than the baseline.",
+    )
+
+
+def deviation_table(results: Sequence[RunResult], jump_window_s: float) -> Table:
+    rows = []
+    for r in results:
+        for veh, vr in r.vehicles.items():
+            o = vr.over_rounds
+            rows.append(
+                (label(r), veh)
+                + tuple(fmt_stats(o[f"max_deviation.{a}_m"], 3) for a in ("x", "y", "z", "xyz"))
+                + (fmt_stats(o["max_deviation_inside.z_m"], 3), fmt_stats(o["jump.jump_m"], 3))
+                + (fmt_stats(o["zone_fraction"], 3), fmt_stats(o["duration_s"], 1))
+            )
+    return Table(
+        "Maximum deviation and pre-entry jump (m): mean over rounds [min, max]",
+        (
+            "run",
+            "vehicle",
+            "max |x|",
+            "max |y|",
+            "max |z|",
+            "max 3-D",
+            "max |z| in zone",
+            f"jump ({jump_window_s:g} s before entry)",
+            "time in zone (fraction)",
+            "duration (s)",
+        ),
+        tuple(rows),
+        "The jump is the largest upward z deviation in the window just before the vehicle enters the zone.",
+    )
+
+
+def solver_table(results: Sequence[RunResult]) -> Table:
+    rows = []
+    for r in results:
+        for veh, vr in r.vehicles.items():
+            o = vr.over_rounds
+            missed = sum(tm.solver.deadlines_missed for tm in vr.per_round.values())
+            steps = sum(tm.solver.n_steps for tm in vr.per_round.values())
+            rows.append(
+                (label(r), veh)
+                + tuple(fmt_stats(o[f"solver.{q}_us"], 0) for q in ("median", "p95", "p99", "max"))
+                + (f"{missed} / {steps}", fmt(100.0 * missed / steps if steps else math.nan, 3))
+            )
+    return Table(
+        "Solver time per control step (µs): mean over rounds [min, max]; missed deadlines",
+        ("run", "vehicle", "median", "p95", "p99", "max", "missed / steps", "missed (%)"),
+        tuple(rows),
+    )
+
+
+def rounds_table(results: Sequence[RunResult]) -> Table:
+    rows = []
+    for r in results:
+        for veh, vr in r.vehicles.items():
+            for name, tm in vr.per_round.items():
+                rows.append(
+                    (
+                        label(r),
+                        veh,
+                        name,
+                        fmt(tm.all.z_m),
+                        fmt(tm.inside_zone.z_m),
+                        fmt(tm.outside_zone.z_m),
+                        fmt(tm.all.xyz_m),
+                        fmt(tm.max_deviation.z_m, 3),
+                        fmt(tm.jump.jump_m, 3),
+                        str(tm.solver.deadlines_missed),
+                    )
+                )
+    return Table(
+        "Per round (m)",
+        ("run", "vehicle", "round", "z RMSE", "z in zone", "z outside", "3-D RMSE", "max |z|", "jump", "missed"),
+        tuple(rows),
+    )
+
+
+def flatten_json(obj: Any, prefix: str = "") -> dict[str, float | str]:
+    """Scalar leaves of a JSON object as ``{"a.b.c": value}`` (lists indexed by position)."""
+    out: dict[str, float | str] = {}
+    if isinstance(obj, dict):
+        for k in sorted(obj, key=str):
+            out.update(flatten_json(obj[k], f"{prefix}.{k}" if prefix else str(k)))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out.update(flatten_json(v, f"{prefix}[{i}]"))
+    elif isinstance(obj, bool):
+        out[prefix] = str(obj)
+    elif isinstance(obj, (int, float)):
+        out[prefix] = float(obj)
+    elif isinstance(obj, str):
+        out[prefix] = obj
+    return out
+
+
+def _cell(v: float | str | None) -> str:
+    if v is None:
+        return DASH
+    if isinstance(v, str):
+        return v
+    if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5):
+        return f"{v:.4g}"
+    return f"{v:.5g}"
+
+
+def gamma_rows(metrics: dict[str, Any]) -> dict[str, dict[str, float | str]]:
+    """Per-γ entries of a train sweep's ``metrics.json``, flattened (γ label -> {metric: value}).
+
+    Accepts ``{"gammas"|"per_gamma"|"sweep"|"runs": {γ: {...}} or [{"gamma": γ, ...}]}`` or a top-level
+    mapping ``{γ: {...}}``.
+    """
+    container: Any = metrics
+    for key in ("gammas", "per_gamma", "sweep", "runs", "results"):
+        if key in metrics:
+            container = metrics[key]
+            break
+    entries: dict[str, dict[str, float | str]] = {}
+    if isinstance(container, list):
+        for item in container:
+            if isinstance(item, dict) and "gamma" in item:
+                flat = flatten_json({k: v for k, v in item.items() if k != "gamma"})
+                entries[_cell(float(item["gamma"]))] = flat
+    elif isinstance(container, dict):
+        for k, v in container.items():
+            if isinstance(v, dict):
+                name = str(k).removeprefix("gamma_")
+                entries[name] = flatten_json({kk: vv for kk, vv in v.items() if kk != "gamma"})
+    return entries
+
+
+def gamma_table(name: str, metrics: dict[str, Any]) -> Table | None:
+    entries = gamma_rows(metrics)
+    if not entries:
+        return None
+    columns = sorted({k for e in entries.values() for k, v in e.items() if not isinstance(v, str)})
+
+    def order(g: str) -> tuple[float, str]:
+        try:
+            return (float(g), g)
+        except ValueError:
+            return (math.inf, g)
+
+    rows = tuple((g,) + tuple(_cell(entries[g].get(c)) for c in columns) for g in sorted(entries, key=order))
+    return Table(f"γ sweep '{name}'", ("γ",) + tuple(columns), rows)
+
+
+def before_after_table(name: str, data: dict[str, Any]) -> Table | None:
+    """Pairs of leaves whose paths differ only by 'before' / 'after' (a diagnose folder's gap before/after)."""
+    flat = flatten_json(data)
+    rows = []
+    for key, before in flat.items():
+        if "before" not in key or isinstance(before, str):
+            continue
+        after = flat.get(key.replace("before", "after"))
+        if after is None or isinstance(after, str):
+            continue
+        quantity = key.replace("before", "·").replace("..", ".").strip(".")
+        change = m.reduction_pct(float(before), float(after))
+        rows.append((quantity, _cell(before), _cell(after), fmt(change, 2)))
+    if not rows:
+        return None
+    return Table(f"Diagnose '{name}': before and after", ("quantity", "before", "after", "reduction (%)"), tuple(rows))
+
+
+def leaves_table(title: str, data: dict[str, Any], limit: int = 80) -> Table | None:
+    flat = flatten_json(data)
+    if not flat:
+        return None
+    items = list(flat.items())
+    note = f"first {limit} of {len(items)} values; all are in the source JSON" if len(items) > limit else ""
+    return Table(title, ("key", "value"), tuple((k, _cell(v)) for k, v in items[:limit]), note)
