@@ -26,10 +26,10 @@ def _default_png(csv: Path, kind: str) -> Path:
 
 
 def _print_rows(title: str, rows: list[tuple[str, str, str]]) -> None:
-    console.print(title)
+    console.print(title, soft_wrap=True)
     console.print(f"  {'quantity':<34} {'value':>14}  {'std. error / quality'}")
     for name, value, quality in rows:
-        console.print(f"  {name:<34} {value:>14}  {quality}")
+        console.print(f"  {name:<34} {value:>14}  {quality}", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

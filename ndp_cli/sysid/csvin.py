@@ -56,7 +56,7 @@ def read_recording(path: str | Path, columns: Sequence[str], time_column: str, m
     if backwards.size:
         i = int(backwards[0])
         raise InputDataError(
-            f"time stamps not sorted: {t[i + 1]!r} s at line {i + 3} follows {t[i]!r} s; "
+            f"time stamps not sorted: {float(t[i + 1]):g} s at line {i + 3} follows {float(t[i]):g} s; "
             "expected strictly increasing times",
             path=path,
             field=time_column,
@@ -64,7 +64,7 @@ def read_recording(path: str | Path, columns: Sequence[str], time_column: str, m
     if repeated.size:
         i = int(repeated[0])
         raise InputDataError(
-            f"repeated time stamp {t[i]!r} s at lines {i + 2} and {i + 3}; expected strictly increasing times",
+            f"repeated time stamp {float(t[i]):g} s at lines {i + 2} and {i + 3}; expected strictly increasing times",
             path=path,
             field=time_column,
         )
