@@ -194,28 +194,12 @@ def solver_histogram(runs: Sequence[RunResult], path: Path, deadline_us: float |
     return save_png(fig, path)
 
 
-def mlp_forward(npz_path: Path, features: np.ndarray) -> np.ndarray:
-    """Evaluate a bundle's ``model.npz`` (``W0, b0, W1, b1, …``, W out×in; ReLU between layers) on features."""
-    try:
-        with np.load(npz_path) as data:
-            n_layers = len([k for k in data.files if k.startswith("W")])
-            layers = [(data[f"W{i}"], data[f"b{i}"]) for i in range(n_layers)]
-    except (OSError, KeyError, ValueError) as exc:
-        raise ArtifactError(f"unreadable model weights ({exc})", path=npz_path) from exc
-    if not layers:
-        raise ArtifactError("no weights W0, b0, … in the model file", path=npz_path, field="W0")
-    h = np.asarray(features, dtype=float)
-    for i, (w, b) in enumerate(layers):
-        h = h @ np.asarray(w, float).T + np.asarray(b, float)
-        if i < len(layers) - 1:
-            h = np.maximum(h, 0.0)
-    return h
-
-
 def fig6_maps(bundles: dict[str, Path], path: Path, title: str = "") -> Path | None:
     """Fig. 6 analogue: predicted F_z on the ego vehicle over the neighbour's relative x and z, per γ.
 
-    Relative velocity zero, relative y zero; one panel per bundle, one shared colour scale.
+    A side view beside the sweep's own top views: relative velocity zero, relative y zero;
+    one panel per bundle (``gamma_<γ>/`` read with :func:`ndp_cli.learn.bundle.load_bundle`),
+    one shared colour scale.
     """
     if not bundles:
         return None
@@ -233,7 +217,9 @@ def fig6_maps(bundles: dict[str, Path], path: Path, title: str = "") -> Path | N
             return (float("inf"), label)
 
     labels = sorted(bundles, key=order)
-    maps = [mlp_forward(bundles[g] / "model.npz", feats)[:, 2].reshape(gx.shape) for g in labels]
+    from ndp_cli.learn.bundle import load_bundle
+
+    maps = [load_bundle(bundles[g]).predict(feats)[:, 2].reshape(gx.shape) for g in labels]
     lim = max(float(np.max(np.abs(z))) for z in maps) or 1.0
     fig = _figure(3.2 * len(maps) + 0.8, 3.3)
     axes = np.atleast_1d(fig.subplots(1, len(maps), sharey=True))

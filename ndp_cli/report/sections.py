@@ -97,7 +97,9 @@ def reduction_table(baseline: RunResult, reductions: dict[str, dict[str, dict[st
     rows = []
     for run_name, per_vehicle in reductions.items():
         for veh, red in per_vehicle.items():
-            rows.append((run_name, veh) + tuple(fmt_reduction(red[k]) for k, _ in keys))
+            cells = tuple(fmt_reduction(red[k]) for k, _ in keys)
+            if any(c != DASH for c in cells):  # a vehicle with nothing to reduce (e.g. zero error) is left out
+                rows.append((run_name, veh) + cells)
     return Table(
         f"RMSE reduction against the baseline '{baseline.name}' (%): of the means [range over rounds]",
         ("run", "vehicle") + tuple(name for _, name in keys),
@@ -191,7 +193,7 @@ def flatten_json(obj: Any, prefix: str = "") -> dict[str, float | str]:
         for i, v in enumerate(obj):
             out.update(flatten_json(v, f"{prefix}[{i}]"))
     elif isinstance(obj, bool):
-        out[prefix] = str(obj)
+        out[prefix] = "passed" if obj else "failed"
     elif isinstance(obj, (int, float)):
         out[prefix] = float(obj)
     elif isinstance(obj, str):
@@ -204,6 +206,8 @@ def _cell(v: float | str | None) -> str:
         return DASH
     if isinstance(v, str):
         return v
+    if isinstance(v, bool):
+        return "passed" if v else "failed"
     if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5):
         return f"{v:.4g}"
     return f"{v:.5g}"
@@ -234,11 +238,28 @@ def gamma_rows(metrics: dict[str, Any]) -> dict[str, dict[str, float | str]]:
     return entries
 
 
+GAMMA_COLUMNS = (
+    ("train.mse", "train MSE (N²)"),
+    ("test.mse", "test MSE (N²)"),
+    ("test.mse_x", "test MSE x"),
+    ("test.mse_y", "test MSE y"),
+    ("test.mse_z", "test MSE z"),
+    ("lipschitz_bound", "Lipschitz bound"),
+    ("empirical_lipschitz", "empirical Lipschitz"),
+    ("out_of_support.max_force_n", "out-of-support max |F| (N)"),
+    ("out_of_support.passed", "out-of-support check"),
+)
+
+
 def gamma_table(name: str, metrics: dict[str, Any]) -> Table | None:
+    """The γ table: train/test MSE (N², per axis), Lipschitz bounds, the out-of-support maximum."""
     entries = gamma_rows(metrics)
     if not entries:
         return None
-    columns = sorted({k for e in entries.values() for k, v in e.items() if not isinstance(v, str)})
+    known = [(k, title) for k, title in GAMMA_COLUMNS if any(k in e for e in entries.values())]
+    if not known:  # another layout: every numeric leaf
+        keys = sorted({k for e in entries.values() for k, v in e.items() if not isinstance(v, str)})
+        known = [(k, k) for k in keys]
 
     def order(g: str) -> tuple[float, str]:
         try:
@@ -246,8 +267,12 @@ def gamma_table(name: str, metrics: dict[str, Any]) -> Table | None:
         except ValueError:
             return (math.inf, g)
 
-    rows = tuple((g,) + tuple(_cell(entries[g].get(c)) for c in columns) for g in sorted(entries, key=order))
-    return Table(f"γ sweep '{name}'", ("γ",) + tuple(columns), rows)
+    rows = tuple((g,) + tuple(_cell(entries[g].get(k)) for k, _ in known) for g in sorted(entries, key=order))
+    note = ""
+    rec = metrics.get("recommendation")
+    if isinstance(rec, dict) and rec.get("gamma") is not None:
+        note = f"suggested γ = {_cell(float(rec['gamma']))}: {rec.get('reason', '')} ({rec.get('rule', '')})"
+    return Table(f"γ sweep '{name}'", ("γ",) + tuple(title for _, title in known), rows, note)
 
 
 def before_after_table(name: str, data: dict[str, Any]) -> Table | None:
