@@ -1,0 +1,222 @@
+"""The SITL's hidden disturbances: downwash, rotor drag, ground effect, wind.
+
+This is scoring truth. Nothing that estimates, controls, labels or diagnoses
+may import it; it reaches the outside only through the physics and through the
+truth file the world writes beside the logs.
+
+World ENU, body FLU, forces in N on the body's centre of mass (world frame),
+torques in N m (body frame).
+
+Downwash of an upper vehicle on a lower one, ``dz`` = height of the upper
+vehicle's (delayed) position above the lower rotor, ``r`` = horizontal offset::
+
+    peak(dz) = c * W_lower * s_upper * (0.5^2 + d0^2) / (dz^2 + d0^2) * onset(dz) * taper(dz)
+    f_z      = -peak(dz) * exp(-r^2 / (2 sigma(dz)^2)) * taper_r(r),  sigma = sqrt(w0^2 + (k dz)^2)
+    f_xy     = lateral * peak * exp(...) * r_vec / sigma             (outward from the jet axis)
+
+``c`` is the peak fraction at dz = 0.5 m, ``s_upper`` the upper vehicle's
+thrust over its hover thrust, ``d0`` a core that removes the 1/dz^2
+singularity, ``onset(dz) = 1 - exp(-(dz/h0)^2)`` makes the field vanish
+continuously at and above the upper vehicle. The field is evaluated at each
+rotor of the lower vehicle (a quarter each), which gives the torque. The
+source is the upper vehicle as it was ``dz / v_i`` ago (advection at the
+induced velocity); the result is modulated by band-limited turbulence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ndp_cli.model.dynamics import thrust_axis_world
+from ndp_cli.model.frames import quat_to_rotmat
+from ndp_cli.model.vehicle import Vehicle
+from ndp_cli.sim.scenario import DisturbanceOptions, DownwashOptions
+
+AIR_DENSITY_KGPM3 = 1.225
+COMPONENTS = ("downwash", "rotor_drag", "ground_effect", "wind")
+
+
+def _smooth_cutoff(x: np.ndarray, start: float, stop: float) -> np.ndarray:
+    """1 below ``start``, 0 above ``stop``, C1-smooth in between."""
+    s = np.clip((x - start) / max(stop - start, 1e-9), 0.0, 1.0)
+    return 1.0 - s * s * (3.0 - 2.0 * s)
+
+
+def downwash_mean_force(
+    rel_W_m: np.ndarray, thrust_ratio: np.ndarray, lower_weight_n: float, opts: DownwashOptions
+) -> np.ndarray:
+    """Mean downwash force (N, world) at points ``rel_W_m`` = point - source, shape (..., 3).
+
+    Zero at and above the source; bounded for every separation.
+    """
+    rel = np.asarray(rel_W_m, dtype=float)
+    dz = np.maximum(-rel[..., 2], 0.0)
+    r_vec = rel[..., :2]
+    r = np.sqrt(np.sum(r_vec * r_vec, axis=-1))
+    core2 = opts.core_m**2
+    peak = (
+        opts.peak_fraction_at_half_m
+        * lower_weight_n
+        * np.asarray(thrust_ratio, dtype=float)
+        * (0.25 + core2)
+        / (dz * dz + core2)
+        * (1.0 - np.exp(-((dz / opts.onset_m) ** 2)))
+        * _smooth_cutoff(dz, 0.8 * opts.max_vertical_m, opts.max_vertical_m)
+    )
+    sigma = np.sqrt(opts.width_base_m**2 + (opts.width_growth * dz) ** 2)
+    radial = np.exp(-0.5 * (r / sigma) ** 2) * _smooth_cutoff(r, 0.8 * opts.max_horizontal_m, opts.max_horizontal_m)
+    mag = peak * radial
+    out = np.empty(rel.shape)
+    out[..., :2] = (opts.lateral_fraction * mag / sigma)[..., None] * r_vec
+    out[..., 2] = -mag
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+@dataclasses.dataclass
+class DisturbanceSample:
+    """Forces (world, N) and torques (body, N m) per vehicle, shape (n, 3) each, by component."""
+
+    force_W_n: dict[str, np.ndarray]
+    torque_B_nm: dict[str, np.ndarray]
+
+    @property
+    def total_force_W_n(self) -> np.ndarray:
+        return sum(self.force_W_n.values())
+
+    @property
+    def total_torque_B_nm(self) -> np.ndarray:
+        return sum(self.torque_B_nm.values())
+
+
+class _LowPassNoise:
+    """Unit-variance first-order low-pass (Ornstein-Uhlenbeck) noise, sampled every ``dt_s``."""
+
+    def __init__(self, rng: np.random.Generator, shape: tuple[int, ...], bandwidth_hz: float, dt_s: float):
+        self._rng = rng
+        self._a = float(np.exp(-2.0 * np.pi * bandwidth_hz * dt_s))
+        self._b = float(np.sqrt(1.0 - self._a**2))
+        self.value = rng.standard_normal(shape)
+
+    def step(self) -> np.ndarray:
+        self.value = self._a * self.value + self._b * self._rng.standard_normal(self.value.shape)
+        return self.value
+
+
+class DisturbanceField:
+    """Stateful disturbance generator for ``n`` vehicles, updated once per frame of ``dt_s``."""
+
+    def __init__(self, options: DisturbanceOptions, vehicle: Vehicle, n: int, dt_s: float, seed: int):
+        self.options = options
+        self.vehicle = vehicle
+        self.n = n
+        self.dt_s = dt_s
+        rng = np.random.default_rng([seed, 7])
+        dw = options.downwash
+        self._turb = _LowPassNoise(rng, (n, n, 3), dw.turbulence_bandwidth_hz, dt_s)
+        wind = options.wind
+        self._gust = _LowPassNoise(rng, (3,), 1.0 / (2 * np.pi * max(wind.gust_time_constant_s, 1e-3)), dt_s)
+        max_delay_s = 1.0
+        self._hist_len = int(np.ceil(max_delay_s / dt_s)) + 2
+        self._hist_p = np.zeros((self._hist_len, n, 3))
+        self._hist_s = np.zeros((self._hist_len, n))
+        self._hist_count = 0
+        self._hist_head = -1
+        self._rotor_B = vehicle.rotor_positions_m  # (4, 3)
+
+    def _push_history(self, p: np.ndarray, thrust_ratio: np.ndarray) -> None:
+        self._hist_head = (self._hist_head + 1) % self._hist_len
+        self._hist_p[self._hist_head] = p
+        self._hist_s[self._hist_head] = thrust_ratio
+        self._hist_count = min(self._hist_count + 1, self._hist_len)
+
+    def _downwash(self, p_W_m: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray, turb: np.ndarray,
+                  force_out: np.ndarray, torque_out: np.ndarray) -> None:
+        """Sum, for every vehicle j, the downwash of every vehicle i above it (in range) into the outputs."""
+        dw, n = self.options.downwash, self.n
+        reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
+        for j in range(n):
+            for i in range(n):
+                dz_now = p_W_m[i, 2] - p_W_m[j, 2]
+                if i == j or dz_now <= 0.0 or dz_now > dw.max_vertical_m + 0.5:
+                    continue
+                dxy = p_W_m[j, :2] - p_W_m[i, :2]
+                if dxy[0] * dxy[0] + dxy[1] * dxy[1] > (reach_h + 0.5) ** 2:
+                    continue
+                v_ind = dw.induced_velocity_mps * np.sqrt(max(thrust_ratio[i], 1e-3))
+                src_p, src_s = self._delayed_source(i, dz_now / v_ind / self.dt_s)
+                rotors_W = p_W_m[j] + self._rotor_B @ R[j].T  # (4, 3)
+                f_rot = 0.25 * downwash_mean_force(rotors_W - src_p, src_s, self.vehicle.weight_n, dw)
+                f_mean = f_rot.sum(axis=0)
+                mod_z = 1.0 + dw.turbulence_fraction * turb[j, i, 2]
+                buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * abs(f_mean[2])
+                force_out[j, 0] += f_mean[0] + buffet * turb[j, i, 0]
+                force_out[j, 1] += f_mean[1] + buffet * turb[j, i, 1]
+                force_out[j, 2] += f_mean[2] * mod_z
+                f_rot_B = (f_rot * mod_z) @ R[j]  # rows: R^T f
+                torque_out[j] += _cross(self._rotor_B, f_rot_B).sum(axis=0)
+
+    def _delayed_source(self, i: int, delay_frames: float) -> tuple[np.ndarray, float]:
+        """Vehicle i's position and thrust ratio ``delay_frames`` ago (linear interpolation)."""
+        d = min(max(delay_frames, 0.0), self._hist_count - 1)
+        k0 = int(d)
+        k1 = min(k0 + 1, self._hist_count - 1)
+        w = d - k0
+        i0 = (self._hist_head - k0) % self._hist_len
+        i1 = (self._hist_head - k1) % self._hist_len
+        p = (1 - w) * self._hist_p[i0, i] + w * self._hist_p[i1, i]
+        s = (1 - w) * self._hist_s[i0, i] + w * self._hist_s[i1, i]
+        return p, float(s)
+
+    def evaluate(
+        self, p_W_m: np.ndarray, v_W_mps: np.ndarray, q_WB: np.ndarray, rotor_speed_krpm: np.ndarray
+    ) -> DisturbanceSample:
+        """Disturbances for the current frame given each vehicle's true state, shape (n, ...)."""
+        o, veh, n = self.options, self.vehicle, self.n
+        R = quat_to_rotmat(q_WB)  # (n, 3, 3)
+        thrust_n = veh.k_t_n_per_krpm2 * np.sum(rotor_speed_krpm**2, axis=-1)
+        thrust_ratio = thrust_n / veh.weight_n
+        self._push_history(p_W_m, thrust_ratio)
+        zeros = np.zeros((n, 3))
+        forces = {c: zeros.copy() for c in COMPONENTS}
+        torques = {c: zeros.copy() for c in COMPONENTS}
+        turb = self._turb.step()
+        gust = self._gust.step()
+
+        if o.downwash.enabled and n > 1:
+            self._downwash(p_W_m, R, thrust_ratio, turb, forces["downwash"], torques["downwash"])
+
+        wind_W = np.zeros(3)
+        if o.wind.enabled:
+            wind_W = np.asarray(o.wind.mean_mps) + o.wind.gust_sigma_mps * gust
+        v_rel = v_W_mps - wind_W[None, :]
+
+        if o.rotor_drag.enabled:
+            rd = o.rotor_drag
+            speed_ratio = np.mean(rotor_speed_krpm, axis=-1) / veh.hover_rotor_speed_krpm
+            v_B = np.einsum("jba,jb->ja", R, v_rel)
+            coeff = np.array([rd.horizontal_n_per_mps, rd.horizontal_n_per_mps, rd.vertical_n_per_mps])
+            f_B = -coeff[None, :] * v_B * speed_ratio[:, None]
+            forces["rotor_drag"] = np.einsum("jab,jb->ja", R, f_B)
+
+        if o.ground_effect.enabled:
+            ge = o.ground_effect
+            h = np.maximum(p_W_m[:, 2] + ge.rotor_height_m, ge.rotor_radius_m)
+            ratio = 1.0 / (1.0 - (ge.rotor_radius_m / (4.0 * h)) ** 2)
+            excess = (ratio - 1.0) * _smooth_cutoff(h, 0.8 * ge.max_height_m, ge.max_height_m)
+            forces["ground_effect"] = (excess * thrust_n)[:, None] * thrust_axis_world(q_WB)
+
+        if o.wind.enabled:
+            speed = np.linalg.norm(v_rel, axis=-1, keepdims=True)
+            forces["wind"] = -0.5 * AIR_DENSITY_KGPM3 * o.wind.frame_drag_area_m2 * speed * v_rel
+
+        return DisturbanceSample(forces, torques)
