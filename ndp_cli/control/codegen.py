@@ -76,6 +76,17 @@ class BoundFunction:
             0,
         )
 
+    def bind_input(self, name: str, array: np.ndarray) -> None:
+        """Read input ``name`` from ``array`` (same shape, C-ordered float64) instead of its own buffer."""
+        own = self.inputs[name]
+        if array.shape != own.shape or array.dtype != np.float64 or not array.flags.c_contiguous:
+            raise ValueError(f"{self.name}: input {name} needs a C-ordered float64 array of shape {own.shape}")
+        index = list(self.inputs).index(name)
+        self.inputs[name] = array
+        self._in_list[index] = array
+        if self.compiled:
+            self._arg[index] = array.ctypes.data_as(_REAL_P)
+
     def __call__(self) -> int:
         """Evaluate on the current input buffers into the output buffers; returns the C status (0 = ok)."""
         if self.compiled:

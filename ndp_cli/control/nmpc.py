@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ndp_cli.control.codegen import compile_functions
-from ndp_cli.control.qp import QP_OK, BoxRiccatiQp, QpOutcome
+from ndp_cli.control.qp import QP_OK, BoxRiccatiQp, QpOutcome, QpSnapshot
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.vehicle import Vehicle
 
@@ -137,14 +137,19 @@ class Nmpc:
         self._dx0 = self._ric.inputs["dx0"][0]
         self._lo = np.empty((N, NU))
         self._hi = np.empty((N, NU))
-        self._ric_in = [self._ric.inputs[k] for k in ("A", "B", "D", "Hxx", "gx", "gu")]
-        self._lin_out = [self._lin.outputs[k] for k in ("A", "B", "D", "Hxx", "gx", "gu")]
+        for name in ("A", "B", "D", "Hxx", "gx", "gu"):
+            self._ric.bind_input(name, self._lin.outputs[name])
         self._has_solution = False
         self._solution_age_s = 0.0
         self.fallback_count = 0
+        self.last_qp_time_s = 0.0
         self.shift_fraction = opt.control_period_s / opt.dt_pred_s
 
     # --- public ------------------------------------------------------------------------------
+    def qp_snapshot(self) -> QpSnapshot:
+        """The last QP this controller solved, with its solution (for cross-checks and benchmarks)."""
+        return QpSnapshot.from_buffers(self._ric, self._lo, self._hi, self.last_qp_time_s)
+
     def reset(self) -> None:
         """Forget the warm start (the next step initializes from the reference)."""
         self._has_solution = False
@@ -222,10 +227,10 @@ class Nmpc:
         outcome = QpOutcome(QP_OK, 0, 0)
         for it in range(1, max_iter + 1):
             self._lin()
-            for dst, src in zip(self._ric_in, self._lin_out, strict=True):
-                np.copyto(dst, src)
             np.subtract(x, self._X[0], out=self._dx0)
+            t_qp = time.perf_counter()
             outcome = self._solve_qp()
+            self.last_qp_time_s = time.perf_counter() - t_qp
             if not outcome.ok:
                 return outcome, it, False
             dX, dU = self._qp.dX, self._qp.dU

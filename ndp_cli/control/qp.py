@@ -61,25 +61,113 @@ class BoxRiccatiQp:
         active = self.active
         tol = self.tol
         for it in range(1, self.max_iter + 1):
-            at_lo = active < 0
-            at_hi = active > 0
-            is_free = active == 0
-            np.copyto(self.free, is_free)
-            self.bval[...] = 0.0
-            np.copyto(self.bval, lo, where=at_lo)
-            np.copyto(self.bval, hi, where=at_hi)
+            any_active = bool(active.any())
+            if any_active:
+                is_free = active == 0
+                np.copyto(self.free, is_free)
+                self.bval[...] = 0.0
+                np.copyto(self.bval, lo, where=active < 0)
+                np.copyto(self.bval, hi, where=active > 0)
+            else:
+                self.free[...] = 1.0
             if self.riccati() != 0:
                 return QpOutcome(QP_SOLVER_ERROR, it, int(np.count_nonzero(active)))
             dU, g = self.dU, self.grad
-            if not (np.isfinite(dU).all() and np.isfinite(self.dX).all()):
+            if not np.isfinite(dU.sum() + self.dX.sum()):
                 self.reset()
                 return QpOutcome(QP_NOT_FINITE, it, 0)
-            below = is_free & (dU < lo - tol)
-            above = is_free & (dU > hi + tol)
-            release = (at_lo & (g < -tol)) | (at_hi & (g > tol))
+            below = dU < lo - tol
+            above = dU > hi + tol
+            if not any_active:
+                if not (below.any() or above.any()):
+                    return QpOutcome(QP_OK, it, 0)
+                active[below] = -1
+                active[above] = 1
+                continue
+            below &= is_free
+            above &= is_free
+            release = ((active < 0) & (g < -tol)) | ((active > 0) & (g > tol))
             if not (below.any() or above.any() or release.any()):
                 return QpOutcome(QP_OK, it, int(np.count_nonzero(active)))
             active[below] = -1
             active[above] = 1
             active[release] = 0
         return QpOutcome(QP_MAX_ITER, self.max_iter, int(np.count_nonzero(active)))
+
+
+@dataclasses.dataclass(frozen=True)
+class QpSnapshot:
+    """One stagewise QP (as the Riccati function saw it) and its solution, for cross-checks.
+
+    Matrices per stage in row-major numpy form: ``A`` (N, nx, nx), ``B`` (N, nx, nu), gaps ``D`` (N, nx),
+    ``Hxx`` (N+1, nx, nx), ``gx`` (N+1, nx), ``gu`` (N, nu), input weights ``r`` (nu,), bounds on ``du``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    D: np.ndarray
+    Hxx: np.ndarray
+    gx: np.ndarray
+    gu: np.ndarray
+    r: np.ndarray
+    dx0: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    dU: np.ndarray
+    dX: np.ndarray
+    qp_time_s: float
+
+    @classmethod
+    def from_buffers(cls, riccati: BoundFunction, lo: np.ndarray, hi: np.ndarray, qp_time_s: float) -> QpSnapshot:
+        i = riccati.inputs
+        N, nu = i["gu"].shape
+        nx = i["dx0"].shape[1]
+        return cls(
+            A=i["A"].reshape(N, nx, nx).transpose(0, 2, 1).copy(),
+            B=i["B"].reshape(N, nu, nx).transpose(0, 2, 1).copy(),
+            D=i["D"].copy(),
+            Hxx=i["Hxx"].reshape(N + 1, nx, nx).transpose(0, 2, 1).copy(),
+            gx=i["gx"].copy(),
+            gu=i["gu"].copy(),
+            r=i["r"][0].copy(),
+            dx0=i["dx0"][0].copy(),
+            lo=lo.copy(),
+            hi=hi.copy(),
+            dU=riccati.outputs["dU"].copy(),
+            dX=riccati.outputs["dX"].copy(),
+            qp_time_s=qp_time_s,
+        )
+
+    def sparse_qp(self) -> tuple[np.ndarray, ...]:
+        """The same QP over ``w = [dx_0, du_0, dx_1, ..., dx_N]``: ``min 1/2 w'Hw + g'w``, ``A w = b``, bounds.
+
+        Returns ``H, g, A, b, lbx, ubx, dU, index_u`` (``w[index_u]`` reshaped (N, nu) is ``dU``).
+        """
+        N, nx, nu = self.B.shape
+        nv = N * (nx + nu) + nx
+        H = np.zeros((nv, nv))
+        g = np.zeros(nv)
+        A = np.zeros((N * nx, nv))
+        b = np.zeros(N * nx)
+        lbx = np.full(nv, -1e4)
+        ubx = np.full(nv, 1e4)
+        xi = [k * (nx + nu) for k in range(N + 1)]
+        for k in range(N + 1):
+            H[xi[k] : xi[k] + nx, xi[k] : xi[k] + nx] = self.Hxx[k]
+            g[xi[k] : xi[k] + nx] = self.gx[k]
+        idx_u = []
+        for k in range(N):
+            u0 = xi[k] + nx
+            idx_u.extend(range(u0, u0 + nu))
+            H[u0 : u0 + nu, u0 : u0 + nu] = np.diag(self.r)
+            g[u0 : u0 + nu] = self.gu[k]
+            rows = slice(k * nx, (k + 1) * nx)
+            A[rows, xi[k] : xi[k] + nx] = self.A[k]
+            A[rows, u0 : u0 + nu] = self.B[k]
+            A[rows, xi[k + 1] : xi[k + 1] + nx] = -np.eye(nx)
+            b[rows] = -self.D[k]
+            lbx[u0 : u0 + nu] = self.lo[k]
+            ubx[u0 : u0 + nu] = self.hi[k]
+        lbx[:nx] = self.dx0
+        ubx[:nx] = self.dx0
+        return H, g, A, b, lbx, ubx, self.dU.ravel(), np.array(idx_u)

@@ -1,0 +1,163 @@
+"""NMPC real-time iteration speed over a 2000-step closed loop.
+
+Figure eight at 1 m height and 1 m/s, a -3 N vertical disturbance pulse for
+15 s (the controller is given the true future pulse as its sequence), plant =
+the same RK4 nominal model. Timed: one controller step, measured state in ->
+command out, setting the reference and the disturbance sequence included (the
+trajectory server's sampling is timed separately). Wall-clock and thread CPU
+time are both reported: on a shared machine the wall-clock tail is the
+scheduler's, the CPU time is the controller's.
+
+Compared in the same process, on the same QPs:
+- the same functions evaluated in CasADi's virtual machine (no C compiler),
+- CasADi's HPIPM plugin (structured, ``inf`` 1e4) and OSQP plugin solving the
+  stagewise QP that the compiled masked-Riccati active-set solver solves.
+
+Run: .venv/bin/python benchmarks/nmpc_rti.py [--steps 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+
+def _pin_one_core() -> str:
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpus[-1]})
+        return f"cpu{cpus[-1]}"
+    except (AttributeError, OSError):
+        return "unpinned"
+
+
+def _stats_us(values_s: np.ndarray) -> tuple[float, float]:
+    return float(np.median(values_s) * 1e6), float(np.percentile(values_s, 99) * 1e6)
+
+
+def _timed_loop(controller, server, steps, disturbance):
+    """Closed loop recording wall and thread-CPU time of each controller step."""
+    from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
+
+    v = controller.vehicle
+    dt = controller.options.control_period_s
+    offsets = controller.options.dt_pred_s * np.arange(controller.horizon + 1)
+    f = lambda x, u, fd: nmpc_derivative(x, u, v, fd)  # noqa: E731
+    x = server.reference(0.0).states[0].copy()
+    wall = np.empty(steps)
+    cpu = np.empty(steps)
+    ref_wall = np.empty(steps)
+    err = np.empty((steps, 3))
+    active = np.empty(steps, dtype=int)
+    statuses: dict[str, int] = {}
+    snapshots = []
+    for i in range(steps):
+        t = i * dt
+        fd_seq = disturbance(t + offsets)
+        r0 = time.perf_counter()
+        ref = server.reference(t, fd_seq)
+        c0 = time.thread_time()
+        w0 = time.perf_counter()
+        res = controller.step(x, ref, fd_seq)
+        w1 = time.perf_counter()
+        c1 = time.thread_time()
+        wall[i], cpu[i], ref_wall[i] = w1 - w0, c1 - c0, w0 - r0
+        err[i] = x[:3] - ref.states[0, :3]
+        active[i] = res.active_constraints
+        statuses[res.status] = statuses.get(res.status, 0) + 1
+        if i % 50 == 25:
+            snapshots.append(controller.qp_snapshot())
+        x = rk4_step(f, x, dt, res.u, disturbance(np.array([t]))[0])
+    return wall, cpu, ref_wall, err, active, statuses, snapshots
+
+
+def _plugin_qp_times(snapshots, solver: str, opts: dict) -> tuple[float, float]:
+    """Median solve time (us) of a CasADi conic plugin on the snapshot QPs and max |du| difference."""
+    import casadi as ca
+    import scipy.sparse as sp
+
+    times, diffs = [], []
+    solver_fn = None
+    for snap in snapshots:
+        H, g, A, b, lbx, ubx, du_ref, idx_u = snap.sparse_qp()
+        Hs, As = ca.DM(sp.csc_matrix(H)), ca.DM(sp.csc_matrix(A))
+        if solver_fn is None:
+            solver_fn = ca.conic("q", solver, {"h": Hs.sparsity(), "a": As.sparsity()}, opts)
+        args = {"h": Hs, "g": g, "a": As, "lba": b, "uba": b, "lbx": lbx, "ubx": ubx}
+        solver_fn(**args)
+        t0 = time.perf_counter()
+        out = solver_fn(**args)
+        times.append(time.perf_counter() - t0)
+        w = np.asarray(out["x"]).ravel()
+        diffs.append(float(np.abs(w[idx_u] - du_ref).max()))
+    return float(np.median(times) * 1e6), float(max(diffs))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--vm-steps", type=int, default=300)
+    args = parser.parse_args()
+    core = _pin_one_core()
+
+    from ndp_cli.control.closed_loop import z_pulse
+    from ndp_cli.control.nmpc import Nmpc, NmpcOptions
+    from ndp_cli.control.reference import TrajectoryServer
+    from ndp_cli.control.trajectory import FigureEight
+    from ndp_cli.model.vehicle import load_vehicle
+
+    vehicle = load_vehicle()
+    server = TrajectoryServer(FigureEight(half_width_m=1.5, height_m=1.0, mean_speed_mps=1.0), vehicle)
+    pulse = z_pulse(-3.0, 10.0, 25.0)
+    load0 = os.getloadavg()[0]
+
+    t0 = time.perf_counter()
+    controller = Nmpc(vehicle, NmpcOptions())
+    setup_s = time.perf_counter() - t0
+    wall, cpu, ref_wall, err, active, statuses, snaps = _timed_loop(controller, server, args.steps, pulse)
+    med, p99 = _stats_us(wall)
+    cmed, cp99 = _stats_us(cpu)
+    rmed, rp99 = _stats_us(ref_wall)
+    rmse = np.sqrt(np.mean(err[60:] ** 2, axis=0))
+    print(
+        f"closed loop: {args.steps} steps of {controller.options.control_period_s * 1e3:.2f} ms, pinned {core}, "
+        f"C compiled: {controller.compiled}, setup {setup_s:.2f} s"
+    )
+    print(f"  compiled RTI step     wall median {med:8.1f} us  p99 {p99:8.1f} us")
+    print(f"  compiled RTI step     cpu  median {cmed:8.1f} us  p99 {cp99:8.1f} us")
+    print(f"  trajectory server     wall median {rmed:8.1f} us  p99 {rp99:8.1f} us")
+    print(f"  statuses {statuses}, steps with active input bounds {int(np.count_nonzero(active))}")
+    print(f"  position RMSE after 1 s (x, y, z) = {np.round(rmse * 1e3, 2)} mm")
+
+    vm = Nmpc(vehicle, NmpcOptions(compile_c=False))
+    vwall, vcpu, *_ = _timed_loop(vm, server, args.vm_steps, pulse)
+    vmed, vp99 = _stats_us(vwall)
+    print(f"  CasADi VM (no gcc)    wall median {vmed:8.1f} us  p99 {vp99:8.1f} us  ({args.vm_steps} steps)")
+
+    qp_cpu = [s.qp_time_s for s in snaps]
+    own = float(np.median(qp_cpu) * 1e6)
+    N = controller.horizon
+    hp_opts = {"inf": 1e4, "N": N, "nx": [10] * (N + 1), "nu": [4] * N + [0], "ng": [0] * (N + 1)}
+    hp_med, hp_diff = _plugin_qp_times(snaps, "hpipm", hp_opts)
+    os_med, os_diff = _plugin_qp_times(
+        snaps, "osqp", {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True}}
+    )
+    print(
+        f"  QP only, {len(snaps)} closed-loop QPs: masked Riccati active set {own:8.1f} us | "
+        f"HPIPM plugin {hp_med:8.1f} us (max |du| diff {hp_diff:.1e}) | OSQP plugin {os_med:8.1f} us "
+        f"(max |du| diff {os_diff:.1e})"
+    )
+    load1 = os.getloadavg()[0]
+    print(f"  load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} cores: figures are noisy")
+    print(
+        f"nmpc_rti median_us={med:.1f} p99_us={p99:.1f} cpu_median_us={cmed:.1f} cpu_p99_us={cp99:.1f} "
+        f"vm_median_us={vmed:.1f} speedup_vs_vm={vmed / med:.1f} qp_us={own:.1f} hpipm_qp_us={hp_med:.1f} "
+        f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
