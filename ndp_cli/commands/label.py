@@ -1,0 +1,48 @@
+"""``ndp label``: flight tables + vehicle to disturbance labels for every ordered vehicle pair."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ndp_cli.commands._common import console, stage_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("label")
+    @stage_errors
+    def label_command(
+        flight_dir: Path = typer.Argument(..., help="Output folder of 'ndp ingest'."),
+        vehicle: Path | None = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's)."),
+        out: Path = typer.Option(..., "--out", help="Output folder (labels.parquet, manifest.json, plots/)."),
+        tau_s: float | None = typer.Option(None, "--tau", help="Differentiator time constant (s); default 10 samples."),
+        zero_phase: bool = typer.Option(False, "--zero-phase", help="Forward-backward filter (offline, no delay)."),
+        split: str = typer.Option("blocks", "--split", help="'blocks' (contiguous time blocks) or 'random' (75/25)."),
+        block_s: float = typer.Option(10.0, "--block-s", help="Length of a split block (s)."),
+        test_fraction: float = typer.Option(0.25, "--test-fraction", help="Share of samples/blocks for testing."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the split."),
+        plots: bool = typer.Option(True, "--plots/--no-plots", help="Write a PNG per vehicle pair."),
+    ) -> None:
+        """Compute f_d = m dv/dt - f_n per vehicle, remove the hover bias, pair the vehicles, split."""
+        from ndp_cli.labels.label import LabelOptions, label
+
+        options = LabelOptions(
+            tau_s=tau_s,
+            zero_phase=zero_phase,
+            split=split,
+            block_s=block_s,
+            test_fraction=test_fraction,
+            seed=seed,
+            plots=plots,
+        )
+        result = label(flight_dir, out, vehicle, options)
+        m = result.manifest
+        console.print(f"wrote {result.out} ({len(result.labels)} labelled samples)")
+        d = m["differentiator"]
+        for ns, b in m["bias"].items():
+            console.print(
+                f"  {ns}: tau {d['tau_s'][ns]:.3f} s, removed delay {d['removed_delay_s'][ns]:.3f} s, "
+                f"bias [{', '.join(f'{x:+.3f}' for x in b['bias_n'])}] N from {b['samples']} hover samples"
+            )
+        console.print(f"  split {m['split']['method']}: {m['rows_by_split']}")

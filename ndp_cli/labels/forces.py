@@ -1,0 +1,66 @@
+"""Nominal, measured and disturbance forces of one vehicle, world ENU, in N.
+
+Nominal force (the model without disturbance): ``f_n = R(q) [0, 0, sum k_t Omega_i^2] - m g e_z``.
+Measured force: ``m dv/dt``. Disturbance: ``f_d = m dv/dt - f_n``.
+
+:func:`disturbance_tustin` differentiates ``m v - F_n`` with ``F_n`` the
+trapezoidal integral of ``f_n``: Tustin's derivative of a trapezoidal integral
+is the Tustin low-pass of the integrand, so the result is
+``LP(m dv/dt) - LP(f_n)`` with one filter -- the measured and nominal forces
+are filtered alike and the label carries no filter mismatch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ndp_cli.labels.differentiate import Derivative, tustin_derivative
+from ndp_cli.model.frames import E_Z, quat_rotate
+from ndp_cli.model.vehicle import Vehicle
+
+
+def collective_thrust_n(rotor_speed_krpm: np.ndarray, vehicle: Vehicle) -> np.ndarray:
+    """``sum_i k_t Omega_i^2`` (N) for rotor speeds (n, 4) in kRPM."""
+    return np.sum(vehicle.rotor_thrusts_n(rotor_speed_krpm), axis=-1)
+
+
+def nominal_force_W_n(q_WB: np.ndarray, rotor_speed_krpm: np.ndarray, vehicle: Vehicle) -> np.ndarray:
+    """``R(q) e_z f_c - m g e_z`` (n, 3), world ENU."""
+    f_c = collective_thrust_n(rotor_speed_krpm, vehicle)
+    thrust_B = f_c[:, None] * E_Z
+    return quat_rotate(q_WB, thrust_B) - vehicle.mass_kg * vehicle.gravity_mps2 * E_Z
+
+
+def _cumtrapz(t_s: np.ndarray, f: np.ndarray) -> np.ndarray:
+    dt = np.diff(t_s)[:, None]
+    steps = 0.5 * (f[1:] + f[:-1]) * dt
+    return np.concatenate([np.zeros((1, f.shape[1])), np.cumsum(steps, axis=0)])
+
+
+def disturbance_tustin(
+    t_s: np.ndarray,
+    v_W_mps: np.ndarray,
+    f_n_W_n: np.ndarray,
+    vehicle: Vehicle,
+    tau_s: float | None = None,
+    zero_phase: bool = False,
+) -> Derivative:
+    """``f_d = m dv/dt - f_n`` (n, 3) through Tustin's ``s / (tau s + 1)`` (see module doc)."""
+    momentum_minus_impulse = vehicle.mass_kg * v_W_mps - _cumtrapz(t_s, f_n_W_n)
+    return tustin_derivative(t_s, momentum_minus_impulse, tau_s=tau_s, zero_phase=zero_phase)
+
+
+def disturbance_finite_difference(
+    t_s: np.ndarray, v_W_mps: np.ndarray, f_n_W_n: np.ndarray, vehicle: Vehicle
+) -> np.ndarray:
+    """Naive ``m (v[k+1] - v[k-1]) / (t[k+1] - t[k-1]) - f_n[k]`` (n, 3), unfiltered."""
+    return vehicle.mass_kg * np.gradient(v_W_mps, t_s, axis=0) - f_n_W_n
+
+
+def disturbance_from_imu(
+    q_WB: np.ndarray, specific_force_B_mps2: np.ndarray, rotor_speed_krpm: np.ndarray, vehicle: Vehicle
+) -> np.ndarray:
+    """``R(q) (m a_imu - f_c e_z)`` (n, 3): the accelerometer-based estimate (noisy with vibration)."""
+    f_c = collective_thrust_n(rotor_speed_krpm, vehicle)
+    body = vehicle.mass_kg * np.asarray(specific_force_B_mps2) - f_c[:, None] * E_Z
+    return quat_rotate(q_WB, body)
