@@ -1,0 +1,278 @@
+"""Executors for independent stage tasks: ``local`` (process pool) and ``ray``.
+
+A task function is a plain stage function ``fn(out_dir: Path, **kwargs) -> dict``
+that writes its artifact into ``out_dir`` and returns a JSON-serializable
+summary. The executor calls it through :func:`run_task`, which stages the
+artifact beside its final place and renames it in, together with a
+``task.json`` holding the inputs hash and the summary, so a re-run can skip a
+finished task and an interrupted one leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import hashlib
+import importlib
+import json
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+from ndp_cli.artifacts import atomic_path, sha256_file
+from ndp_cli.errors import MissingExtraError, NdpError
+
+TASK_RECORD = "task.json"
+ProgressCallback = Callable[["TaskResult"], None]
+
+
+class ExecutionError(NdpError):
+    """An executor could not be set up (bad address, missing extra)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One stage call: ``fn`` is ``"package.module:function"``; ``kwargs`` are JSON-serializable."""
+
+    key: str
+    fn: str
+    kwargs: Mapping[str, Any]
+    artifact_dir: Path
+
+    @property
+    def inputs_hash(self) -> str:
+        """Hash of the function, its arguments and the content of any input files they name."""
+        digest = hashlib.sha256(self.fn.encode())
+        digest.update(json.dumps(self.kwargs, sort_keys=True, default=str).encode())
+        for name in sorted(self.kwargs):
+            value = self.kwargs[name]
+            if isinstance(value, (str, Path)) and len(str(value)) < 4096 and Path(value).exists():
+                digest.update(f"{name}={sha256_file(value)}".encode())
+        return digest.hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskResult:
+    key: str
+    status: str  # "done" | "skipped" | "failed"
+    value: Mapping[str, Any]
+    attempts: int
+    wall_s: float
+    error: str = ""
+    worker: str = ""
+
+
+def _resolve(fn: str) -> Callable[..., Mapping[str, Any]]:
+    module, _, name = fn.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def finished_record(task: Task) -> Mapping[str, Any] | None:
+    """The task's record when its artifact exists with the same inputs hash, else None."""
+    record = Path(task.artifact_dir) / TASK_RECORD
+    try:
+        data = json.loads(record.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return data if data.get("inputs_hash") == task.inputs_hash else None
+
+
+def _count_attempt(task: Task) -> tuple[int, Path]:
+    """Count tries in a file beside the artifact, so retries are seen on any worker."""
+    counter = Path(task.artifact_dir).parent / f".{Path(task.artifact_dir).name}.attempts"
+    counter.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        n = int(counter.read_text()) + 1
+    except (OSError, ValueError):
+        n = 1
+    counter.write_text(str(n))
+    return n, counter
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one task in this process and write its artifact atomically; returns its record."""
+    start = time.perf_counter()
+    attempt, counter = _count_attempt(task)
+    with atomic_path(task.artifact_dir) as staging:
+        staging.mkdir(parents=True)
+        value = dict(_resolve(task.fn)(out_dir=staging, **task.kwargs) or {})
+        record = {
+            "key": task.key,
+            "fn": task.fn,
+            "kwargs": dict(task.kwargs),
+            "inputs_hash": task.inputs_hash,
+            "value": value,
+            "wall_s": time.perf_counter() - start,
+            "worker": f"{os.uname().nodename}:{os.getpid()}",
+            "attempts": attempt,
+        }
+        (staging / TASK_RECORD).write_text(json.dumps(record, indent=2, sort_keys=True, default=str))
+    counter.unlink(missing_ok=True)
+    return record
+
+
+class Executor(Protocol):
+    def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]: ...
+
+
+def _skip_finished(tasks: Sequence[Task], progress: ProgressCallback | None) -> tuple[list[TaskResult], list[Task]]:
+    done, todo = [], []
+    for task in tasks:
+        record = finished_record(task)
+        if record is None:
+            todo.append(task)
+            continue
+        result = TaskResult(task.key, "skipped", record.get("value", {}), 0, 0.0, worker=record.get("worker", ""))
+        done.append(result)
+        if progress:
+            progress(result)
+    return done, todo
+
+
+def _ordered(tasks: Sequence[Task], results: list[TaskResult]) -> list[TaskResult]:
+    by_key = {r.key: r for r in results}
+    return [by_key[t.key] for t in tasks]
+
+
+def _error_line(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalExecutor:
+    """A process pool on this machine; a task that raises or whose worker dies is retried."""
+
+    workers: int = max(1, os.cpu_count() or 1)
+    retries: int = 2
+
+    def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
+        results, todo = _skip_finished(tasks, progress)
+        attempts = {t.key: 0 for t in todo}
+        started = {t.key: time.perf_counter() for t in todo}
+        pending = list(todo)
+        while pending:
+            retry: list[Task] = []
+            with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(pending))) as pool:
+                futures = {pool.submit(run_task, t): t for t in pending}
+                for future in cf.as_completed(futures):
+                    task = futures[future]
+                    attempts[task.key] += 1
+                    try:
+                        record = future.result()
+                    except cf.process.BrokenProcessPool as exc:
+                        # A worker died; every task still in the pool is lost with it.
+                        self._retry_or_fail(task, exc, attempts, started, retry, results, progress)
+                        continue
+                    except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                        self._retry_or_fail(task, exc, attempts, started, retry, results, progress)
+                        continue
+                    result = TaskResult(
+                        task.key,
+                        "done",
+                        record["value"],
+                        record["attempts"],
+                        time.perf_counter() - started[task.key],
+                        worker=record["worker"],
+                    )
+                    results.append(result)
+                    if progress:
+                        progress(result)
+            pending = retry
+        return _ordered(tasks, results)
+
+    def _retry_or_fail(self, task, exc, attempts, started, retry, results, progress) -> None:
+        if attempts[task.key] <= self.retries:
+            retry.append(task)
+            return
+        result = TaskResult(
+            task.key,
+            "failed",
+            {},
+            attempts[task.key],
+            time.perf_counter() - started[task.key],
+            error=_error_line(exc),
+        )
+        results.append(result)
+        if progress:
+            progress(result)
+
+
+@dataclasses.dataclass(frozen=True)
+class RayExecutor:
+    """Tasks as Ray remote functions: attach to ``address`` or start a local Ray instance.
+
+    Ray retries tasks whose worker process dies (``max_retries``) and, with
+    ``retry_exceptions``, tasks that raise.
+    """
+
+    address: str | None = None
+    retries: int = 2
+    workers: int | None = None  # CPUs for a local instance; ignored when attaching
+
+    def _init(self) -> Any:
+        try:
+            import ray
+        except ImportError as exc:
+            raise MissingExtraError("the ray executor needs Ray: pip install -e '.[ray]'", field="--executor") from exc
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "ignore_reinit_error": True,
+                "logging_level": "ERROR",
+                "log_to_driver": False,
+                "include_dashboard": False,
+            }
+            if self.address:
+                kwargs["address"] = self.address
+            elif self.workers:
+                kwargs["num_cpus"] = self.workers
+            try:
+                ray.init(**kwargs)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                raise ExecutionError(
+                    f"cannot attach to Ray at {self.address!r}: {_error_line(exc)}", field="--ray-address"
+                ) from exc
+        return ray
+
+    def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
+        results, todo = _skip_finished(tasks, progress)
+        if not todo:
+            return _ordered(tasks, results)
+        ray = self._init()
+        remote = ray.remote(num_cpus=1, max_retries=self.retries, retry_exceptions=True)(run_task)
+        started = time.perf_counter()
+        refs = {remote.remote(t): t for t in todo}
+        waiting = list(refs)
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            task = refs[ready[0]]
+            try:
+                record = ray.get(ready[0])
+                result = TaskResult(
+                    task.key,
+                    "done",
+                    record["value"],
+                    record["attempts"],
+                    time.perf_counter() - started,
+                    worker=record["worker"],
+                )
+            except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                cause = getattr(exc, "cause", None) or exc
+                result = TaskResult(
+                    task.key, "failed", {}, self.retries + 1, time.perf_counter() - started, error=_error_line(cause)
+                )
+            results.append(result)
+            if progress:
+                progress(result)
+        return _ordered(tasks, results)
+
+
+def make_executor(name: str, workers: int | None = None, ray_address: str | None = None, retries: int = 2) -> Executor:
+    """``local`` (default) or ``ray``; the CLI's ``--executor`` option maps here."""
+    if name == "local":
+        return LocalExecutor(workers=workers or max(1, os.cpu_count() or 1), retries=retries)
+    if name == "ray":
+        return RayExecutor(address=ray_address, retries=retries, workers=workers)
+    raise ExecutionError(f"unknown executor {name!r}; expected 'local' or 'ray'", field="--executor")
