@@ -37,6 +37,12 @@ def register(app: typer.Typer) -> None:
         deadline_us: float = typer.Option(
             None, "--deadline-us", help="Control deadline for logs without deadline flags (µs)."
         ),
+        reference: Path = typer.Option(
+            None, "--reference", help="Reference table for plain flight tables without ref_* columns."
+        ),
+        max_offset_s: float = typer.Option(
+            0.0, "--max-offset-s", help="Clock offset searched when aligning a flight to --reference (s)."
+        ),
     ) -> None:
         """Tables of RMSE, reductions, deviations and solver times, the Fig. 7 and Fig. 6 analogues."""
         from ndp_cli.report.stage import ReportOptions, build_report
@@ -48,6 +54,8 @@ def register(app: typer.Typer) -> None:
             zone_radius_m=zone_radius_m,
             jump_window_s=jump_window_s,
             deadline_us=deadline_us,
+            reference=reference,
+            max_offset_s=max_offset_s,
         )
         result = build_report(inputs, options)
         for h in result.headlines:

@@ -82,19 +82,17 @@ def read_tracking_table(path: Path, vehicle: str | None = None) -> pd.DataFrame:
     """Read a tracking table (parquet or CSV) and check its columns and values.
 
     Required: ``t_s``, flown ``px_m py_m pz_m`` and reference ``ref_px_m ref_py_m ref_pz_m``;
-    ``vehicle`` defaults to ``vehicle`` (or the file stem); the zone, solver and deadline
+    a missing ``vehicle`` column is filled with ``vehicle`` (or the file stem); the zone, solver and deadline
     columns are optional. Times are made relative to the first sample of the file.
     """
     path = Path(path)
     if not path.is_file():
         raise ArtifactError("missing tracking table", path=path)
-    try:
-        if path.suffix == ".csv":
-            df = pd.read_csv(path)
-        else:
-            df = pd.read_parquet(path)
-    except Exception as exc:  # noqa: BLE001 - any reader failure is an unreadable file
-        raise ArtifactError(f"unreadable table ({type(exc).__name__}: {str(exc).splitlines()[0]})", path=path) from exc
+    return check_tracking_table(_read_table(path), path, vehicle)
+
+
+def check_tracking_table(df: pd.DataFrame, path: Path, vehicle: str | None = None) -> pd.DataFrame:
+    """Check a tracking table read from ``path`` (see :func:`read_tracking_table`); return a clean copy."""
     for col in ("t_s",) + POSITION + REF_POSITION:
         if col not in df.columns:
             raise InputDataError(
@@ -181,9 +179,83 @@ def read_fly_run(path: Path) -> FlightRun:
     return FlightRun(path.name, controller, path, tuple(rounds), manifest, summary)
 
 
-def read_plain_log(path: Path) -> FlightRun:
-    """A tracking table on its own (a flight scored from another stack): one run, one round."""
+def _read_table(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path) if path.suffix == ".csv" else pd.read_parquet(path)
+    except FileNotFoundError as exc:
+        raise ArtifactError("missing file", path=path) from exc
+    except Exception as exc:  # noqa: BLE001 - any reader failure is an unreadable file
+        raise ArtifactError(f"unreadable table ({type(exc).__name__}: {str(exc).splitlines()[0]})", path=path) from exc
+
+
+def attach_reference(flight_path: Path, reference_path: Path, max_offset_s: float = 0.0) -> pd.DataFrame:
+    """A tracking table from a flight table (``vehicle``, ``t_s``, ``px_m py_m pz_m``) and a reference table.
+
+    The reference has ``t_s`` and ``ref_px_m ref_py_m ref_pz_m`` (or ``px_m py_m pz_m``), with a
+    ``vehicle`` column when there are several vehicles. Each vehicle's reference is aligned to its
+    flown track in time (:func:`ndp_cli.report.metrics.align_to_reference`, clock offset searched
+    within ``±max_offset_s``); flown rows outside the reference are dropped.
+    """
+    from ndp_cli.report.metrics import align_to_reference
+
+    flight, ref = _read_table(Path(flight_path)), _read_table(Path(reference_path))
+    for col in ("t_s",) + POSITION:
+        if col not in flight.columns:
+            raise InputDataError("missing column of the flight table", path=flight_path, field=col)
+    if all(c in ref.columns for c in REF_POSITION):
+        ref_cols = REF_POSITION
+    elif all(c in ref.columns for c in POSITION):
+        ref_cols = POSITION
+    else:
+        missing = next(c for c in REF_POSITION if c not in ref.columns)
+        raise InputDataError(
+            "missing column; expected t_s and ref_px_m ref_py_m ref_pz_m (or px_m py_m pz_m)",
+            path=reference_path,
+            field=missing,
+        )
+    if "t_s" not in ref.columns:
+        raise InputDataError("missing column of the reference table", path=reference_path, field="t_s")
+    if "vehicle" not in flight.columns:
+        flight = flight.assign(vehicle=Path(flight_path).stem)
+    flight = flight.assign(vehicle=flight["vehicle"].astype(str))
+    parts = []
+    for veh, rows in flight.groupby("vehicle", sort=True):
+        rows = rows.sort_values("t_s", kind="stable")
+        r = ref[ref["vehicle"].astype(str) == veh] if "vehicle" in ref.columns else ref
+        if len(r) == 0:
+            raise InputDataError(f"no reference rows for vehicle '{veh}'", path=reference_path, field="vehicle")
+        r = r.sort_values("t_s", kind="stable")
+        try:
+            al = align_to_reference(
+                rows["t_s"].to_numpy(float),
+                rows[list(POSITION)].to_numpy(float),
+                r["t_s"].to_numpy(float),
+                r[list(ref_cols)].to_numpy(float),
+                max_offset_s=max_offset_s,
+            )
+        except InputDataError as exc:
+            raise InputDataError(f"vehicle '{veh}': {exc}", path=reference_path, field="t_s") from exc
+        kept = rows[al.valid].copy()
+        kept[list(REF_POSITION)] = al.reference_m
+        kept["reference_offset_s"] = al.offset_s
+        parts.append(kept)
+    return pd.concat(parts, ignore_index=True)
+
+
+def read_plain_log(path: Path, reference: Path | None = None, max_offset_s: float = 0.0) -> FlightRun:
+    """A flight scored from another stack: a tracking table, or a flight table plus ``reference``; one round."""
     path = Path(path)
+    if reference is not None:
+        header = _read_table(path)
+        if not all(c in header.columns for c in REF_POSITION):
+            table = check_tracking_table(attach_reference(path, Path(reference), max_offset_s), path, path.stem)
+            return FlightRun(
+                path.stem,
+                path.stem,
+                path,
+                (Round("round_01", table, path),),
+                {"stage": "plain", "reference": str(reference)},
+            )
     table = read_tracking_table(path)
     return FlightRun(path.stem, path.stem, path, (Round("round_01", table, path),), {"stage": "plain"})
 
@@ -227,14 +299,17 @@ def read_diagnose(path: Path) -> DiagnoseFolder:
     return DiagnoseFolder(path.name, path, markdown, data, tuple(sorted(path.rglob("*.png"))))
 
 
-def load_input(path: str | Path) -> ReportInput:
-    """Recognise and read one report input by its manifest (or, for a plain log, its suffix)."""
+def load_input(path: str | Path, reference: Path | None = None, max_offset_s: float = 0.0) -> ReportInput:
+    """Recognise and read one report input by its manifest (or, for a plain log, its suffix).
+
+    ``reference`` (with ``max_offset_s``) is the reference of plain flight tables without one.
+    """
     path = Path(path)
     if not path.exists():
         raise ArtifactError("no such file or folder", path=path)
     if path.is_file():
         if path.suffix in TABLE_SUFFIXES:
-            return read_plain_log(path)
+            return read_plain_log(path, reference, max_offset_s)
         raise ArtifactError(
             f"not a report input: expected a run folder or a tracking table ({', '.join(TABLE_SUFFIXES)})",
             path=path,

@@ -45,6 +45,8 @@ class ReportOptions:
     jump_window_s: float = m.DEFAULT_JUMP_WINDOW_S
     reference_tolerance_m: float = 0.02
     deadline_us: float | None = None
+    reference: Path | None = None  # reference table for plain flight tables without ref_* columns
+    max_offset_s: float = 0.0  # clock offset searched when aligning those to ``reference``
 
     def __post_init__(self) -> None:
         if not (self.jump_window_s > 0):
@@ -114,7 +116,11 @@ def _run_json(r: analysis.RunResult) -> dict[str, Any]:
     return {
         "controller": r.run.controller,
         "path": str(r.run.path),
-        "rounds": [rnd.name for rnd in r.run.rounds],
+        "reference_offset_s": {
+            rnd.name: {str(v): float(g.iloc[0]) for v, g in rnd.table.groupby("vehicle")["reference_offset_s"]}
+            for rnd in r.run.rounds
+            if "reference_offset_s" in rnd.table.columns
+        },
         "vehicles": {
             veh: {
                 "per_round": {name: tm.as_dict() for name, tm in vr.per_round.items()},
@@ -129,7 +135,9 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions) -> Report
     """Read the inputs, compute every metric, draw the figures and write the report folder atomically."""
     if not inputs:
         raise InputDataError("no inputs; give ndp fly run folders, tracking tables, train or diagnose folders")
-    loaded = [load_input(p) for p in inputs]  # every input is checked before anything is written
+    loaded = [
+        load_input(p, options.reference, options.max_offset_s) for p in inputs
+    ]  # every input is checked before anything is written
     runs = _unique_names([x for x in loaded if isinstance(x, FlightRun)])
     sweeps = [x for x in loaded if isinstance(x, TrainSweep)]
     diagnoses = [x for x in loaded if isinstance(x, DiagnoseFolder)]
@@ -225,6 +233,8 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions) -> Report
                 "jump_window_s": options.jump_window_s,
                 "reference_tolerance_m": options.reference_tolerance_m,
                 "deadline_us": options.deadline_us,
+                "reference": None if options.reference is None else str(options.reference),
+                "max_offset_s": options.max_offset_s,
             },
             "baseline": baseline.name if baseline else None,
             "lower_vehicle": lower,

@@ -180,3 +180,22 @@ def test_plain_tracking_log_without_zone_column(tmp_path):
     assert veh["solver"]["deadlines_missed"] == 0
     assert doc["baseline"] is None and doc["headline"] == []
     assert "No baseline" in r.markdown.read_text()
+
+
+def test_flight_table_with_a_separate_reference_on_another_clock(tmp_path):
+    """A flight from another stack: flown positions and a reference table stamped 0.25 s apart."""
+    df = synthetic.tracking_table(0.1)
+    flight = df[["vehicle", "t_s", "px_m", "py_m", "pz_m"]].assign(t_s=df["t_s"] + 10.25)
+    ref = df[["vehicle", "t_s", "ref_px_m", "ref_py_m", "ref_pz_m"]].assign(t_s=df["t_s"] + 10.0)
+    flight.to_parquet(tmp_path / "flight.parquet")
+    ref.to_csv(tmp_path / "reference.csv", index=False)
+    opts = ReportOptions(out=tmp_path / "r", reference=tmp_path / "reference.csv", max_offset_s=1.0)
+    doc = json.loads(build_report([tmp_path / "flight.parquet"], opts).metrics.read_text())
+    run = doc["runs"]["flight"]
+    assert run["reference_offset_s"]["round_01"]["uav1"] == pytest.approx(0.25, abs=2e-3)
+    lower = run["vehicles"]["uav1"]["per_round"]["round_01"]
+    assert lower["outside_zone"]["x_m"] < 0.01  # a 0.25 s clock error would give 0.25 m in x
+    assert lower["inside_zone"]["z_m"] == pytest.approx(0.1, abs=0.01)
+    with pytest.raises(NdpError, match="reference.csv: field 'ref_pz_m': missing column"):
+        ref.drop(columns=["ref_pz_m"]).to_csv(tmp_path / "reference.csv", index=False)
+        build_report([tmp_path / "flight.parquet"], opts)
