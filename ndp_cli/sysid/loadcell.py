@@ -70,7 +70,7 @@ class Plateau:
 
 @dataclasses.dataclass(frozen=True)
 class CoefficientFit:
-    """A least-squares fit through the origin, y = value * x."""
+    """A least-squares fit through the origin, y = value * x, over plateau means."""
 
     value: float
     standard_error: float
@@ -109,14 +109,26 @@ class LoadCellResult:
         return tuple(p for p in self.plateaus if not p.at_rest)
 
 
-def _fit_through_origin(x: np.ndarray, y: np.ndarray) -> CoefficientFit:
-    k = float(np.dot(x, y) / np.dot(x, x))
+def _fit_through_origin(
+    x: np.ndarray, y: np.ndarray, t_mid: np.ndarray, tare_cov: np.ndarray | None = None
+) -> CoefficientFit:
+    """k = sum(x y) / sum(x^2); its standard error combines the residual scatter and the tare's.
+
+    The scatter term is heteroscedasticity-consistent (HC1): the load cell's noise grows with
+    the thrust. The tare term carries the uncertainty of the bias b0 + b1 t removed from every
+    plateau (``tare_cov``, 2x2 over b0, b1) into k through ``dk/db = -[sum x, sum x t] / sum x^2``.
+    """
+    sxx = float(np.dot(x, x))
+    k = float(np.dot(x, y) / sxx)
     resid = y - k * x
     n = x.size
-    s2 = float(np.dot(resid, resid)) / max(n - 1, 1)
+    var = n / max(n - 1, 1) * float(np.sum(x**2 * resid**2)) / sxx**2
+    if tare_cov is not None:
+        g = np.array([x.sum(), float(np.dot(x, t_mid))]) / sxx
+        var += float(g @ tare_cov @ g)
     ss_tot = float(np.sum((y - y.mean()) ** 2))
     r2 = 1.0 - float(np.dot(resid, resid)) / ss_tot if ss_tot > 0 else float("nan")
-    return CoefficientFit(k, math.sqrt(s2 / float(np.dot(x, x))), r2, math.sqrt(float(np.mean(resid**2))), n)
+    return CoefficientFit(k, math.sqrt(var), r2, math.sqrt(float(np.mean(resid**2))), n)
 
 
 def _odd(n: float) -> int:
@@ -148,16 +160,21 @@ def find_plateaus(t_s: np.ndarray, speed_krpm: np.ndarray, options: LoadCellOpti
     return ranges
 
 
-def _tare(t_s: np.ndarray, y: np.ndarray, rest: list[tuple[int, int]]) -> tuple[float, float]:
-    """Bias at t=0 and drift per second from the rest plateaus (none: no tare; one: constant)."""
+def _tare(t_s: np.ndarray, y: np.ndarray, rest: list[tuple[int, int]]) -> tuple[float, float, np.ndarray | None]:
+    """Bias at t=0, drift per second and their covariance from the rest plateaus.
+
+    None: no tare (bias taken as zero); one: a constant bias; two or more: a linear drift.
+    """
     if not rest:
-        return 0.0, 0.0
+        return 0.0, 0.0, None
     idx = np.concatenate([np.arange(a, b) for a, b in rest])
-    if len(rest) == 1:
-        return float(np.mean(y[idx])), 0.0
-    A = np.column_stack([np.ones(idx.size), t_s[idx]])
+    A = np.column_stack([np.ones(idx.size), t_s[idx]]) if len(rest) > 1 else np.ones((idx.size, 1))
     coef, *_ = np.linalg.lstsq(A, y[idx], rcond=None)
-    return float(coef[0]), float(coef[1])
+    resid = y[idx] - A @ coef
+    cov = np.zeros((2, 2))
+    k = A.shape[1]
+    cov[:k, :k] = float(resid @ resid) / max(idx.size - k, 1) * np.linalg.inv(A.T @ A)
+    return float(coef[0]), float(coef[1]) if k > 1 else 0.0, cov
 
 
 def _fit_step(t: np.ndarray, y: np.ndarray, y1: float, y2: float) -> tuple[float, float] | None:
@@ -230,8 +247,9 @@ def identify_loadcell(frame: pd.DataFrame, options: LoadCellOptions = LoadCellOp
     )
     spinning = [p for p in plateaus if not p.at_rest]
     x = np.array([p.sum_sq_krpm2 for p in spinning])
-    k_t = _fit_through_origin(x, np.array([p.force_n for p in spinning]))
-    k_q = _fit_through_origin(x, -o.pair_spin * np.array([p.torque_nm for p in spinning]))
+    t_mid = np.array([0.5 * (p.t_start_s + p.t_end_s) for p in spinning])
+    k_t = _fit_through_origin(x, np.array([p.force_n for p in spinning]), t_mid, f_bias[2])
+    k_q = _fit_through_origin(x, -o.pair_spin * np.array([p.torque_nm for p in spinning]), t_mid, q_bias[2])
     if k_t.value <= 0:
         raise InputDataError(
             f"thrust falls as the rotors speed up (k_t would be {k_t.value:.4g}); expected force along body +z",
@@ -266,7 +284,7 @@ def identify_loadcell(frame: pd.DataFrame, options: LoadCellOptions = LoadCellOp
     taus = np.array([s.time_constant_s for s in steps])
     tau = float(np.median(taus)) if taus.size else None
     tau_se = float(1.2533 * np.std(taus, ddof=1) / math.sqrt(taus.size)) if taus.size > 1 else None
-    return LoadCellResult(k_t, k_q, tau, tau_se, plateaus, tuple(steps), f_bias, q_bias, o.pair_spin)
+    return LoadCellResult(k_t, k_q, tau, tau_se, plateaus, tuple(steps), f_bias[:2], q_bias[:2], o.pair_spin)
 
 
 def read_loadcell(path: str | Path, options: LoadCellOptions = LoadCellOptions()) -> pd.DataFrame:

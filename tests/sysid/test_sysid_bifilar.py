@@ -16,6 +16,7 @@ from ndp_cli.sysid.recordings import bifilar_natural_frequency_radps, simulate_b
 DATA = Path(__file__).resolve().parents[2] / "datasets" / "sysid"
 SETUP = {"wire_separation_m": 0.25, "wire_length_m": 1.0}  # as in datasets/sysid/CARD.md
 runner = CliRunner()
+RESOLUTION = {"t_s": 1e-5, "rpm_a": 1, "rpm_b": 1, "force_n": 1e-4, "torque_nm": 1e-5, "rate_radps": 1e-5}
 
 
 def test_formula_inverts_the_pendulum_frequency():
@@ -125,3 +126,21 @@ def test_cli_gravity_comes_from_the_vehicle_file(tmp_path, vehicle):
     ]
     assert runner.invoke(app, [*args, "--update", str(target)]).exit_code == 0
     assert load_vehicle(target).inertia_kgm2[0] == pytest.approx(0.0094, rel=0.02)
+
+
+def test_shipped_files_are_what_the_generator_writes(tmp_path):
+    import importlib.util
+
+    import pandas as pd
+
+    spec = importlib.util.spec_from_file_location("generate_sysid", DATA / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.BIFILAR_SETUP == SETUP
+    for path in module.generate(tmp_path):
+        fresh, shipped = pd.read_csv(path), pd.read_csv(DATA / path.name)
+        assert list(fresh.columns) == list(shipped.columns) and len(fresh) == len(shipped)
+        # Equal up to the last rounded digit (libraries may differ in the last bit).
+        for column in fresh.columns:
+            step = RESOLUTION[column]
+            np.testing.assert_allclose(fresh[column], shipped[column], rtol=0, atol=1.01 * step, err_msg=column)
