@@ -1,0 +1,288 @@
+"""A PX4 offboard client: what ``ndp fly`` and ``ndp sitl collect`` use to fly a vehicle.
+
+Works against PX4 (real or SITL) and against ndp's SITL, over any pymavlink
+URL (default ``udpin:0.0.0.0:14540``, vehicle 0). It behaves as PX4 clients
+do: waits for the autopilot's HEARTBEAT and a position estimate, sets message
+rates with MAV_CMD_SET_MESSAGE_INTERVAL, streams SET_ATTITUDE_TARGET with
+body rates + normalized thrust (type_mask 128, q = [0, 0, 0, 0]) or attitude
++ thrust, arms with MAV_CMD_COMPONENT_ARM_DISARM, enters OFFBOARD with
+MAV_CMD_DO_SET_MODE (param1 = custom-mode flag | armed flag, main mode 6)
+after a first setpoint, leaves it for Hold (AUTO.LOITER), lands with
+MAV_CMD_NAV_LAND (NaN parameters), disarms with param1 = 0, param2 = NaN, and
+retries commands that get no COMMAND_ACK.
+
+Everything it returns is in ENU / FLU; conversions happen at this boundary.
+Lockstep (ndp's SITL only): :meth:`Px4Client.grant` and :func:`lockstep_advance`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import select
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ndp_cli.errors import NdpError
+from ndp_cli.link import px4
+from ndp_cli.link.convert import attitude_q_from_wire, attitude_q_to_wire, flu_to_frd, frd_to_flu, ned_to_enu
+from ndp_cli.link.dialect import MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
+
+NAN = float("nan")
+
+
+class LinkError(NdpError):
+    """The vehicle did not answer, refused a command, or the link is unusable."""
+
+
+@dataclasses.dataclass
+class VehicleState:
+    """The latest telemetry of one vehicle, ENU / FLU, times in s on the vehicle's clock."""
+
+    t_s: float = math.nan
+    position_W_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    velocity_W_mps: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    velocity_B_mps: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    q_WB: np.ndarray = dataclasses.field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    omega_B_radps: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    specific_force_B_mps2: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    rpm: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4, dtype=int))
+    battery_v: float = math.nan
+    armed: bool = False
+    main_mode: int = 0
+    sub_mode: int = 0
+    landed_state: int = 0
+    has_estimate: bool = False
+
+    @property
+    def mode_name(self) -> str:
+        return px4.mode_name(self.main_mode, self.sub_mode)
+
+    @property
+    def in_offboard(self) -> bool:
+        return self.main_mode == px4.MAIN_OFFBOARD
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+class Px4Client:
+    def __init__(self, url: str = "udpin:0.0.0.0:14540", *, target_system: int = 1, target_component: int = 1,
+                 source_system: int = 245, source_component: int = 190, command_timeout_s: float = 0.5,
+                 command_retries: int = 5, clock: Callable[[], float] = time.monotonic):
+        self.url = url
+        self.target_system = target_system
+        self.target_component = target_component
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                               dialect="common", autoreconnect=True)
+        self.conn.mav.robust_parsing = True
+        self.state = VehicleState()
+        self.command_timeout_s = command_timeout_s
+        self.command_retries = command_retries
+        self._clock = clock
+        self._acks: dict[int, object] = {}
+        self.listeners: list[Callable[[object], None]] = []
+        self.setpoint_listeners: list[Callable[[float, np.ndarray, float], None]] = []
+        self.lockstep_frame: int | None = None
+        self.counters = {"received": 0, "ignored": 0}
+        self._last_heartbeat_sent = -math.inf
+
+    def close(self) -> None:
+        self.conn.close()
+
+    # --- receiving ------------------------------------------------------------------------------
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Handle every waiting message (waiting up to ``timeout_s`` for the first); returns the count."""
+        count = 0
+        fd = self.conn.port.fileno() if hasattr(self.conn, "port") else None
+        if timeout_s > 0 and fd is not None:
+            select.select([fd], [], [], timeout_s)
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                return count
+            count += 1
+            self._handle(msg)
+
+    def _handle(self, msg) -> None:
+        name = msg.get_type()
+        if name == "BAD_DATA" or msg.get_srcSystem() != self.target_system:
+            self.counters["ignored"] += 1
+            return
+        self.counters["received"] += 1
+        s = self.state
+        if name == "HEARTBEAT":
+            if msg.get_srcComponent() != self.target_component:
+                return
+            s.armed = bool(msg.base_mode & px4.MODE_FLAG_SAFETY_ARMED)
+            if msg.base_mode & px4.MODE_FLAG_CUSTOM_MODE_ENABLED:
+                s.main_mode, s.sub_mode = px4.decode_custom_mode(msg.custom_mode)
+        elif name == "ODOMETRY":
+            s.t_s = msg.time_usec * 1e-6
+            s.position_W_m = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            s.q_WB = attitude_q_from_wire(msg.q)
+            v = np.array([msg.vx, msg.vy, msg.vz])
+            if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
+                s.velocity_B_mps = frd_to_flu(v)
+                from ndp_cli.model.frames import quat_rotate
+
+                s.velocity_W_mps = quat_rotate(s.q_WB, s.velocity_B_mps)
+            else:
+                s.velocity_W_mps = ned_to_enu(v)
+                from ndp_cli.model.frames import quat_conjugate, quat_rotate
+
+                s.velocity_B_mps = quat_rotate(quat_conjugate(s.q_WB), s.velocity_W_mps)
+            s.omega_B_radps = frd_to_flu(np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
+            s.has_estimate = True
+        elif name == "LOCAL_POSITION_NED":
+            s.position_W_m = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            s.velocity_W_mps = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+            s.has_estimate = True
+        elif name == "ATTITUDE_QUATERNION":
+            s.q_WB = attitude_q_from_wire([msg.q1, msg.q2, msg.q3, msg.q4])
+            s.omega_B_radps = frd_to_flu(np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
+        elif name == "ESC_STATUS":
+            s.rpm = np.asarray(msg.rpm[:4], dtype=int)
+        elif name == "HIGHRES_IMU":
+            s.specific_force_B_mps2 = frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc]))
+        elif name == "SYS_STATUS":
+            s.battery_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 65535 else math.nan
+        elif name == "EXTENDED_SYS_STATE":
+            s.landed_state = int(msg.landed_state)
+        elif name == "COMMAND_ACK":
+            if msg.command == MAV_CMD_NDP_LOCKSTEP_ADVANCE:
+                self.lockstep_frame = max(self.lockstep_frame or 0, int(msg.result_param2))
+            else:
+                self._acks[int(msg.command)] = msg
+        for listener in self.listeners:
+            listener(msg)
+
+    # --- sending --------------------------------------------------------------------------------
+    def _send(self, msg) -> None:
+        self.conn.mav.send(msg)
+
+    def send_heartbeat(self) -> None:
+        self._send(self.conn.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                  0, 0, mavlink.MAV_STATE_ACTIVE))
+        self._last_heartbeat_sent = self._clock()
+
+    def connect(self, timeout_s: float = 10.0) -> VehicleState:
+        """Wait for the autopilot's HEARTBEAT and a position estimate."""
+        deadline = self._clock() + timeout_s
+        got_heartbeat = False
+
+        def on(msg) -> None:
+            nonlocal got_heartbeat
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == self.target_component:
+                got_heartbeat = True
+
+        self.listeners.append(on)
+        try:
+            while not (got_heartbeat and self.state.has_estimate):
+                if self._clock() > deadline:
+                    raise LinkError(f"no HEARTBEAT and position estimate from system {self.target_system} "
+                                    f"within {timeout_s} s", path=self.url)
+                self.send_heartbeat()
+                self.poll(0.1)
+        finally:
+            self.listeners.remove(on)
+        return self.state
+
+    def command_long(self, command: int, params: list[float], *, timeout_s: float | None = None,
+                     retries: int | None = None) -> int:
+        """Send a command, resend it while unanswered; returns MAV_RESULT (raises when never answered)."""
+        params = (list(params) + [0.0] * 7)[:7]
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.command_retries if retries is None else retries
+        self._acks.pop(command, None)
+        for confirmation in range(retries + 1):
+            self._send(self.conn.mav.command_long_encode(self.target_system, self.target_component, command,
+                                                         min(confirmation, 255), *params))
+            deadline = self._clock() + timeout_s
+            while self._clock() < deadline:
+                self.poll(min(0.02, max(deadline - self._clock(), 0.0)))
+                ack = self._acks.pop(command, None)
+                if ack is not None and ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                    return int(ack.result)
+        raise LinkError(f"command {command} not acknowledged after {retries + 1} tries", path=self.url)
+
+    def _expect(self, command: int, params: list[float], what: str) -> None:
+        result = self.command_long(command, params)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else result
+            raise LinkError(f"{what} refused by system {self.target_system}: {name}", path=self.url)
+
+    def set_message_interval(self, msg_id: int, rate_hz: float | None) -> int:
+        """Stream ``msg_id`` at ``rate_hz`` (None: stop it)."""
+        interval_us = -1.0 if rate_hz is None else 1e6 / rate_hz
+        return self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, interval_us, NAN, NAN, NAN, NAN, 0])
+
+    def request_message(self, msg_id: int) -> int:
+        return self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, [msg_id, NAN, NAN, NAN, NAN, NAN, 0])
+
+    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU, rad/s) and normalized thrust in [0, 1]."""
+        rates = flu_to_frd(np.asarray(body_rate_B_radps, dtype=float))
+        t_ms = int(max(self.state.t_s, 0.0) * 1e3) if math.isfinite(self.state.t_s) else 0
+        self._send(self.conn.mav.set_attitude_target_encode(
+            t_ms, self.target_system, self.target_component, px4.TYPE_MASK_BODY_RATES, [0.0, 0.0, 0.0, 0.0],
+            float(rates[0]), float(rates[1]), float(rates[2]), float(thrust_normalized)))
+        for listener in self.setpoint_listeners:
+            listener(self.state.t_s, np.asarray(body_rate_B_radps, dtype=float), float(thrust_normalized))
+
+    def set_attitude(self, q_WB, thrust_normalized: float) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 7: attitude (ENU/FLU) and normalized thrust."""
+        t_ms = int(max(self.state.t_s, 0.0) * 1e3) if math.isfinite(self.state.t_s) else 0
+        self._send(self.conn.mav.set_attitude_target_encode(
+            t_ms, self.target_system, self.target_component, px4.TYPE_MASK_ATTITUDE, attitude_q_to_wire(q_WB),
+            0.0, 0.0, 0.0, float(thrust_normalized)))
+
+    def _mode_params(self, main: int, sub: int = 0) -> list[float]:
+        base = px4.MODE_FLAG_CUSTOM_MODE_ENABLED | (px4.MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
+        return [float(base), float(main), float(sub), NAN, NAN, NAN, NAN]
+
+    def arm(self) -> None:
+        self._expect(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, NAN, NAN, NAN, NAN, NAN, NAN], "arming")
+        self.state.armed = True
+
+    def disarm(self, force: bool = False) -> None:
+        p2 = px4.FORCE_DISARM_MAGIC if force else NAN
+        self._expect(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, p2, NAN, NAN, NAN, NAN, NAN], "disarming")
+        self.state.armed = False
+
+    def start_offboard(self) -> None:
+        """Switch to OFFBOARD (send a setpoint first, as PX4 requires)."""
+        self._expect(mavlink.MAV_CMD_DO_SET_MODE, self._mode_params(px4.MAIN_OFFBOARD), "OFFBOARD")
+
+    def hold(self) -> None:
+        """Leave offboard for Hold (AUTO.LOITER), as PX4 clients do."""
+        self._expect(mavlink.MAV_CMD_DO_SET_MODE, self._mode_params(px4.MAIN_AUTO, px4.SUB_AUTO_LOITER), "Hold")
+
+    def land(self) -> None:
+        self._expect(mavlink.MAV_CMD_NAV_LAND, [NAN] * 7, "landing")
+
+    # --- lockstep (ndp's SITL) ------------------------------------------------------------------
+    def grant(self, frame: int) -> None:
+        """Let the world advance to ``frame`` (non-blocking; see :func:`lockstep_advance`)."""
+        self._send(self.conn.mav.command_long_encode(self.target_system, self.target_component,
+                                                     MAV_CMD_NDP_LOCKSTEP_ADVANCE, 0, float(frame), NAN, NAN, NAN,
+                                                     NAN, NAN, NAN))
+
+    def wait_frame(self, frame: int, timeout_s: float = 10.0) -> None:
+        deadline = self._clock() + timeout_s
+        while self.lockstep_frame is None or self.lockstep_frame < frame:
+            if self._clock() > deadline:
+                raise LinkError(f"the SITL did not reach frame {frame} within {timeout_s} s", path=self.url)
+            self.poll(0.05)
+
+
+def lockstep_advance(clients: list[Px4Client], frame: int, timeout_s: float = 10.0) -> None:
+    """Grant ``frame`` on every client, then wait until the world has reached it for each."""
+    for c in clients:
+        c.grant(frame)
+    for c in clients:
+        c.wait_frame(frame, timeout_s)
+        c.poll(0.0)

@@ -1,0 +1,209 @@
+"""The SITL over UDP: the world behind one PX4-like MAVLink endpoint per vehicle.
+
+Two schedules, the same world and physics:
+
+- **real time**: a frame every ``1 / frame_hz`` of wall clock; commands are
+  handled as they arrive, telemetry goes out after each frame.
+- **lockstep**: the world advances only when its clients let it. A client
+  grants a frame with ``COMMAND_LONG`` ``MAV_CMD_USER_1`` (31010,
+  :data:`~ndp_cli.link.dialect.MAV_CMD_NDP_LOCKSTEP_ADVANCE`) whose param1 is
+  the absolute frame index the world may advance to. The world advances while
+  its frame is below the smallest grant among the vehicles whose clients have
+  ever granted (vehicles without a lockstep client do not hold it back).
+  Before every frame it reads every waiting packet, so a setpoint sent before
+  the grant is applied to that frame: the run is deterministic for a seed.
+  Each grant is acknowledged (COMMAND_ACK, result ACCEPTED, result_param2 = the
+  frame) once the world has reached it and that frame's telemetry has been
+  sent; ODOMETRY is the last message of a frame. While idle the world repeats
+  its HEARTBEAT and state every 0.25 s of wall clock so that clients can connect.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import select
+import threading
+import time
+
+import numpy as np
+
+from ndp_cli.link.endpoint import VehicleEndpoint
+from ndp_cli.model.frames import quat_enu_flu_to_ned_frd, quat_to_euler
+from ndp_cli.sim.autopilot import LandedState
+from ndp_cli.sim.world import World
+
+IDLE_REPEAT_S = 0.25
+IDLE_STREAMS = ("HEARTBEAT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
+
+
+@dataclasses.dataclass(frozen=True)
+class Telemetry:
+    """One vehicle's reported state (ENU / FLU) and status, as its endpoint encodes it."""
+
+    t_s: float
+    position_W_m: np.ndarray
+    velocity_W_mps: np.ndarray
+    velocity_B_mps: np.ndarray
+    q_WB: np.ndarray
+    omega_B_radps: np.ndarray
+    specific_force_B_mps2: np.ndarray
+    rpm: np.ndarray
+    battery_v: float
+    battery_full_v: float
+    battery_empty_v: float
+    armed: bool
+    custom_mode: int
+    landed_state: LandedState
+    home_W_m: np.ndarray
+    q_wire: list[float]  # FRD -> NED, [w, x, y, z]
+    rpy_wire_rad: tuple[float, float, float]  # roll, pitch, yaw of q_wire
+
+
+class WorldPort:
+    """The commands and views an endpoint uses, over a :class:`World`."""
+
+    def __init__(self, world: World, lockstep: bool):
+        self.w = world
+        self.lockstep = lockstep
+        self.home = [np.array(p, dtype=float) for p in world.scenario.start_positions_m()]
+
+    def arm(self, i: int):
+        return self.w.arm(i)
+
+    def disarm(self, i: int, force: bool = False):
+        return self.w.disarm(i, force)
+
+    def set_mode(self, i: int, main: int, sub: int):
+        return self.w.set_mode(i, main, sub)
+
+    def set_attitude_target(self, i, mask, q, rates, thrust):
+        self.w.set_attitude_target(i, mask, q, rates, thrust)
+
+    def telemetry(self, i: int, vb: np.ndarray, q_wire: np.ndarray, rpy: np.ndarray) -> Telemetry:
+        r, c, ap = self.w.reading, self.w.commanders[i], self.w.scenario.autopilot
+        return Telemetry(r.t_s, r.position_W_m[i], r.velocity_W_mps[i], vb[i], r.q_WB[i], r.omega_B_radps[i],
+                         r.specific_force_B_mps2[i], r.rpm[i], float(r.battery_v[i]), ap.battery_full_v,
+                         ap.battery_empty_v, c.armed, c.custom_mode, c.landed_state, self.home[i],
+                         [float(v) for v in q_wire[i]], tuple(float(v) for v in rpy[i]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Ports:
+    vehicle_port_base: int = 14580
+    client_port_base: int = 14540
+    client_host: str = "127.0.0.1"
+    bind_host: str = "127.0.0.1"
+
+
+class SitlServer:
+    def __init__(self, world: World, *, lockstep: bool | None = None, ports: Ports = Ports()):
+        self.world = world
+        self.lockstep = world.scenario.timing.lockstep if lockstep is None else lockstep
+        self.port = WorldPort(world, self.lockstep)
+        self.endpoints = [
+            VehicleEndpoint(i, self.port, vehicle_port_base=ports.vehicle_port_base,
+                            client_port_base=ports.client_port_base, client_host=ports.client_host,
+                            bind_host=ports.bind_host)
+            for i in range(world.n)
+        ]
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.frame_wall_s: list[float] = []  # wall time of each frame's telemetry (real time)
+        self.error: BaseException | None = None
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> SitlServer:
+        self._thread = threading.Thread(target=self._run_guarded, name="ndp-sitl", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        for e in self.endpoints:
+            e.close()
+
+    def __enter__(self) -> SitlServer:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def endpoint_lines(self) -> list[str]:
+        return [e.endpoint_text() for e in self.endpoints]
+
+    def counters(self) -> list[dict[str, int]]:
+        return [dict(e.counters) for e in self.endpoints]
+
+    def _run_guarded(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # noqa: BLE001 - reported to the owner thread
+            self.error = exc
+
+    def run(self) -> None:
+        """Serve until :meth:`stop` (blocking)."""
+        self._send_all(force=True)
+        if self.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+
+    # --- loops ----------------------------------------------------------------------------------
+    def _poll_all(self) -> int:
+        return sum(e.poll() for e in self.endpoints)
+
+    def _wait(self, timeout_s: float) -> None:
+        if timeout_s > 0:
+            select.select([e.sock for e in self.endpoints], [], [], timeout_s)
+
+    def _send_all(self, force: bool = False, only: tuple[str, ...] | None = None) -> None:
+        r = self.world.reading
+        vb = r.velocity_B_mps
+        q_wire = quat_enu_flu_to_ned_frd(r.q_WB)
+        q_wire *= np.where(q_wire[:, :1] < 0, -1.0, 1.0)
+        rpy = quat_to_euler(q_wire)
+        for i, e in enumerate(self.endpoints):
+            tel = self.port.telemetry(i, vb, q_wire, rpy)
+            if force:
+                e.resend(tel, only or IDLE_STREAMS)
+            else:
+                e.send_due(tel.t_s, tel)
+
+    def _run_lockstep(self) -> None:
+        last_out = time.monotonic()
+        while not self._stop.is_set():
+            self._poll_all()
+            grants = [e.lockstep_grant for e in self.endpoints if e.lockstep_grant is not None]
+            if grants and self.world.frame < min(grants):
+                self.world.step()
+                self._send_all()
+                for e in self.endpoints:
+                    e.ack_advance_if_reached(self.world.frame)
+                last_out = time.monotonic()
+                continue
+            for e in self.endpoints:
+                e.ack_advance_if_reached(self.world.frame)
+            now = time.monotonic()
+            if now - last_out >= IDLE_REPEAT_S:
+                self._send_all(force=True)
+                last_out = now
+            self._wait(min(0.05, IDLE_REPEAT_S))
+
+    def _run_realtime(self) -> None:
+        dt = self.world.dt_s
+        next_t = time.monotonic() + dt
+        while not self._stop.is_set():
+            while True:
+                self._poll_all()
+                remaining = next_t - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._wait(remaining)
+            self.world.step()
+            self._send_all()
+            self.frame_wall_s.append(time.monotonic())
+            next_t += dt
+            if time.monotonic() - next_t > 10 * dt:  # fell far behind: resynchronize, do not burst
+                next_t = time.monotonic() + dt
