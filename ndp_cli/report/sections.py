@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -285,7 +286,8 @@ def before_after_table(name: str, data: dict[str, Any]) -> Table | None:
         after = flat.get(key.replace("before", "after"))
         if after is None or isinstance(after, str):
             continue
-        quantity = key.replace("before", "·").replace("..", ".").strip(".")
+        quantity = re.sub(r"[._]?before[._]?", ".", key)
+        quantity = re.sub(r"\.+", ".", quantity).strip(".")
         change = m.reduction_pct(float(before), float(after))
         rows.append((quantity, _cell(before), _cell(after), fmt(change, 2)))
     if not rows:

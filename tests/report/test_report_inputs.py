@@ -98,12 +98,22 @@ def test_diagnose_folder_before_after_and_figures(tmp_path):
     (dg / "manifest.json").write_text(json.dumps({"stage": "diagnose", "schema_version": 1}))
     (dg / "diagnosis.md").write_text("# Diagnosis\n\nmissing effect: rotor drag\n")
     (dg / "diagnosis.json").write_text(
-        json.dumps({"effect": "rotor_drag", "gap": {"before": {"rmse_n": 0.8}, "after": {"rmse_n": 0.2}}})
+        json.dumps(
+            {
+                "effect": "rotor_drag",
+                "gap": {"before": {"rmse_n": 0.8}, "after": {"rmse_n": 0.2}},
+                "heldout": {
+                    "residual_before": {"hover": {"force_rms_n": 0.5}},
+                    "residual_after": {"hover": {"force_rms_n": 0.4}},
+                },
+            }
+        )
     )
     _tiny_png(dg / "residual_before.png")
     r = build_report([dg], ReportOptions(out=tmp_path / "r"))
     md = r.markdown.read_text()
-    assert "| gap.·.rmse_n | 0.8 | 0.2 | 75.00 |" in md
+    assert "| gap.rmse_n | 0.8 | 0.2 | 75.00 |" in md
+    assert "| heldout.residual.hover.force_rms_n | 0.5 | 0.4 | 20.00 |" in md
     assert "missing effect: rotor drag" in md
     assert [p.name for p in r.figures] == ["diagnose_diag_residual_before.png"]
 
