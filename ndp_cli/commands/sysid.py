@@ -47,7 +47,7 @@ def register(app: typer.Typer) -> None:
             None, "--update", help="Vehicle TOML file to write k_t, k_q, motor time constant into."
         ),
         out_png: Path | None = typer.Option(
-            None, "--out-png", help="Figure of fits and residuals [reports/sysid/<csv>_loadcell.png]."
+            None, "--out-png", help="Figure of fits and residuals (default: reports/sysid/<csv>_loadcell.png)."
         ),
         spin: Spin = typer.Option(
             Spin.ccw, "--spin", help="Spin of the driven pair seen from above (vehicle file: +1 = ccw)."
@@ -122,12 +122,14 @@ def register(app: typer.Typer) -> None:
         mass_kg: float = typer.Option(..., "--mass-kg", help="Suspended mass (kg)."),
         wire_separation_m: float = typer.Option(..., "--wire-separation-m", help="Distance D between the wires (m)."),
         wire_length_m: float = typer.Option(..., "--wire-length-m", help="Wire length L (m)."),
-        gravity_mps2: float | None = typer.Option(None, "--gravity-mps2", help="g [the vehicle file's, else 9.81]."),
+        gravity_mps2: float | None = typer.Option(
+            None, "--gravity-mps2", help="g (default: the vehicle file's, else 9.81)."
+        ),
         update: Path | None = typer.Option(
             None, "--update", help="Vehicle TOML file to write this axis of the inertia into."
         ),
         out_png: Path | None = typer.Option(
-            None, "--out-png", help="Figure of fit and residuals [reports/sysid/<csv>_bifilar.png]."
+            None, "--out-png", help="Figure of fit and residuals (default: reports/sysid/<csv>_bifilar.png)."
         ),
         time_column: str = typer.Option("t_s", help="Time column (s)."),
         rate_column: str = typer.Option("rate_radps", help="Gyro rate column (rad/s)."),
