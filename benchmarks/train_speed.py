@@ -1,0 +1,139 @@
+"""Default (fast) schedule against the paper's settings, on the same synthetic labels, per γ.
+
+How the comparison is made honest: both schedules train from the same seed on
+the same label table (synthetic, from a known downwash field, with a
+pass-blocked train/test split) and are scored on the same test rows with the
+exported float64 network. The paper's settings (full batch, Adam lr 1e-4, MSE)
+run for ``--paper-epochs`` epochs, 20,000 by default, i.e. the full schedule,
+not an extrapolation; with fewer epochs the script says so in its output, and
+the paper's figure is then the test MSE after that many epochs (an upper bound
+on what the full schedule would reach only if its curve keeps falling). The
+paper runs' wall time per epoch is measured, and the full 20,000 epochs' time
+is reported as measured (or, if shortened, as that per-epoch time × 20,000,
+marked ``extrapolated``).
+
+Each (γ, schedule) run is one process with one torch thread, two at a time on a
+two-core machine. The machine is shared: wall times are noisy.
+
+    .venv/bin/python benchmarks/train_speed.py [--passes 120] [--gamma 0 2 4 8] [--paper-epochs 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import multiprocessing
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ndp_cli.learn.synthetic import SyntheticOptions, write_synthetic_labels  # noqa: E402
+
+
+def _run(labels: str, gamma: float, schedule_name: str, epochs: int | None, eval_every: int) -> dict:
+    import torch
+
+    from ndp_cli.learn.bundle import mlp_forward
+    from ndp_cli.learn.dataset import load_labels
+    from ndp_cli.learn.metrics import mse_report
+    from ndp_cli.learn.network import weights_numpy
+    from ndp_cli.learn.schedules import SCHEDULES
+    from ndp_cli.learn.trainer import train_network
+
+    torch.set_num_threads(1)
+    data = load_labels(labels)
+    schedule = SCHEDULES[schedule_name]
+    if epochs is not None:
+        schedule = schedule.replace(epochs=epochs)
+    curve: list[tuple[int, float, float]] = []
+
+    def monitor(epoch: int, wall_s: float, model) -> None:
+        if eval_every and (epoch + 1) % eval_every == 0:
+            mse = mse_report(data.y_test, mlp_forward(weights_numpy(model), data.x_test))["mse"]
+            curve.append((epoch + 1, wall_s, mse))
+
+    result = train_network(data, gamma, schedule, seed=0, on_epoch=monitor if schedule_name == "paper" else None)
+    test = mse_report(data.y_test, mlp_forward(result.weights, data.x_test))
+    return {
+        "gamma": gamma,
+        "schedule": schedule_name,
+        "test_mse": test["mse"],
+        "wall_s": result.wall_s,
+        "epochs": result.epochs_run,
+        "stopped_by": result.stopped_by,
+        "curve": curve,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--passes", type=int, default=120, help="synthetic crossing passes (120: ~16k train rows)")
+    ap.add_argument("--gamma", type=float, nargs="+", default=[0.0, 2.0, 4.0, 8.0])
+    ap.add_argument("--paper-epochs", type=int, default=20_000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--labels", type=Path, default=None, help="use this label table instead of synthetic labels")
+    args = ap.parse_args()
+    tmp = tempfile.TemporaryDirectory()
+    labels = args.labels or write_synthetic_labels(Path(tmp.name) / "labels", SyntheticOptions(n_passes=args.passes))
+    from ndp_cli.learn.dataset import load_labels
+
+    data = load_labels(labels)
+    print(f"labels: {labels} train rows {data.n_train}, test rows {data.n_test}")
+    full = args.paper_epochs >= 20_000
+    if not full:
+        print(f"NOTE: paper settings shortened to {args.paper_epochs} of 20000 epochs; paper figures are after those")
+    jobs = []
+    for g in args.gamma:
+        jobs.append((str(labels), g, "paper", args.paper_epochs, max(1, args.paper_epochs // 20)))
+        jobs.append((str(labels), g, "fast", None, 0))
+    results: dict[tuple[float, str], dict] = {}
+    t0 = time.perf_counter()
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
+        futs = {pool.submit(_run, *job): job for job in jobs}
+        for fut in cf.as_completed(futs):
+            r = fut.result()
+            results[(r["gamma"], r["schedule"])] = r
+            print(
+                f"  done γ={r['gamma']:g} {r['schedule']:<5} test MSE {r['test_mse']:.5f} N² "
+                f"in {r['wall_s']:.1f} s ({r['epochs']} epochs, {r['stopped_by']})",
+                flush=True,
+            )
+    print(f"total wall {time.perf_counter() - t0:.0f} s")
+    print(
+        f"{'γ':>4} {'paper MSE':>10} {'paper s':>9} {'fast MSE':>10} {'fast s':>7} {'fast/paper':>10} "
+        f"{'within 5%':>9}"
+    )
+    figures = []
+    ratios = []
+    for g in args.gamma:
+        p, f = results[(g, "paper")], results[(g, "fast")]
+        per_epoch = p["wall_s"] / p["epochs"]
+        paper_s = p["wall_s"] if full else per_epoch * 20_000
+        ratio = f["test_mse"] / p["test_mse"]
+        ratios.append(ratio)
+        ok = ratio <= 1.05 and f["wall_s"] <= 60.0
+        tag = "" if full else " (extrapolated)"
+        print(
+            f"{g:>4g} {p['test_mse']:>10.5f} {paper_s:>9.0f}{tag} {f['test_mse']:>10.5f} {f['wall_s']:>7.1f} "
+            f"{ratio:>10.3f} {'yes' if ok else 'NO':>9}"
+        )
+        curve = ", ".join(f"{e}:{m:.4f}" for e, _, m in p["curve"][:: max(1, len(p["curve"]) // 5)])
+        print(f"      paper test-MSE curve (epoch:MSE) {curve}")
+        figures.append(
+            f"g{g:g}_fast_mse={f['test_mse']:.5f} g{g:g}_paper_mse={p['test_mse']:.5f} "
+            f"g{g:g}_fast_s={f['wall_s']:.1f} g{g:g}_paper_s={paper_s:.0f}"
+        )
+    print(
+        f"train_speed paper_epochs={args.paper_epochs} train_rows={data.n_train} "
+        f"max_mse_ratio={max(ratios):.3f} median_mse_ratio={float(np.median(ratios)):.3f} " + " ".join(figures)
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""``ndp train``: the γ sweep of the spectrally normalized downwash network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ndp_cli.commands._common import console, err_console, stage_errors
+from ndp_cli.errors import NdpError
+
+
+def _parse_gammas(first: list[float], extra: list[str]) -> tuple[float, ...]:
+    values = list(first)
+    for token in extra:
+        try:
+            values.append(float(token))
+        except ValueError:
+            raise NdpError(f"unexpected argument {token!r}; γ values are numbers, e.g. --gamma 0 2 4 8") from None
+    from ndp_cli.learn.network import check_gamma
+
+    return tuple(check_gamma(v) for v in values)
+
+
+def _table(rows: list[dict]) -> list[str]:
+    head = (
+        f"{'γ':>5} {'train MSE':>10} {'test MSE':>10} {'test x/y/z (N²)':>26} {'σ per layer':>27} "
+        f"{'∏σ':>9} {'OOS max|F|':>10} {'OOS':>4} {'wall s':>7}"
+    )
+    lines = [head]
+    for r in rows:
+        t = r["test"]
+        axes = f"{t['mse_x']:.4f}/{t['mse_y']:.4f}/{t['mse_z']:.4f}"
+        sig = " ".join(f"{s:.2f}" for s in r["sigma"])
+        oos = r["out_of_support"]
+        lines.append(
+            f"{r['gamma']:>5g} {r['train']['mse']:>10.5f} {t['mse']:>10.5f} {axes:>26} {sig:>27} "
+            f"{r['lipschitz_bound']:>9.3g} {oos['max_force_n']:>10.3g} {'pass' if oos['passed'] else 'FAIL':>4} "
+            f"{r['wall_s']:>7.1f}"
+        )
+    return lines
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(
+        "train",
+        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    )
+    @stage_errors
+    def train(
+        ctx: typer.Context,
+        labels: Path = typer.Argument(..., help="Label folder from 'ndp label', or its parquet table."),
+        gamma: list[float] = typer.Option(
+            [0.0, 2.0, 4.0, 8.0], "--gamma", help="Spectral-norm limits to sweep: --gamma 0 2 4 8 (0 = off)."
+        ),
+        out: Path = typer.Option(..., "--out", help="Output folder: a bundle per γ, metrics.json, fz_maps.png."),
+        paper: bool = typer.Option(False, "--paper", help="The paper's schedule: full batch, 20,000 epochs, lr 1e-4."),
+        epochs: int | None = typer.Option(None, "--epochs", help="Override the schedule's epoch count."),
+        hidden: str = typer.Option("128,64,128", "--hidden", help="Hidden layer sizes, comma separated."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the initial weights and the minibatch order."),
+        workers: int | None = typer.Option(None, "--workers", help="Training processes (default: cores allow)."),
+        device: str = typer.Option("auto", "--device", help="auto (GPU when present), cpu or cuda."),
+        max_wall_s: float | None = typer.Option(
+            None, "--max-wall-s", help="Wall budget per γ of the training loop (fast schedule default 50 s)."
+        ),
+    ) -> None:
+        """Train the downwash network for every γ and compare them (table, Fig. 6 maps, out-of-support check)."""
+        from ndp_cli.learn.schedules import FAST, PAPER
+        from ndp_cli.learn.sweep import TrainOptions, run_sweep
+
+        gammas = _parse_gammas(gamma, ctx.args)
+        try:
+            hidden_sizes = tuple(int(v) for v in hidden.split(",") if v.strip())
+        except ValueError:
+            raise NdpError(f"--hidden {hidden!r}: expected comma-separated integers, e.g. 128,64,128") from None
+        if device not in ("auto", "cpu", "cuda"):
+            raise NdpError(f"--device {device!r}: expected auto, cpu or cuda")
+        schedule = PAPER if paper else FAST
+        if epochs is not None:
+            if epochs < 1:
+                raise NdpError(f"--epochs {epochs}: expected at least 1")
+            schedule = schedule.replace(epochs=epochs)
+        if max_wall_s is not None:
+            schedule = schedule.replace(max_wall_s=max_wall_s)
+        options = TrainOptions(
+            gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed, workers=workers, device=device
+        )
+
+        def on_done(g: float, row: dict | None, error: str | None) -> None:
+            if row is not None:
+                console.print(f"γ = {g:g}: test MSE {row['test']['mse']:.5f} N² in {row['wall_s']:.1f} s")
+            else:
+                err_console.print(f"γ = {g:g} failed: {error}")
+
+        console.print(f"training γ = {', '.join(f'{g:g}' for g in gammas)} with the {schedule.name} schedule")
+        result = run_sweep(labels, out, options, on_done=on_done)
+        for line in _table(result.rows):
+            console.print(line, soft_wrap=True)
+        rec = result.recommendation
+        if rec["gamma"] is None:
+            console.print(f"suggestion: none ({rec['reason']}); rule: {rec['rule']}", soft_wrap=True)
+        else:
+            console.print(f"suggestion: γ = {rec['gamma']:g} ({rec['reason']}); rule: {rec['rule']}", soft_wrap=True)
+        console.print(f"wrote {result.metrics_path}" + (f", {result.figure_path}" if result.figure_path else ""))
+        if result.failures:
+            failed = "; ".join(f"γ = {f['gamma']:g}: {f['error']}" for f in result.failures)
+            raise NdpError(f"{len(result.failures)} γ failed ({failed}); the others' bundles are in {out}")

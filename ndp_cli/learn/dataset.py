@@ -1,0 +1,131 @@
+"""Reading and checking a label table for training.
+
+A label table is the output of ``ndp label``: a folder with a parquet table
+and ``manifest.json``, or the parquet file itself. Columns are exactly
+:data:`ndp_cli.tables.LABEL_COLUMNS`; the ``split`` column says which rows are
+``train`` and which ``test``. Features: neighbour - ego position (m) and
+velocity (m/s), world ENU. Targets: disturbance force on the ego (N), world ENU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ndp_cli.artifacts import sha256_file
+from ndp_cli.errors import InputDataError
+from ndp_cli.tables import LABEL_COLUMNS, LABEL_FEATURES, LABEL_TARGETS
+
+LABEL_TABLE_NAMES = ("labels.parquet",)  # preferred names inside a label folder
+MIN_TRAIN_ROWS = 100
+MIN_TEST_ROWS = 20
+SPLIT_VALUES = ("train", "test")
+
+FEATURE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
+TARGET_UNITS = ("N", "N", "N")
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelData:
+    """Training and test arrays from one label table (float64; rows in table order)."""
+
+    path: Path  # the parquet file read
+    sha256: str  # hash of that file's bytes
+    x_train: np.ndarray  # (n_train, 6) features
+    y_train: np.ndarray  # (n_train, 3) force, N
+    x_test: np.ndarray
+    y_test: np.ndarray
+
+    @property
+    def n_train(self) -> int:
+        return len(self.x_train)
+
+    @property
+    def n_test(self) -> int:
+        return len(self.x_test)
+
+
+def resolve_label_table(path: str | Path) -> Path:
+    """The parquet file of a label folder (``labels.parquet``, or the only ``*.parquet``), or ``path`` itself."""
+    path = Path(path)
+    if not path.exists():
+        raise InputDataError("no such label table or folder", path=path)
+    if path.is_file():
+        if path.suffix != ".parquet":
+            raise InputDataError("expected a parquet label table or the output folder of 'ndp label'", path=path)
+        return path
+    for name in LABEL_TABLE_NAMES:
+        if (path / name).is_file():
+            return path / name
+    found = sorted(path.glob("*.parquet"))
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise InputDataError("no parquet label table in this folder; expected the output of 'ndp label'", path=path)
+    names = ", ".join(p.name for p in found)
+    raise InputDataError(f"several parquet tables ({names}); pass the label table file itself", path=path)
+
+
+def load_labels(
+    path: str | Path, *, min_train_rows: int = MIN_TRAIN_ROWS, min_test_rows: int = MIN_TEST_ROWS
+) -> LabelData:
+    """Read and check a label table; raise :class:`InputDataError` naming the file and field on bad input."""
+    table_path = resolve_label_table(path)
+    try:
+        table = pd.read_parquet(table_path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for unreadable files
+        raise InputDataError(f"unreadable parquet ({type(exc).__name__})", path=table_path) from exc
+    columns = list(table.columns)
+    missing = [c for c in LABEL_COLUMNS if c not in columns]
+    if missing:
+        raise InputDataError(
+            f"missing column(s) {', '.join(missing)}; a label table has {', '.join(LABEL_COLUMNS)}",
+            path=table_path,
+            field=missing[0],
+        )
+    extra = [c for c in columns if c not in LABEL_COLUMNS]
+    if extra:
+        raise InputDataError(
+            f"unexpected column(s) {', '.join(extra)}; a label table has exactly {', '.join(LABEL_COLUMNS)}",
+            path=table_path,
+            field=extra[0],
+        )
+    for name in LABEL_FEATURES + LABEL_TARGETS:
+        values = pd.to_numeric(table[name], errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise InputDataError(
+                f"{int(bad.sum())} non-finite or non-numeric value(s), first at row {row}; expected finite numbers",
+                path=table_path,
+                field=name,
+            )
+    split = table["split"].astype(str)
+    unknown = sorted(set(split.unique()) - set(SPLIT_VALUES))
+    if unknown:
+        raise InputDataError(
+            f"unknown split value(s) {unknown[:3]}; expected 'train' or 'test'", path=table_path, field="split"
+        )
+    is_train = (split == "train").to_numpy()
+    is_test = (split == "test").to_numpy()
+    if is_train.sum() < min_train_rows:
+        raise InputDataError(
+            f"{int(is_train.sum())} train rows; need at least {min_train_rows}", path=table_path, field="split"
+        )
+    if is_test.sum() < min_test_rows:
+        raise InputDataError(
+            f"{int(is_test.sum())} test rows; need at least {min_test_rows}", path=table_path, field="split"
+        )
+    x = table[list(LABEL_FEATURES)].to_numpy(dtype=np.float64)
+    y = table[list(LABEL_TARGETS)].to_numpy(dtype=np.float64)
+    return LabelData(
+        path=table_path,
+        sha256=sha256_file(table_path),
+        x_train=x[is_train],
+        y_train=y[is_train],
+        x_test=x[is_test],
+        y_test=y[is_test],
+    )

@@ -1,0 +1,101 @@
+"""The downwash MLP in torch and its spectral normalization (the authors' form).
+
+The network maps raw features (m, m/s) to raw force (N); there is no input or
+output scaling, so the trained network is the exported one and its Lipschitz
+bound holds in those units (N per unit of the Euclidean norm of the 6-vector).
+
+Spectral normalization as the authors applied it: after every optimizer step,
+each weight matrix whose largest singular value σ(W) exceeds γ is replaced by
+γ·W/σ(W); biases are untouched; γ = 0 turns it off. With ReLU (1-Lipschitz)
+activations the network's Lipschitz constant is at most ∏ σ(W_l) ≤ γ^(H+1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from ndp_cli.errors import NdpError
+
+PAPER_HIDDEN_SIZES = (128, 64, 128)  # Table II: 6-128-64-128-3
+ACTIVATION = "relu"
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkSpec:
+    """Layer sizes ``[n_in, *hidden, n_out]``; ReLU between layers, none on the output."""
+
+    n_in: int = 6
+    hidden: tuple[int, ...] = PAPER_HIDDEN_SIZES
+    n_out: int = 3
+
+    def __post_init__(self) -> None:
+        sizes = self.sizes
+        if any(int(n) != n or n < 1 for n in sizes):
+            raise NdpError(f"layer sizes must be positive integers, got {list(sizes)}", field="hidden")
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        return (self.n_in, *self.hidden, self.n_out)
+
+    @property
+    def n_weight_layers(self) -> int:
+        return len(self.hidden) + 1
+
+
+def check_gamma(gamma: float) -> float:
+    gamma = float(gamma)
+    if not np.isfinite(gamma) or gamma < 0.0:
+        raise NdpError(
+            f"γ must be a finite number ≥ 0 (0 turns spectral normalization off), got {gamma}", field="gamma"
+        )
+    return gamma
+
+
+def build_mlp(spec: NetworkSpec, seed: int, dtype: torch.dtype = torch.float32) -> torch.nn.Sequential:
+    """The MLP with He-normal weights (std sqrt(2/fan_in)) and zero biases, from ``seed``."""
+    gen = torch.Generator().manual_seed(int(seed))
+    layers: list[torch.nn.Module] = []
+    sizes = spec.sizes
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        lin = torch.nn.Linear(n_in, n_out, dtype=dtype)
+        with torch.no_grad():
+            w = torch.randn(n_out, n_in, generator=gen, dtype=torch.float64) * np.sqrt(2.0 / n_in)
+            lin.weight.copy_(w.to(dtype))
+            lin.bias.zero_()
+        layers.append(lin)
+        if i < len(sizes) - 2:
+            layers.append(torch.nn.ReLU())
+    return torch.nn.Sequential(*layers)
+
+
+def linear_layers(model: torch.nn.Module) -> list[torch.nn.Linear]:
+    return [m for m in model.modules() if isinstance(m, torch.nn.Linear)]
+
+
+@torch.no_grad()
+def spectral_normalize_(model: torch.nn.Module, gamma: float) -> None:
+    """Rescale, in place, every weight with σ(W) > γ to γ·W/σ(W); biases untouched; γ = 0: nothing."""
+    if gamma <= 0.0:
+        return
+    for lin in linear_layers(model):
+        sigma = torch.linalg.matrix_norm(lin.weight, ord=2)
+        if sigma > gamma:
+            lin.weight.mul_(gamma / sigma)
+
+
+def weights_numpy(model: torch.nn.Module) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(W0, b0), (W1, b1), …]`` as float64 numpy arrays, W out×in, in layer order."""
+    return [
+        (lin.weight.detach().cpu().double().numpy().copy(), lin.bias.detach().cpu().double().numpy().copy())
+        for lin in linear_layers(model)
+    ]
+
+
+def load_weights_(model: torch.nn.Module, weights: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    with torch.no_grad():
+        for lin, (w, b) in zip(linear_layers(model), weights, strict=True):
+            lin.weight.copy_(torch.as_tensor(w, dtype=lin.weight.dtype))
+            lin.bias.copy_(torch.as_tensor(b, dtype=lin.bias.dtype))

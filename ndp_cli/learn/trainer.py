@@ -1,0 +1,148 @@
+"""Training one network at one γ under a schedule (see :mod:`ndp_cli.learn.schedules`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from ndp_cli.learn.dataset import LabelData
+from ndp_cli.learn.network import NetworkSpec, build_mlp, check_gamma, spectral_normalize_, weights_numpy
+from ndp_cli.learn.schedules import Schedule
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    weights: list[tuple[np.ndarray, np.ndarray]]  # exported (W out×in, b), float64, layer order
+    state_dict: dict[str, torch.Tensor]  # the torch checkpoint of the kept weights
+    gamma: float
+    spec: NetworkSpec
+    schedule: Schedule
+    seed: int
+    device: str
+    epochs_run: int
+    best_epoch: int
+    n_fit: int  # train rows the optimizer saw
+    n_val: int  # train rows held out as validation blocks
+    wall_s: float
+    stopped_by: str  # "epochs" | "patience" | "wall"
+    history: list[dict[str, float]]  # per epoch: epoch, wall_s, lr, train_loss, val_mse
+
+
+def resolve_device(device: str = "auto") -> str:
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
+
+
+def validation_mask(n_rows: int, schedule: Schedule) -> np.ndarray:
+    """True for train rows in the held-out validation blocks (every ``val_every``-th block, table order)."""
+    mask = np.zeros(n_rows, dtype=bool)
+    if schedule.val_block_rows <= 0:
+        return mask
+    block = np.arange(n_rows) // schedule.val_block_rows
+    mask = (block % schedule.val_every) == schedule.val_every - 1
+    if mask.all() or not mask.any():
+        return np.zeros(n_rows, dtype=bool)
+    return mask
+
+
+def train_network(
+    data: LabelData,
+    gamma: float,
+    schedule: Schedule,
+    spec: NetworkSpec = NetworkSpec(),
+    *,
+    seed: int = 0,
+    device: str = "auto",
+    on_epoch: Callable[[int, float, torch.nn.Module], None] | None = None,
+) -> TrainResult:
+    """Train from ``seed``: Adam on MSE, spectral normalization after every step (γ = 0: off)."""
+    gamma = check_gamma(gamma)
+    device = resolve_device(device)
+    torch.manual_seed(seed)
+    model = build_mlp(spec, seed).to(device)
+    spectral_normalize_(model, gamma)  # the initial weights obey the bound too
+    val = validation_mask(data.n_train, schedule)
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+    x_fit, y_fit = as_t(data.x_train[~val]), as_t(data.y_train[~val])
+    x_val, y_val = as_t(data.x_train[val]), as_t(data.y_train[val])
+    n_fit = len(x_fit)
+    batch = n_fit if schedule.batch_size is None else min(schedule.batch_size, n_fit)
+    opt = torch.optim.Adam(model.parameters(), lr=schedule.lr)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    best_val, best_epoch, best_state = np.inf, -1, None
+    history: list[dict[str, float]] = []
+    stopped_by = "epochs"
+    t0 = time.perf_counter()
+    epoch = 0
+    for epoch in range(schedule.epochs):
+        elapsed = time.perf_counter() - t0
+        if schedule.max_wall_s is not None and elapsed >= schedule.max_wall_s:
+            stopped_by = "wall"
+            break
+        progress = epoch / schedule.epochs
+        if schedule.max_wall_s is not None:
+            progress = max(progress, elapsed / schedule.max_wall_s)
+        lr = schedule.lr_at(progress)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        model.train()
+        order = None if batch == n_fit else torch.randperm(n_fit, generator=gen, device=device)
+        loss_sum = 0.0
+        for start in range(0, n_fit, batch):
+            if order is None:
+                xb, yb = x_fit, y_fit
+            else:
+                idx = order[start : start + batch]
+                xb, yb = x_fit[idx], y_fit[idx]
+            opt.zero_grad(set_to_none=True)
+            loss = torch.nn.functional.mse_loss(model(xb), yb)
+            loss.backward()
+            opt.step()
+            spectral_normalize_(model, gamma)
+            loss_sum += float(loss.detach()) * len(xb)
+        row = {"epoch": epoch, "wall_s": time.perf_counter() - t0, "lr": lr, "train_loss": loss_sum / n_fit}
+        if len(x_val):
+            with torch.no_grad():
+                val_mse = float(torch.nn.functional.mse_loss(model(x_val), y_val))
+            row["val_mse"] = val_mse
+            if val_mse < best_val:
+                best_val, best_epoch = val_mse, epoch
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            elif (
+                schedule.patience_epochs is not None
+                and progress >= 0.5
+                and epoch - best_epoch >= schedule.patience_epochs
+            ):
+                history.append(row)
+                stopped_by = "patience"
+                break
+        history.append(row)
+        if on_epoch is not None:
+            on_epoch(epoch, row["wall_s"], model)
+    wall_s = time.perf_counter() - t0
+    epochs_run = len(history)
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    else:
+        best_epoch = epochs_run - 1
+    return TrainResult(
+        weights=weights_numpy(model),
+        state_dict={k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        gamma=gamma,
+        spec=spec,
+        schedule=schedule,
+        seed=seed,
+        device=device,
+        epochs_run=epochs_run,
+        best_epoch=best_epoch,
+        n_fit=n_fit,
+        n_val=int(val.sum()),
+        wall_s=wall_s,
+        stopped_by=stopped_by,
+        history=history,
+    )

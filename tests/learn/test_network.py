@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+import torch
+
+from ndp_cli.errors import NdpError
+from ndp_cli.learn.bundle import mlp_forward
+from ndp_cli.learn.dataset import load_labels
+from ndp_cli.learn.metrics import empirical_lipschitz, layer_sigmas, lipschitz_bound
+from ndp_cli.learn.network import NetworkSpec, build_mlp, check_gamma, linear_layers, spectral_normalize_
+from ndp_cli.learn.schedules import FAST, PAPER
+from ndp_cli.learn.trainer import train_network
+
+
+def test_paper_sizes_and_init_scale():
+    model = build_mlp(NetworkSpec(), seed=0)
+    shapes = [tuple(lin.weight.shape) for lin in linear_layers(model)]
+    assert shapes == [(128, 6), (64, 128), (128, 64), (3, 128)]
+    w = linear_layers(model)[1].weight.detach().numpy()
+    assert abs(w.std() - np.sqrt(2.0 / 128)) < 0.01  # He-normal
+    assert all(float(lin.bias.detach().abs().max()) == 0.0 for lin in linear_layers(model))
+
+
+def test_spectral_normalization_caps_sigma_and_leaves_biases():
+    model = build_mlp(NetworkSpec(), seed=1, dtype=torch.float64)
+    with torch.no_grad():
+        for lin in linear_layers(model):
+            lin.bias.normal_()
+        linear_layers(model)[3].weight.mul_(0.01)  # already below γ
+    before = [(lin.weight.clone(), lin.bias.clone()) for lin in linear_layers(model)]
+    sig_before = [float(torch.linalg.matrix_norm(w, ord=2)) for w, _ in before]
+    spectral_normalize_(model, 2.0)
+    for (w0, b0), lin, s0 in zip(before, linear_layers(model), sig_before, strict=True):
+        s = float(torch.linalg.matrix_norm(lin.weight, ord=2))
+        assert torch.equal(lin.bias, b0)
+        if s0 > 2.0:
+            assert s == pytest.approx(2.0, rel=1e-12)
+            assert torch.allclose(lin.weight, w0 * (2.0 / s0))
+        else:
+            assert torch.equal(lin.weight, w0)
+    assert sig_before[0] > 2.0 and sig_before[3] < 2.0  # both branches exercised
+
+
+def test_gamma_zero_is_off_and_negative_is_refused():
+    model = build_mlp(NetworkSpec(), seed=2)
+    before = [lin.weight.clone() for lin in linear_layers(model)]
+    spectral_normalize_(model, 0.0)
+    assert all(torch.equal(a, lin.weight) for a, lin in zip(before, linear_layers(model), strict=True))
+    with pytest.raises(NdpError, match="γ"):
+        check_gamma(-1.0)
+    with pytest.raises(NdpError):
+        check_gamma(float("nan"))
+
+
+def test_schedules():
+    assert PAPER.batch_size is None and PAPER.epochs == 20_000 and PAPER.lr_at(0.7) == 1e-4
+    assert FAST.lr_at(0.0) == pytest.approx(0.1 * FAST.lr)
+    assert FAST.lr_at(FAST.warmup_fraction) == pytest.approx(FAST.lr)
+    assert FAST.lr_at(1.0) == pytest.approx(FAST.lr_final)
+    lrs = [FAST.lr_at(p) for p in np.linspace(FAST.warmup_fraction, 1, 20)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
+
+
+@pytest.mark.parametrize("gamma", [1.5, 2.0])
+def test_trained_network_obeys_the_bound(small_labels, gamma):
+    data = load_labels(small_labels)
+    spec = NetworkSpec(hidden=(32, 16, 32))
+    result = train_network(data, gamma, FAST.replace(epochs=4, lr=1e-2), spec, seed=0, device="cpu")
+    sig = layer_sigmas(result.weights)
+    bound = lipschitz_bound(result.weights)
+    n_layers = spec.n_weight_layers
+    # float32 training: σ is γ to float32 rounding after the rescale.
+    assert max(sig) <= gamma * (1 + 1e-6)
+    assert bound <= gamma**n_layers * (1 + 1e-5)
+    assert max(sig) > 0.9 * gamma  # the constraint was active, so the test can fail
+    ratio = empirical_lipschitz(lambda x: mlp_forward(result.weights, x), data.x_train, n_pairs=20_000)
+    assert 0.0 < ratio <= bound
+
+
+def test_unconstrained_network_also_below_its_own_bound(small_labels):
+    data = load_labels(small_labels)
+    result = train_network(data, 0.0, FAST.replace(epochs=2), NetworkSpec(hidden=(32, 32)), device="cpu")
+    bound = lipschitz_bound(result.weights)
+    ratio = empirical_lipschitz(lambda x: mlp_forward(result.weights, x), data.x_train)
+    assert ratio <= bound
+
+
+def test_same_seed_same_weights(small_labels):
+    data = load_labels(small_labels)
+    sched = FAST.replace(epochs=2, max_wall_s=None)
+    spec = NetworkSpec(hidden=(16, 16))
+    a = train_network(data, 4.0, sched, spec, seed=3, device="cpu")
+    b = train_network(data, 4.0, sched, spec, seed=3, device="cpu")
+    assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a.weights, b.weights, strict=True))
