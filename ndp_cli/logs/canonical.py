@@ -148,14 +148,14 @@ def _bracket(t_src: np.ndarray, grid: np.ndarray, max_gap_s: float) -> tuple[np.
     if n == 0:
         return np.zeros(len(grid), int), np.zeros(len(grid)), np.zeros(len(grid), bool)
     i = np.searchsorted(t_src, grid, side="right") - 1
-    at_end = (i == n - 1) & (grid == t_src[-1])
+    at_end = np.abs(grid - t_src[-1]) <= 1e-9  # the last sample, up to rounding of the stamps
     i = np.clip(i, 0, max(n - 2, 0))
     if n == 1:
-        return i, np.zeros(len(grid)), grid == t_src[0]
+        return i, np.zeros(len(grid)), np.abs(grid - t_src[0]) <= 1e-9
     span = t_src[i + 1] - t_src[i]
     s = (grid - t_src[i]) / span
     valid = ((s >= 0) & (s <= 1) & (span <= max_gap_s)) | at_end
-    s = np.where(at_end, 1.0, s)
+    s = np.where(at_end, 1.0, np.clip(s, 0.0, 1.0))
     return i, s, valid
 
 
@@ -189,17 +189,15 @@ def cross_correlation_lag(
     grid = np.arange(t0, t1, 1.0 / rate_hz)
     a = np.stack([np.interp(grid, t_a, col) for col in np.atleast_2d(x_a.T)], axis=1)
     b = np.stack([np.interp(grid, t_b, col) for col in np.atleast_2d(x_b.T)], axis=1)
-    a -= a.mean(axis=0)
-    b -= b.mean(axis=0)
     k = int(round(max_lag_s * rate_hz))
     n = len(grid)
     lags = np.arange(-k, k + 1)
     score = np.empty(len(lags))
     for j, lag in enumerate(lags):
-        if lag >= 0:
-            score[j] = np.sum(a[: n - lag] * b[lag:]) / (n - lag)
-        else:
-            score[j] = np.sum(a[-lag:] * b[: n + lag]) / (n + lag)
+        x, y = (a[: n - lag], b[lag:]) if lag >= 0 else (a[-lag:], b[: n + lag])
+        x = x - x.mean(axis=0)
+        y = y - y.mean(axis=0)
+        score[j] = np.sum(x * y) / max(np.sqrt(np.sum(x * x) * np.sum(y * y)), 1e-300)  # Pearson per lag
     j = int(np.argmax(score))
     frac = 0.0
     if 0 < j < len(lags) - 1:
