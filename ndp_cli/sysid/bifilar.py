@@ -39,7 +39,8 @@ class BifilarOptions:
     time_column: str = "t_s"
     rate_column: str = "rate_radps"
     min_periods: float = 3.0
-    min_snr: float = 5.0  # oscillation amplitude over residual noise
+    min_snr: float = 5.0  # fitted amplitude over its standard error
+    min_prominence: float = 10.0  # FFT peak over the spectrum's median (white noise alone: about 4)
     release_fraction: float = 0.3  # the fit starts where |rate| first reaches this fraction of its peak
 
 
@@ -137,16 +138,21 @@ def identify_bifilar(frame: pd.DataFrame, options: BifilarOptions, source: str =
     t_all = frame[o.time_column].to_numpy(float)
     y_all = frame[o.rate_column].to_numpy(float)
     noise = 1.4826 * float(np.median(np.abs(np.diff(y_all, 2) - np.median(np.diff(y_all, 2))))) / math.sqrt(6.0)
-    centred = np.abs(y_all - np.median(y_all))
-    peak = float(np.percentile(centred, 99.5))
+    omega_all, prominence = _fft_peak_radps(t_all, y_all)
     no_osc = InputDataError(
-        f"no oscillation found (peak {peak:.3g} rad/s against noise {noise:.3g} rad/s); "
+        f"no oscillation found (spectral peak {prominence:.1f}x the median against noise {noise:.3g} rad/s); "
         "expected the pendulum's swing about the test axis",
         path=source,
         field=o.rate_column,
     )
-    if peak < o.min_snr * noise:
+    if not math.isfinite(omega_all) or prominence < o.min_prominence:
         raise no_osc
+    # The release: where the rate, averaged over an eighth of a period, first nears its largest swing.
+    dt = float(np.median(np.diff(t_all)))
+    width = max(int(round(2.0 * math.pi / omega_all / 8.0 / dt)), 1)
+    smooth = np.convolve(y_all, np.ones(width) / width, mode="same")
+    centred = np.abs(smooth - np.median(smooth))
+    peak = float(np.percentile(centred, 99.5))
     start = int(np.flatnonzero(centred >= o.release_fraction * peak)[0])
     t0 = float(t_all[start])
     t = t_all[start:] - t0
@@ -155,13 +161,8 @@ def identify_bifilar(frame: pd.DataFrame, options: BifilarOptions, source: str =
         raise no_osc
 
     omega0, prominence = _fft_peak_radps(t, y)
-    if not math.isfinite(omega0) or prominence < 10.0:
-        # Too short for a spectral peak: fall back on the spacing of mean crossings.
-        s = np.signbit(y - np.median(y)).astype(np.int8)
-        crossings = t[np.flatnonzero(np.diff(s))]
-        if crossings.size < 3:
-            raise no_osc
-        omega0 = math.pi / float(np.median(np.diff(crossings)))
+    if not math.isfinite(omega0) or prominence < o.min_prominence:
+        omega0 = omega_all
     half = t[-1] / 2
     first, second = t < half, t >= half
     a1 = np.hypot(*_linear_at(t[first], y[first], omega0, 0.0)[:2])
@@ -187,7 +188,8 @@ def identify_bifilar(frame: pd.DataFrame, options: BifilarOptions, source: str =
     except np.linalg.LinAlgError:
         raise no_osc from None
     rms = math.sqrt(float(np.mean(resid**2)))
-    if amp < o.min_snr * rms or not math.isfinite(omega) or omega <= 0:
+    amp_se = math.sqrt(max(float(cov[0, 0]), 0.0))
+    if not (math.isfinite(omega) and omega > 0 and amp > o.min_snr * amp_se):
         raise no_osc
 
     omega_n = math.hypot(omega, sigma)
@@ -196,8 +198,10 @@ def identify_bifilar(frame: pd.DataFrame, options: BifilarOptions, source: str =
     period = 2.0 * math.pi / omega_n
     period_se = period * math.sqrt(max(var_wn, 0.0)) / omega_n
 
-    # Periods that stand above the noise: until the envelope falls to 3x the residual rms.
-    visible_s = t[-1] if sigma <= 0 else min(t[-1], math.log(amp / (3.0 * rms)) / sigma)
+    # Periods that stand above the noise: while the envelope exceeds 3 standard errors of the
+    # amplitude of a sinusoid fitted to one period alone, 3 rms sqrt(2 / samples per period).
+    floor = 3.0 * rms * math.sqrt(2.0 * dt / period)
+    visible_s = t[-1] if sigma <= 0 else min(t[-1], math.log(max(amp / floor, 1.0)) / sigma)
     n_periods = max(visible_s, 0.0) / period
     if n_periods < o.min_periods:
         raise InputDataError(

@@ -43,7 +43,7 @@ class LoadCellOptions:
     tolerance: float = 0.02  # relative change allowed on a plateau
     tolerance_floor_krpm: float = 0.05
     settle_s: float = 0.25  # dropped at the start of each steady run (lag tail, mount ringing)
-    min_plateau_s: float = 0.4
+    min_plateau_s: float = 0.3
     rest_max_krpm: float = 0.5  # a plateau below this mean speed is "rotors at rest" (tare)
     min_levels: int = 3  # distinct spinning speed levels needed
     step_window_s: float = 0.3  # plateau time kept on each side of a step for the lag fit
@@ -149,7 +149,7 @@ def find_plateaus(t_s: np.ndarray, speed_krpm: np.ndarray, options: LoadCellOpti
     ranges = []
     for start, stop in zip(edges[::2], edges[1::2], strict=True):
         begin = np.searchsorted(t_s, t_s[start] + options.settle_s)
-        end = np.searchsorted(t_s, t_s[stop - 1] - 0.5 * options.lag_s, side="right")
+        end = int(stop)  # the +-lag_s window already keeps the next step out
         if end <= begin or t_s[end - 1] - t_s[begin] < options.min_plateau_s:
             continue
         level = smooth[begin:end]
@@ -221,8 +221,8 @@ def identify_loadcell(frame: pd.DataFrame, options: LoadCellOptions = LoadCellOp
     if len(spin_ranges) < o.min_levels or distinct < o.min_levels:
         raise InputDataError(
             f"no distinguishable plateaus: found {len(spin_ranges)} steady spinning level(s), {distinct} distinct; "
-            f"expected square waves with at least {o.min_levels} distinct rotor-speed levels held for "
-            f"{o.settle_s + o.min_plateau_s:.2f} s or longer",
+            f"expected square waves with at least {o.min_levels} distinct rotor-speed levels, each held "
+            f"longer than {2 * o.lag_s + o.settle_s + o.min_plateau_s:.2f} s plus the motor's settling time",
             path=source,
             field=f"{o.rpm_a_column}/{o.rpm_b_column}",
         )

@@ -144,3 +144,13 @@ def test_shipped_files_are_what_the_generator_writes(tmp_path):
         for column in fresh.columns:
             step = RESOLUTION[column]
             np.testing.assert_allclose(fresh[column], shipped[column], rtol=0, atol=1.01 * step, err_msg=column)
+
+
+def test_noisy_gyro_with_wandering_bias(vehicle):
+    """Ten times the gyro noise and a bias that wanders (not a line): the period still holds."""
+    frame = simulate_bifilar(vehicle, "z", seed=8, **SETUP)
+    rng = np.random.default_rng(8)
+    frame["rate_radps"] += rng.normal(0.0, 0.1, len(frame)) + 0.1 * np.sin(0.1 * frame["t_s"])
+    result = identify_bifilar(frame, BifilarOptions("z", vehicle.mass_kg, gravity_mps2=vehicle.gravity_mps2, **SETUP))
+    assert result.inertia_kgm2 == pytest.approx(vehicle.inertia_kgm2[2], rel=0.02)
+    assert abs(result.inertia_kgm2 - vehicle.inertia_kgm2[2]) < 5 * result.inertia_se_kgm2 + 1e-5 * 0.0145
