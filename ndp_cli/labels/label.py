@@ -199,7 +199,7 @@ def label(
     for ego, nb in itertools.permutations(names, 2):
         e = forces[ego].set_index("t_s")
         n = forces[nb].set_index("t_s")
-        joined = e.join(n[list(tables.POSITION + tables.VELOCITY)], rsuffix="_nb", how="inner")
+        joined = e.join(n[list(tables.POSITION + tables.VELOCITY)].add_suffix("_nb"), how="inner")
         if joined.empty:
             continue
         pair = pd.DataFrame({"t_s": joined.index.to_numpy(), "vehicle": ego, "neighbor": nb})
