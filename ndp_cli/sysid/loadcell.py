@@ -202,7 +202,9 @@ def _fit_step(t: np.ndarray, y: np.ndarray, y1: float, y2: float) -> tuple[float
     return float(sol.x[0]), tau
 
 
-def identify_loadcell(frame: pd.DataFrame, options: LoadCellOptions = LoadCellOptions(), source: str = "<frame>"):
+def identify_loadcell(
+    frame: pd.DataFrame, options: LoadCellOptions = LoadCellOptions(), source: str = "<frame>"
+) -> LoadCellResult:
     """Fit k_t, k_q and the motor time constant to a checked recording (see :func:`read_loadcell`)."""
     o = options
     t = frame[o.time_column].to_numpy(float)
@@ -283,6 +285,7 @@ def identify_loadcell(frame: pd.DataFrame, options: LoadCellOptions = LoadCellOp
                 steps.append(StepFit(name, fit[0], y1, y2, fit[1]))
     taus = np.array([s.time_constant_s for s in steps])
     tau = float(np.median(taus)) if taus.size else None
+    # The median of the per-step fits; its standard error is about 1.2533 sigma / sqrt(n).
     tau_se = float(1.2533 * np.std(taus, ddof=1) / math.sqrt(taus.size)) if taus.size > 1 else None
     return LoadCellResult(k_t, k_q, tau, tau_se, plateaus, tuple(steps), f_bias[:2], q_bias[:2], o.pair_spin)
 
