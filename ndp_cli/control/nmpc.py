@@ -117,7 +117,7 @@ class Nmpc:
         self.horizon = N
         Q = state_weights(opt.q_position, opt.q_velocity, opt.q_attitude)
         R = [opt.r_thrust, opt.r_rate, opt.r_rate, opt.r_rate]
-        fns = build_functions(vehicle, N, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q], R)
+        fns, self.patterns = build_functions(vehicle, N, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q], R)
         bound = compile_functions([fns["lin"], fns["riccati"]], "ndp_nmpc", use_c=opt.compile_c)
         self._lin = bound["ndp_lin"]
         self._ric = bound["ndp_riccati"]
@@ -137,7 +137,7 @@ class Nmpc:
         self._dx0 = self._ric.inputs["dx0"][0]
         self._lo = np.empty((N, NU))
         self._hi = np.empty((N, NU))
-        for name in ("A", "B", "D", "Hxx", "gx", "gu"):
+        for name in ("A", "B", "D", "Hxx", "HxxN", "gx", "gu"):
             self._ric.bind_input(name, self._lin.outputs[name])
         self._has_solution = False
         self._solution_age_s = 0.0
@@ -148,7 +148,7 @@ class Nmpc:
     # --- public ------------------------------------------------------------------------------
     def qp_snapshot(self) -> QpSnapshot:
         """The last QP this controller solved, with its solution (for cross-checks and benchmarks)."""
-        return QpSnapshot.from_buffers(self._ric, self._lo, self._hi, self.last_qp_time_s)
+        return QpSnapshot.from_buffers(self._ric, self.patterns, self._lo, self._hi, self.last_qp_time_s)
 
     def reset(self) -> None:
         """Forget the warm start (the next step initializes from the reference)."""

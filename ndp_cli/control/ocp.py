@@ -23,7 +23,10 @@ numpy array of shape ``(N, n)`` is a CasADi ``n x N`` matrix.
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
+import numpy as np
 
 from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
 from ndp_cli.model.frames import quat_error_vector
@@ -31,6 +34,57 @@ from ndp_cli.model.vehicle import Vehicle
 
 NX = 10
 NU = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class Pattern:
+    """A matrix whose structural zeros and constant entries are known when the code is generated.
+
+    Only the ``variable`` entries (row, col) travel between the functions, as a vector; the
+    ``constant`` ones (row, col, value) are folded into the generated code.
+    """
+
+    shape: tuple[int, int]
+    variable: tuple[tuple[int, int], ...]
+    constant: tuple[tuple[int, int, float], ...]
+
+    @classmethod
+    def of(cls, expr: ca.SX) -> tuple[Pattern, ca.SX]:
+        """The pattern of ``expr`` and the vector of its variable entries."""
+        variable, constant, values = [], [], []
+        rows, cols = expr.sparsity().get_triplet()
+        for r, c in zip(rows, cols, strict=True):
+            e = expr[r, c]
+            if e.is_constant():
+                if float(e) != 0.0:
+                    constant.append((r, c, float(e)))
+            else:
+                variable.append((r, c))
+                values.append(e)
+        return cls(tuple(expr.shape), tuple(variable), tuple(constant)), ca.vertcat(*values)
+
+    @property
+    def size(self) -> int:
+        return len(self.variable)
+
+    def symbolic(self, v: ca.SX) -> ca.SX:
+        """The full matrix from the vector ``v`` of variable entries."""
+        M = ca.SX(*self.shape)
+        for r, c, value in self.constant:
+            M[r, c] = value
+        for i, (r, c) in enumerate(self.variable):
+            M[r, c] = v[i]
+        return M
+
+    def expand(self, values: np.ndarray) -> np.ndarray:
+        """Dense matrices ``(..., rows, cols)`` from variable entries ``(..., size)``."""
+        values = np.asarray(values, dtype=float)
+        out = np.zeros(values.shape[:-1] + self.shape)
+        for r, c, value in self.constant:
+            out[..., r, c] = value
+        for i, (r, c) in enumerate(self.variable):
+            out[..., r, c] = values[..., i]
+        return out
 
 
 def _cholesky_solve(H: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -77,8 +131,8 @@ def build_functions(
     stage_weights: list[float],
     terminal_weights: list[float],
     input_weights: list[float],
-) -> dict[str, ca.Function]:
-    """The CasADi functions ``lin`` and ``riccati`` (and their stage pieces) for one OCP."""
+) -> tuple[dict[str, ca.Function], dict[str, Pattern]]:
+    """The CasADi functions ``lin`` and ``riccati`` (and their stage pieces) and the matrix patterns."""
     N = horizon
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
@@ -95,24 +149,20 @@ def build_functions(
         return J.T @ W @ J, J.T @ (W @ residual), 0.5 * ca.dot(residual, W @ residual)
 
     Hs, gs, cs = gn(stage_weights)
+    Ht, gt, ct = gn(terminal_weights)
+    pat_A, A_nz = Pattern.of(ca.jacobian(x_next, x))
+    pat_B, B_nz = Pattern.of(ca.jacobian(x_next, u))
+    pat_H, H_nz = Pattern.of(Hs)
+    pat_HN, HN_nz = Pattern.of(Ht)
     Rw = ca.DM(input_weights)
     du_ref = u - ur
     stage_lin = ca.Function(
         "ndp_stage_lin",
         [x, u, xr, ur, fd],
-        [
-            ca.jacobian(x_next, x),
-            ca.jacobian(x_next, u),
-            x_next,
-            Hs,
-            gs,
-            Rw * du_ref,
-            cs + 0.5 * ca.dot(du_ref, Rw * du_ref),
-        ],
+        [A_nz, B_nz, x_next, H_nz, gs, Rw * du_ref, cs + 0.5 * ca.dot(du_ref, Rw * du_ref)],
         {"cse": True},
     )
-    Ht, gt, ct = gn(terminal_weights)
-    terminal_lin = ca.Function("ndp_terminal_lin", [x, xr], [Ht, gt, ct], {"cse": True})
+    terminal_lin = ca.Function("ndp_terminal_lin", [x, xr], [HN_nz, gt, ct], {"cse": True})
 
     X = ca.MX.sym("X", NX, N + 1)
     U = ca.MX.sym("U", NU, N)
@@ -124,18 +174,21 @@ def build_functions(
     lin = ca.Function(
         "ndp_lin",
         [X, U, Xr, Ur, Fd],
-        [ca.densify(o) for o in (A, B, Xn - X[:, 1:], ca.horzcat(Hxx, HN), ca.horzcat(gx, gN), gu, ca.sum2(c) + cN)],
+        [ca.densify(o) for o in (A, B, Xn - X[:, 1:], Hxx, HN, ca.horzcat(gx, gN), gu, ca.sum2(c) + cN)],
         ["X", "U", "Xr", "Ur", "Fd"],
-        ["A", "B", "D", "Hxx", "gx", "gu", "cost"],
+        ["A", "B", "D", "Hxx", "HxxN", "gx", "gu", "cost"],
     )
 
     # Masked Riccati recursion, one stage backward and one stage forward.
     P = ca.SX.sym("P", NX, NX)
     p = ca.SX.sym("p", NX)
-    Ak = ca.SX.sym("A", NX, NX)
-    Bk = ca.SX.sym("B", NX, NU)
+    a_nz = ca.SX.sym("a", pat_A.size)
+    b_nz = ca.SX.sym("b", pat_B.size)
+    h_nz = ca.SX.sym("h", pat_H.size)
+    Ak = pat_A.symbolic(a_nz)
+    Bk = pat_B.symbolic(b_nz)
     dk = ca.SX.sym("d", NX)
-    Hk = ca.SX.sym("Hxx", NX, NX)
+    Hk = pat_H.symbolic(h_nz)
     gxk = ca.SX.sym("gx", NX)
     guk = ca.SX.sym("gu", NU)
     rk = ca.SX.sym("r", NU)
@@ -157,10 +210,10 @@ def build_functions(
     K = sol[:, :NX]
     kff = sol[:, NX]
     Pk = Hk + Ak.T @ PA + K.T @ Hux + Hux.T @ K + K.T @ Huu @ K
-    Pk = 0.5 * (Pk + Pk.T)
+    Pk = ca.tril(Pk) + ca.tril(Pk, False).T  # symmetric by construction: the upper triangle is never computed
     pk = gxk + Ak.T @ Pd + K.T @ hu + Hux.T @ kff + K.T @ (Huu @ kff)
     back = ca.Function(
-        "ndp_ric_back", [P, p, Ak, Bk, dk, Hk, gxk, guk, rk, free, bval], [Pk, pk, K, kff], {"cse": True}
+        "ndp_ric_back", [P, p, a_nz, b_nz, dk, h_nz, gxk, guk, rk, free, bval], [Pk, pk, K, kff], {"cse": True}
     )
 
     dx = ca.SX.sym("dx", NX)
@@ -169,26 +222,29 @@ def build_functions(
     du = Kk @ dx + kk
     dxn = Ak @ dx + Bk @ du + dk
     grad = rk * du + guk + Bk.T @ (P @ dxn + p)
-    fwd = ca.Function("ndp_ric_fwd", [dx, Kk, kk, Ak, Bk, dk, P, p, rk, guk], [du, dxn, grad], {"cse": True})
+    fwd = ca.Function("ndp_ric_fwd", [dx, Kk, kk, a_nz, b_nz, dk, P, p, rk, guk], [du, dxn, grad], {"cse": True})
+    hn_nz = ca.SX.sym("hn", pat_HN.size)
+    terminal_P = ca.Function("ndp_terminal_P", [hn_nz], [ca.densify(pat_HN.symbolic(hn_nz))])
 
-    Am = ca.MX.sym("A", NX, NX * N)
-    Bm = ca.MX.sym("B", NX, NU * N)
+    Am = ca.MX.sym("A", pat_A.size, N)
+    Bm = ca.MX.sym("B", pat_B.size, N)
     Dm = ca.MX.sym("D", NX, N)
-    Hm = ca.MX.sym("Hxx", NX, NX * (N + 1))
+    Hm = ca.MX.sym("Hxx", pat_H.size, N)
+    HNm = ca.MX.sym("HxxN", pat_HN.size, 1)
     gxm = ca.MX.sym("gx", NX, N + 1)
     gum = ca.MX.sym("gu", NU, N)
     rm = ca.MX.sym("r", NU)
     dx0 = ca.MX.sym("dx0", NX)
     freem = ca.MX.sym("free", NU, N)
     bvalm = ca.MX.sym("bval", NU, N)
-    As = ca.horzsplit(Am, NX)
-    Bs = ca.horzsplit(Bm, NU)
-    Hs_ = ca.horzsplit(Hm, NX)
+    As = ca.horzsplit(Am, 1)
+    Bs = ca.horzsplit(Bm, 1)
+    Hs_ = ca.horzsplit(Hm, 1)
     Ps = [None] * (N + 1)
     ps = [None] * (N + 1)
     Ks = [None] * N
     ks = [None] * N
-    Ps[N] = Hs_[N]
+    Ps[N] = terminal_P(HNm)
     ps[N] = gxm[:, N]
     for k in reversed(range(N)):
         Ps[k], ps[k], Ks[k], ks[k] = back(
@@ -204,9 +260,11 @@ def build_functions(
         grads.append(g_k)
     riccati = ca.Function(
         "ndp_riccati",
-        [Am, Bm, Dm, Hm, gxm, gum, rm, dx0, freem, bvalm],
+        [Am, Bm, Dm, Hm, HNm, gxm, gum, rm, dx0, freem, bvalm],
         [ca.densify(ca.horzcat(*dxs)), ca.densify(ca.horzcat(*dus)), ca.densify(ca.horzcat(*grads))],
-        ["A", "B", "D", "Hxx", "gx", "gu", "r", "dx0", "free", "bval"],
+        ["A", "B", "D", "Hxx", "HxxN", "gx", "gu", "r", "dx0", "free", "bval"],
         ["dX", "dU", "grad"],
     )
-    return {"lin": lin, "riccati": riccati}
+    functions = {"lin": lin, "riccati": riccati, "stage_lin": stage_lin, "back": back, "fwd": fwd}
+    patterns = {"A": pat_A, "B": pat_B, "Hxx": pat_H, "HxxN": pat_HN}
+    return functions, patterns

@@ -118,15 +118,18 @@ class QpSnapshot:
     qp_time_s: float
 
     @classmethod
-    def from_buffers(cls, riccati: BoundFunction, lo: np.ndarray, hi: np.ndarray, qp_time_s: float) -> QpSnapshot:
+    def from_buffers(
+        cls, riccati: BoundFunction, patterns: dict, lo: np.ndarray, hi: np.ndarray, qp_time_s: float
+    ) -> QpSnapshot:
+        """From a Riccati function's buffers; ``patterns`` as :func:`ndp_cli.control.ocp.build_functions` gives."""
         i = riccati.inputs
-        N, nu = i["gu"].shape
-        nx = i["dx0"].shape[1]
+        H = patterns["Hxx"].expand(i["Hxx"])
+        HN = patterns["HxxN"].expand(i["HxxN"])
         return cls(
-            A=i["A"].reshape(N, nx, nx).transpose(0, 2, 1).copy(),
-            B=i["B"].reshape(N, nu, nx).transpose(0, 2, 1).copy(),
+            A=patterns["A"].expand(i["A"]),
+            B=patterns["B"].expand(i["B"]),
             D=i["D"].copy(),
-            Hxx=i["Hxx"].reshape(N + 1, nx, nx).transpose(0, 2, 1).copy(),
+            Hxx=np.concatenate([H, HN]),
             gx=i["gx"].copy(),
             gu=i["gu"].copy(),
             r=i["r"][0].copy(),

@@ -109,8 +109,8 @@ def test_linearization_matches_finite_differences(vehicle):
     c._U[...] = u
     c._Fd[...] = fd
     c._lin()
-    A = c._lin.outputs["A"][:10].T  # stage 0, column-major block
-    B = c._lin.outputs["B"][:4].T
+    A = c.patterns["A"].expand(c._lin.outputs["A"][0])  # stage 0
+    B = c.patterns["B"].expand(c._lin.outputs["B"][0])
     f = _plant(vehicle)
     dt = c.options.dt_pred_s
     eps = 1e-6
