@@ -193,7 +193,7 @@ def identify_bifilar(frame: pd.DataFrame, options: BifilarOptions, source: str =
         raise no_osc
 
     omega_n = math.hypot(omega, sigma)
-    grad = np.array([omega / omega_n, sigma / omega_n])  # d omega_n / d (sigma, omega) in fit order below
+    grad = np.array([omega / omega_n, sigma / omega_n])  # d omega_n / d(omega, sigma): parameters 2 and 1
     var_wn = float(grad @ cov[np.ix_([2, 1], [2, 1])] @ grad)
     period = 2.0 * math.pi / omega_n
     period_se = period * math.sqrt(max(var_wn, 0.0)) / omega_n
