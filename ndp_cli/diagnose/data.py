@@ -1,0 +1,195 @@
+"""Flight tables in, contiguous pieces out: what the diagnosis fits and replays.
+
+A flight table (``ndp ingest``'s parquet, columns of :mod:`ndp_cli.tables`) is
+split per vehicle and segment, and again wherever samples are missing, into
+evenly sampled pieces. Each piece carries its neighbour's relative position
+(world ENU, neighbour minus ego), interpolated from the same table onto the
+ego vehicle's clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ndp_cli import tables as T
+from ndp_cli.errors import InputDataError
+from ndp_cli.model.effects import EffectInputs
+from ndp_cli.model.frames import quat_normalize
+from ndp_cli.model.vehicle import Vehicle
+
+GAP_FACTOR = 1.5  # a step this many sample periods long splits a piece
+
+
+@dataclasses.dataclass(frozen=True)
+class Piece:
+    vehicle: str
+    segment: str
+    inputs: EffectInputs
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.inputs.t_s[-1] - self.inputs.t_s[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightData:
+    path: Path
+    table_file: Path
+    pieces: tuple[Piece, ...]
+    has_rotor_speed: bool
+    has_specific_force: bool
+    has_battery: bool
+    vehicles: tuple[str, ...]
+    dropped_s: float  # time in pieces too short to use
+
+    @property
+    def duration_s(self) -> float:
+        return sum(p.duration_s for p in self.pieces)
+
+    @property
+    def available(self) -> frozenset[str]:
+        have = set()
+        if self.has_rotor_speed:
+            have.add("rotor_speed")
+        if self.has_battery:
+            have.add("battery")
+        if any("neighbor" in p.inputs.available for p in self.pieces):
+            have.add("neighbor")
+        return frozenset(have)
+
+
+def find_flight_table(path: str | Path) -> Path:
+    """The parquet file of a flight-table folder (as ``ndp ingest`` writes it) or the file itself."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    if not path.is_dir():
+        raise InputDataError("no such file or folder; expected a flight table (parquet) or its folder", path=path)
+    manifest = path / "manifest.json"
+    if manifest.is_file():
+        try:
+            named = json.loads(manifest.read_text()).get("tables", {})
+        except json.JSONDecodeError as exc:
+            raise InputDataError(f"unreadable manifest ({exc.msg})", path=manifest) from exc
+        if isinstance(named, dict):
+            for key in ("flights", "flight"):
+                if key in named and (path / named[key]).is_file():
+                    return path / named[key]
+    files = sorted(path.glob("*.parquet"))
+    preferred = [f for f in files if "flight" in f.name]
+    if len(preferred) == 1 or (len(files) == 1 and (preferred := files)):
+        return preferred[0]
+    raise InputDataError(
+        f"expected one flight-table parquet (e.g. flights.parquet), found {[f.name for f in files]}", path=path
+    )
+
+
+def read_flight_table(path: str | Path) -> tuple[pd.DataFrame, Path]:
+    table_file = find_flight_table(path)
+    try:
+        df = pd.read_parquet(table_file)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds
+        raise InputDataError(f"not a readable parquet table ({type(exc).__name__})", path=table_file) from exc
+    for col in T.FLIGHT_REQUIRED:
+        if col not in df.columns:
+            raise InputDataError(
+                f"missing column (a flight table needs {list(T.FLIGHT_REQUIRED)})", path=table_file, field=col
+            )
+    present = [c for c in T.ROTOR_SPEED if c in df.columns]
+    if present and len(present) != 4:
+        missing = [c for c in T.ROTOR_SPEED if c not in df.columns]
+        raise InputDataError("rotor speeds need all four columns", path=table_file, field=missing[0])
+    imu = [c for c in T.SPECIFIC_FORCE if c in df.columns]
+    if imu and len(imu) != 3:
+        missing = [c for c in T.SPECIFIC_FORCE if c not in df.columns]
+        raise InputDataError("IMU specific force needs all three columns", path=table_file, field=missing[0])
+    return df, table_file
+
+
+def _split_even(t_s: np.ndarray) -> list[slice]:
+    if len(t_s) < 3:
+        return []
+    period = float(np.median(np.diff(t_s)))
+    breaks = np.flatnonzero(np.abs(np.diff(t_s) - period) > 0.05 * period) + 1
+    edges = [0, *breaks.tolist(), len(t_s)]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b - a >= 3]
+
+
+def _neighbor_dp(df: pd.DataFrame, ego: str, t_s: np.ndarray, p_W: np.ndarray) -> np.ndarray | None:
+    """Nearest other vehicle above (else nearest in plan) minus ego, world ENU; NaN where none is logged."""
+    others = [v for v in df["vehicle"].unique() if v != ego]
+    if not others:
+        return None
+    best = np.full((len(t_s), 3), np.nan)
+    best_score = np.full(len(t_s), np.inf)
+    for other in others:
+        o = df[df["vehicle"] == other].sort_values("t_s")
+        to = o["t_s"].to_numpy(float)
+        if len(to) < 2:
+            continue
+        po = o[list(T.POSITION)].to_numpy(float)
+        rel = np.stack([np.interp(t_s, to, po[:, i]) for i in range(3)], axis=-1) - p_W
+        # no interpolation across the other vehicle's gaps or outside its log
+        idx = np.clip(np.searchsorted(to, t_s), 1, len(to) - 1)
+        period = float(np.median(np.diff(to)))
+        valid = (t_s >= to[0]) & (t_s <= to[-1]) & (to[idx] - to[idx - 1] <= GAP_FACTOR * period)
+        score = np.hypot(rel[:, 0], rel[:, 1]) + np.where(rel[:, 2] > 0, 0.0, 100.0)
+        take = valid & (score < best_score)
+        best[take], best_score[take] = rel[take], score[take]
+    return best
+
+
+def load_flight_data(path: str | Path, vehicle: Vehicle, min_piece_s: float = 1.0) -> FlightData:
+    """Read and split a flight table; pieces shorter than ``min_piece_s`` are dropped (and counted)."""
+    df, table_file = read_flight_table(path)
+    has_rotor = all(c in df.columns for c in T.ROTOR_SPEED) and bool(df[list(T.ROTOR_SPEED)].notna().any().all())
+    has_imu = all(c in df.columns for c in T.SPECIFIC_FORCE) and bool(df[list(T.SPECIFIC_FORCE)].notna().any().all())
+    has_battery = "vbat_v" in df.columns and bool(df["vbat_v"].notna().any())
+    needed = list(T.FLIGHT_REQUIRED[2:]) + (list(T.ROTOR_SPEED) if has_rotor else [])
+    needed += list(T.SPECIFIC_FORCE) if has_imu else []
+    needed += ["vbat_v"] if has_battery else []
+    df = df.dropna(subset=needed)  # missing samples become gaps
+    for col in needed:
+        if not pd.api.types.is_numeric_dtype(df[col]):
+            raise InputDataError("expected numbers", path=table_file, field=col)
+    pieces: list[Piece] = []
+    dropped = 0.0
+    vehicles = tuple(str(v) for v in df["vehicle"].unique())
+    for (name, segment), g in df.groupby(["vehicle", "segment"], sort=False):
+        g = g.sort_values("t_s").drop_duplicates("t_s")
+        t_all = g["t_s"].to_numpy(float)
+        for sl in _split_even(t_all):
+            t = t_all[sl]
+            if t[-1] - t[0] < min_piece_s:
+                dropped += float(t[-1] - t[0])
+                continue
+            rows = g.iloc[sl]
+            p = rows[list(T.POSITION)].to_numpy(float)
+            thrust = None
+            if not has_rotor and has_imu:
+                thrust = vehicle.mass_kg * rows["az_mps2"].to_numpy(float)
+            inputs = EffectInputs(
+                vehicle=vehicle,
+                t_s=t,
+                p_W=p,
+                v_W=rows[list(T.VELOCITY)].to_numpy(float),
+                q=quat_normalize(rows[list(T.QUATERNION)].to_numpy(float)),
+                omega_B=rows[list(T.BODY_RATE)].to_numpy(float),
+                rotor_speed_krpm=rows[list(T.ROTOR_SPEED)].to_numpy(float) if has_rotor else None,
+                vbat_v=rows["vbat_v"].to_numpy(float) if has_battery else None,
+                neighbor_dp_W=_neighbor_dp(df, name, t, p),
+                thrust_override_n=thrust,
+            )
+            pieces.append(Piece(str(name), str(segment), inputs))
+    if not has_rotor and not has_imu:
+        raise InputDataError(
+            "neither rotor speeds (ESC telemetry) nor IMU specific force: the model's thrust cannot be evaluated",
+            path=table_file,
+            field=T.ROTOR_SPEED[0],
+        )
+    return FlightData(Path(path), table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped)

@@ -1,0 +1,167 @@
+"""Measuring the gap between a model and a flight: one-step residuals, regimes, noise floor, replay.
+
+One-step residual, per sample: ``r = [m a_meas - f_model (world, N), I alpha_meas - tau_model (body, N m)]``
+with ``a_meas`` and ``alpha_meas`` from :func:`~ndp_cli.labels.differentiate.tustin_derivative`
+(zero phase, as ``ndp label`` differentiates offline). The model's force goes
+through the same filter (differentiating its running integral), so the
+residual holds no filter artefacts: a perfect model leaves sensor noise only.
+The force residual is also given in the body frame (rotated by the measured
+attitude).
+
+Replay: every ``window_s`` the full 13-state model restarts from the measured
+state and runs on the measured rotor speeds (effects evaluated along the
+measured trajectory); its position error at the window's end is the replay error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.integrate import cumulative_trapezoid
+
+from ndp_cli.labels.differentiate import tustin_derivative
+from ndp_cli.model.dynamics import cross, rigid_body_derivative, rk4_step
+from ndp_cli.model.effects import Effect, EffectInputs, total_wrench
+from ndp_cli.model.frames import quat_conjugate, quat_normalize, quat_rotate
+
+REGIMES = ("hover", "fast_flight", "near_ground", "under_vehicle", "high_thrust", "aggressive_attitude")
+CHANNELS = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
+
+
+@dataclasses.dataclass(frozen=True)
+class RegimeThresholds:
+    hover_speed_mps: float = 0.3
+    hover_rate_radps: float = 0.5
+    fast_speed_mps: float = 1.5
+    near_ground_m: float = 0.5
+    under_vehicle_radius_m: float = 0.8
+    under_vehicle_max_dz_m: float = 3.0
+    high_thrust_ratio: float = 1.3
+    aggressive_tilt_deg: float = 25.0
+    aggressive_rate_radps: float = 2.0
+
+
+def smooth(t_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """``rate`` passed through the differentiator's filter: d/dt of its running integral."""
+    integral = cumulative_trapezoid(rate, t_s, axis=0, initial=0.0)
+    return tustin_derivative(t_s, integral, zero_phase=True).values
+
+
+def nominal_wrench(inputs: EffectInputs) -> np.ndarray:
+    """(n, 6): nominal force in the world frame (gravity included) and net body torque (Euler's terms)."""
+    v = inputs.vehicle
+    f_c, tau = inputs.nominal_wrench()
+    force = inputs.z_W * f_c[:, None]
+    force[:, 2] -= v.mass_kg * v.gravity_mps2
+    inertia = np.asarray(v.inertia_kgm2)
+    torque = tau - cross(inputs.omega_B, inertia * inputs.omega_B)
+    return np.concatenate([force, torque], axis=-1)
+
+
+def measured_wrench(inputs: EffectInputs) -> np.ndarray:
+    """(n, 6): m a_meas (world) and I alpha_meas (body) from the Tustin differentiator."""
+    v = inputs.vehicle
+    a = tustin_derivative(inputs.t_s, inputs.v_W, zero_phase=True).values
+    alpha = tustin_derivative(inputs.t_s, inputs.omega_B, zero_phase=True).values
+    return np.concatenate([v.mass_kg * a, np.asarray(v.inertia_kgm2) * alpha], axis=-1)
+
+
+def effects_wrench(inputs: EffectInputs, effects: Sequence[Effect]) -> np.ndarray:
+    force, torque = total_wrench(effects, inputs)
+    return np.concatenate([force, torque], axis=-1)
+
+
+def residual(inputs: EffectInputs, effects: Sequence[Effect] = ()) -> np.ndarray:
+    """One-step residual (n, 6) of the nominal model plus ``effects``, filtered as described above."""
+    model = nominal_wrench(inputs)
+    if effects:
+        model = model + effects_wrench(inputs, effects)
+    return measured_wrench(inputs) - smooth(inputs.t_s, model)
+
+
+def body_force(inputs: EffectInputs, force_W: np.ndarray) -> np.ndarray:
+    return quat_rotate(quat_conjugate(inputs.q), force_W)
+
+
+def regimes(inputs: EffectInputs, th: RegimeThresholds | None = None) -> dict[str, np.ndarray]:
+    """Boolean masks (n,) for each flight regime; they may overlap."""
+    th = th or RegimeThresholds()
+    v = inputs.vehicle
+    speed = np.linalg.norm(inputs.v_W, axis=-1)
+    rate = np.linalg.norm(inputs.omega_B, axis=-1)
+    height = inputs.p_W[:, 2]
+    tilt = np.degrees(np.arccos(np.clip(inputs.z_W[:, 2], -1.0, 1.0)))
+    f_c = inputs.nominal_wrench()[0]
+    dp = inputs.neighbor_dp_W
+    if dp is None:
+        under = np.zeros(inputs.n, bool)
+    else:
+        with np.errstate(invalid="ignore"):
+            under = (
+                (dp[:, 2] > 0.1)
+                & (dp[:, 2] < th.under_vehicle_max_dz_m)
+                & (np.hypot(dp[:, 0], dp[:, 1]) < th.under_vehicle_radius_m)
+            )
+    return {
+        "hover": (speed < th.hover_speed_mps)
+        & (rate < th.hover_rate_radps)
+        & (height > th.near_ground_m)
+        & ~under
+        & (tilt < 10.0),
+        "fast_flight": speed > th.fast_speed_mps,
+        "near_ground": height < th.near_ground_m,
+        "under_vehicle": under,
+        "high_thrust": f_c > th.high_thrust_ratio * v.weight_n,
+        "aggressive_attitude": (tilt > th.aggressive_tilt_deg) | (rate > th.aggressive_rate_radps),
+    }
+
+
+def noise_floor(residuals: np.ndarray, hover: np.ndarray, min_samples: int = 100) -> tuple[np.ndarray, str]:
+    """Per-channel 1-sigma noise of the residual (6,): its spread in quiet hover, else from sample differences."""
+    if hover.sum() >= min_samples:
+        return np.std(residuals[hover], axis=0), "hover"
+    return np.std(np.diff(residuals, axis=0), axis=0) / np.sqrt(2.0), "sample differences (too little hover)"
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(np.square(x), axis=-1)))) if len(x) else float("nan")
+
+
+def replay_error(inputs: EffectInputs, effects: Sequence[Effect] = (), window_s: float = 0.5) -> np.ndarray:
+    """Position error (m) at the end of each replay window, shape (n_windows,), and NaN without rotor speeds.
+
+    Returns an array of window-end errors; windows start every ``window_s``.
+    """
+    if inputs.rotor_speed_krpm is None:
+        return np.full(0, np.nan)
+    t = inputs.t_s
+    period = float(np.median(np.diff(t)))
+    steps = max(int(round(window_s / period)), 1)
+    starts = np.arange(0, inputs.n - steps, steps)
+    if len(starts) == 0:
+        return np.full(0, np.nan)
+    x = np.concatenate([inputs.p_W, inputs.v_W, inputs.q, inputs.omega_B], axis=-1)[starts]
+    extra = effects_wrench(inputs, effects) if effects else np.zeros((inputs.n, 6))
+    for k in range(steps):
+        idx = starts + k
+        x = rk4_step(
+            rigid_body_derivative,
+            x,
+            period,
+            inputs.rotor_speed_krpm[idx],
+            inputs.vehicle,
+            extra[idx, :3],
+            extra[idx, 3:],
+        )
+        x[:, 6:10] = quat_normalize(x[:, 6:10])
+    return np.linalg.norm(x[:, 0:3] - inputs.p_W[starts + steps], axis=-1)
+
+
+def replay_window_masks(inputs: EffectInputs, masks: dict[str, np.ndarray], window_s: float = 0.5) -> dict:
+    """For each regime, which replay windows spend most of their time in it."""
+    period = float(np.median(np.diff(inputs.t_s)))
+    steps = max(int(round(window_s / period)), 1)
+    starts = np.arange(0, inputs.n - steps, steps)
+    return {name: np.array([m[s : s + steps].mean() > 0.5 for s in starts], dtype=bool) for name, m in masks.items()}

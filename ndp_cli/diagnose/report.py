@@ -1,0 +1,203 @@
+"""The diagnosis as Markdown and figures (residual against the named effect's regressor,
+a before/after time series, a bar chart per regime)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ndp_cli.diagnose.data import FlightData
+from ndp_cli.diagnose.select import FitSet
+from ndp_cli.model.effects import Effect, EffectInputs
+
+
+def _fmt(x: Any, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
+
+
+def markdown(s: Mapping[str, Any]) -> str:
+    lines = ["# ndp diagnose", "", f"**Verdict: {s['verdict']}**", ""]
+    lines.append(
+        f"Flight table: `{s['flights']}`; vehicles {', '.join(s['vehicles'])}; "
+        f"{len(s['pieces'])} contiguous pieces ({sum(p['duration_s'] for p in s['pieces']):.1f} s)."
+    )
+    if s["model_effects"]:
+        lines.append(f"Model already holds: {', '.join(s['model_effects'])}.")
+    nf = s["noise_floor"]
+    lines += [
+        "",
+        f"Noise floor ({nf['source']}, 1 sigma): force {nf['fx_n']:.3g} / {nf['fy_n']:.3g} / {nf['fz_n']:.3g} N, "
+        f"torque {nf['tx_nm']:.2g} / {nf['ty_nm']:.2g} / {nf['tz_nm']:.2g} N m; effective sample fraction "
+        f"{s['effective_sample_fraction']:.3g}.",
+        "",
+    ]
+    for e in s["named"]:
+        lines += [
+            f"## {e['name']}",
+            "",
+            e["description"],
+            "",
+            f"- held-out variance explained: {e['heldout_variance_explained']:.1%} (cross-validated gain "
+            f"{e['cv_gain']:.1%}, delta BIC {e['delta_bic']:.1f})",
+            f"- acts mostly in: {e['regime']}",
+            f"- margin over the runner-up ({e['runner_up']}): {e['margin_over_runner_up']:.1%}",
+            "",
+            "| parameter | value | 95 % CI | unit | physical range |",
+            "|---|---|---|---|---|",
+        ]
+        for name, p in e["parameters"].items():
+            ci = p["ci95_halfwidth"]
+            lines.append(
+                f"| {name} | {p['value']:.4g} | ± {_fmt(ci)} | {p['unit']} | [{p['range'][0]}, {p['range'][1]}] |"
+            )
+        lines.append("")
+    if not s["named"] and "no_discrepancy_evidence" in s:
+        ev = s["no_discrepancy_evidence"]
+        lines += [
+            "## No significant discrepancy",
+            "",
+            f"The best candidate, {ev['best_candidate']}, removes {ev['best_cv_gain']:.1%} of the held-out residual "
+            f"(threshold {ev['min_gain']:.0%}), wins {ev['fold_wins']} folds, delta BIC {ev['delta_bic']:.1f}.",
+            "",
+        ]
+    if s["untestable"]:
+        lines += ["## Candidates that cannot be tested with this log", ""]
+        lines += [f"- {k}: {v}" for k, v in s["untestable"].items()]
+        lines.append("")
+    lines += [
+        "## Candidates (first round)",
+        "",
+        "| candidate | CV gain | fold wins | delta BIC | passes |",
+        "|---|---|---|---|---|",
+    ]
+    if s["rounds"]:
+        for c in s["rounds"][0]["candidates"]:
+            lines.append(
+                f"| {c['name']} | {c['cv_gain']:.1%} | {c['fold_wins']}/{c['folds']} | {c['delta_bic']:.1f} | "
+                f"{'yes' if c['passes'] else 'no'} |"
+            )
+    h = s["heldout"]
+    lines += [
+        "",
+        "## Held-out before / after",
+        "",
+        "| regime | samples | force RMS before (N) | after (N) | fall | replay RMS before (m) | after (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, b in h["residual_before"].items():
+        a = h["residual_after"][name]
+        rb = h["replay_before"].get(name, {}) if h["replay_before"].get("available") else {}
+        ra = h["replay_after"].get(name, {}) if h["replay_after"].get("available") else {}
+        lines.append(
+            f"| {name} | {b['samples']} | {_fmt(b['force_rms_n'])} | {_fmt(a['force_rms_n'])} | "
+            f"{_fmt(h['residual_rms_fall'].get(name))} | {_fmt(rb.get('position_rms_m'))} | "
+            f"{_fmt(ra.get('position_rms_m'))} |"
+        )
+    if s.get("figures"):
+        lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in s["figures"]]
+    if s.get("augmented_model"):
+        lines += ["", f"Augmented model: `{s['augmented_model']}` (run again with `--model` on it)."]
+    lines.append(f"\nWall time: {s['wall_time_s']:.2f} s.")
+    return "\n".join(lines) + "\n"
+
+
+def regressor_values(effect: Effect, inputs: EffectInputs) -> np.ndarray:
+    """The quantity the effect's force grows with, per sample (for the regressor plot)."""
+    name = effect.name
+    if name.startswith("rotor_drag"):
+        return np.linalg.norm(inputs.v_B[:, :2], axis=-1)
+    if name == "quadratic_drag":
+        return np.linalg.norm(inputs.v_W, axis=-1)
+    if name == "ground_effect":
+        return inputs.p_W[:, 2]
+    if name == "downwash" and inputs.neighbor_dp_W is not None:
+        return inputs.neighbor_dp_W[:, 2]
+    if name in ("motor_lag", "latency") and inputs.rotor_speed_krpm is not None:
+        return np.gradient(inputs.rotor_speed_krpm.mean(axis=-1), inputs.t_s)
+    if name == "battery_sag" and inputs.vbat_v is not None:
+        return inputs.vbat_v
+    if name == "force_bias":
+        return inputs.t_s
+    return inputs.nominal_wrench()[0]
+
+
+def write_figures(
+    folder: Path,
+    data: FlightData,
+    fs: FitSet,
+    before: Sequence[np.ndarray],
+    after: Sequence[np.ndarray],
+    masks: Sequence[Mapping[str, np.ndarray]],
+    chosen: Sequence[Effect],
+    summary: Mapping[str, Any],
+) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    test = fs.masks([0])
+
+    # per-regime bars
+    h = summary["heldout"]
+    names = [n for n in h["residual_before"] if h["residual_before"][n]["samples"]]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    xs = np.arange(len(names))
+    ax.bar(xs - 0.2, [h["residual_before"][n]["force_rms_n"] for n in names], 0.4, label="before")
+    ax.bar(xs + 0.2, [h["residual_after"][n]["force_rms_n"] for n in names], 0.4, label="after")
+    ax.set_xticks(xs, names, rotation=30, ha="right")
+    ax.set_ylabel("held-out force residual RMS (N)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(folder / "regimes.png", dpi=90)
+    plt.close(fig)
+    written.append("figures/regimes.png")
+
+    # before / after time series on the longest piece
+    i = int(np.argmax([p.duration_s for p in data.pieces]))
+    t = data.pieces[i].inputs.t_s
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(t, np.linalg.norm(before[i][:, :3], axis=-1), lw=0.7, label="before")
+    ax.plot(t, np.linalg.norm(after[i][:, :3], axis=-1), lw=0.7, label="after")
+    held = np.where(test[i], 1.0, np.nan)
+    ax.plot(t, held * 0.0, lw=4, color="k", alpha=0.3, label="held-out blocks")
+    ax.set_xlabel(f"t (s), vehicle {data.pieces[i].vehicle}")
+    ax.set_ylabel("|force residual| (N)")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(folder / "timeseries.png", dpi=90)
+    plt.close(fig)
+    written.append("figures/timeseries.png")
+
+    for e in chosen:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for j, piece in enumerate(data.pieces):
+            pred = fs.prediction(j, e, e.theta)[:, :3]
+            norm = np.linalg.norm(pred, axis=-1, keepdims=True)
+            u = np.divide(pred, norm, out=np.zeros_like(pred), where=norm > 1e-9)
+            if not np.any(norm > 1e-9):
+                u = np.tile(np.array([0.0, 0.0, 1.0]), (len(pred), 1))
+            x = regressor_values(e, piece.inputs)
+            m = test[j] & np.isfinite(x)
+            step = max(int(m.sum() // 800), 1)
+            idx = np.flatnonzero(m)[::step]
+            lab = j == 0
+            ax.scatter(x[idx], np.sum(before[j][idx, :3] * u[idx], -1), s=3, c="0.6", label="before" if lab else None)
+            ax.scatter(x[idx], np.sum(after[j][idx, :3] * u[idx], -1), s=3, c="C0", label="after" if lab else None)
+            ax.scatter(x[idx], np.sum(pred[idx] * u[idx], -1), s=3, c="C3", label="effect" if lab else None)
+        ax.set_xlabel(e.regressor or "regressor")
+        ax.set_ylabel("residual along the effect (N)")
+        ax.set_title(e.name)
+        ax.legend(markerscale=3)
+        fig.tight_layout()
+        fig.savefig(folder / f"regressor_{e.name}.png", dpi=90)
+        plt.close(fig)
+        written.append(f"figures/regressor_{e.name}.png")
+    return written

@@ -1,0 +1,549 @@
+"""Named physical effects: parametric force and torque terms that augment the nominal model.
+
+World ENU, body FLU, Hamilton ``q = [w, x, y, z]`` body to world, rotor speed in kRPM.
+
+API (small on purpose, so the SITL, ``ndp label`` and the NMPC can share it):
+
+- ``load_effects(vehicle) -> list[Effect]``: the effects in a vehicle file's
+  ``[effects.<name>]`` tables, each holding its parameter values, checked
+  against the parameter's physical range (unknown names and values out of
+  range raise :class:`~ndp_cli.errors.VehicleFileError`).
+- ``EffectInputs``: one contiguous, evenly sampled stretch of flight
+  (``t_s`` (n,), ``p_W``, ``v_W``, ``q``, ``omega_B``, optional
+  ``rotor_speed_krpm`` (n, 4), ``vbat_v`` (n,), ``neighbor_dp_W`` (n, 3) =
+  nearest neighbour above minus ego, NaN where there is none).
+- ``Effect.wrench(inputs) -> (force_W (n, 3) N, torque_B (n, 3) N m)``,
+  ``Effect.force_W(inputs)``; ``Effect.casadi_force_W(p_W, v_W, q, f_c_n,
+  neighbor_dp_W=None)`` for the effects that are a memoryless function of the
+  NMPC's state and input (motor lag, latency and the rotor-speed-scaled drag
+  are not, and raise :class:`NotImplementedError`).
+- ``total_wrench(effects, inputs)``: the sum of several effects.
+
+A new candidate is a subclass of :class:`Effect` with ``name``,
+``description``, ``parameters`` (each with unit and physical range),
+``requires`` (the data it needs: ``rotor_speed``, ``neighbor``, ``battery``)
+and ``_wrench``; add it to :data:`EFFECTS` with :func:`register`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ndp_cli.errors import VehicleFileError
+from ndp_cli.model.dynamics import thrust_axis_world, wrench_from_rotor_speeds
+from ndp_cli.model.frames import _is_casadi, _parts, _stack, quat_conjugate, quat_rotate
+from ndp_cli.model.vehicle import Vehicle
+
+# Keys an [effects.<name>] table may hold besides its parameters (fit evidence, free text).
+_EFFECT_METADATA_KEYS = ("evidence", "note")
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameter:
+    """One parameter of an effect: SI unit, physical range [low, high], starting value for fits."""
+
+    name: str
+    unit: str
+    low: float
+    high: float
+    initial: float
+    description: str
+
+
+@dataclasses.dataclass(frozen=True)
+class EffectInputs:
+    """One contiguous, evenly sampled stretch of one vehicle's flight (world ENU, body FLU)."""
+
+    vehicle: Vehicle
+    t_s: np.ndarray
+    p_W: np.ndarray
+    v_W: np.ndarray
+    q: np.ndarray
+    omega_B: np.ndarray
+    rotor_speed_krpm: np.ndarray | None = None
+    vbat_v: np.ndarray | None = None
+    neighbor_dp_W: np.ndarray | None = None
+    # Collective thrust when rotor speeds are not logged (e.g. m * IMU specific force along body z).
+    thrust_override_n: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def z_W(self) -> np.ndarray:
+        return thrust_axis_world(self.q)
+
+    @property
+    def v_B(self) -> np.ndarray:
+        return quat_rotate(quat_conjugate(self.q), self.v_W)
+
+    def nominal_wrench(self, rotor_speed_krpm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Collective thrust (n,) N and rotor torque (n, 3) N m of the nominal rotor model."""
+        speeds = self.rotor_speed_krpm if rotor_speed_krpm is None else rotor_speed_krpm
+        if speeds is None:
+            if self.thrust_override_n is None:
+                raise ValueError("no rotor speeds and no thrust estimate")
+            return np.asarray(self.thrust_override_n, float), np.zeros((self.n, 3))
+        f_c, tau = wrench_from_rotor_speeds(speeds, self.vehicle)
+        return np.asarray(f_c), np.asarray(tau)
+
+    @property
+    def available(self) -> frozenset[str]:
+        have = set()
+        if self.rotor_speed_krpm is not None:
+            have.add("rotor_speed")
+        if self.vbat_v is not None:
+            have.add("battery")
+        if self.neighbor_dp_W is not None and np.any(np.isfinite(self.neighbor_dp_W[:, 2])):
+            have.add("neighbor")
+        return frozenset(have)
+
+
+def _exp(x: Any) -> Any:
+    if _is_casadi(x):
+        import casadi as ca
+
+        return ca.exp(x)
+    return np.exp(x)
+
+
+def _fmax(a: Any, b: float) -> Any:
+    if _is_casadi(a):
+        import casadi as ca
+
+        return ca.fmax(a, b)
+    return np.maximum(a, b)
+
+
+def _fmin(a: Any, b: float) -> Any:
+    if _is_casadi(a):
+        import casadi as ca
+
+        return ca.fmin(a, b)
+    return np.minimum(a, b)
+
+
+def _norm(v: Any) -> Any:
+    x, y, z = _parts(v, 3)
+    if _is_casadi(x):
+        import casadi as ca
+
+        return ca.sqrt(x * x + y * y + z * z + 1e-12)
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _scale(vec: Any, s: Any) -> Any:
+    x, y, z = _parts(vec, 3)
+    return _stack([x * s, y * s, z * s])
+
+
+class Effect:
+    """A named physical effect with parameter values; subclasses define the physics in ``_wrench``."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+    parameters: ClassVar[tuple[Parameter, ...]]
+    requires: ClassVar[frozenset[str]] = frozenset()
+    primary: ClassVar[str]  # the parameter a report leads with
+    regressor: ClassVar[str] = ""  # what the effect's force grows with (for plots)
+
+    def __init__(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None = None):
+        names = [p.name for p in self.parameters]
+        if values is None:
+            theta = [p.initial for p in self.parameters]
+        elif isinstance(values, Mapping):
+            unknown = sorted(set(values) - set(names))
+            if unknown:
+                raise KeyError(unknown[0])
+            theta = [float(values.get(n, p.initial)) for n, p in zip(names, self.parameters, strict=True)]
+        else:
+            theta = [float(v) for v in values]
+            if len(theta) != len(names):
+                raise ValueError(f"{self.name}: expected {len(names)} parameter values, got {len(theta)}")
+        self.theta = np.asarray(theta, dtype=float)
+
+    # --- parameters -----------------------------------------------------------------------------
+    @property
+    def values(self) -> dict[str, float]:
+        return {p.name: float(v) for p, v in zip(self.parameters, self.theta, strict=True)}
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([p.low for p in self.parameters]), np.array([p.high for p in self.parameters])
+
+    def with_values(self, theta: Sequence[float] | np.ndarray | Mapping[str, float]) -> Effect:
+        return type(self)(theta)
+
+    def out_of_range(self) -> str | None:
+        """Name of the first parameter outside its physical range, or None."""
+        for p, v in zip(self.parameters, self.theta, strict=True):
+            if not (math.isfinite(v) and p.low <= v <= p.high):
+                return p.name
+        return None
+
+    def parameter(self, name: str) -> Parameter:
+        return next(p for p in self.parameters if p.name == name)
+
+    def missing(self, inputs: EffectInputs) -> list[str]:
+        """The data this effect needs that ``inputs`` lacks."""
+        return sorted(self.requires - inputs.available)
+
+    # --- evaluation ------------------------------------------------------------------------------
+    def wrench(self, inputs: EffectInputs, theta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Force in the world frame (n, 3) N and torque in the body frame (n, 3) N m.
+
+        ``theta`` overrides the held values: shape (k,), or (k, n) for one set of values per sample.
+        """
+        force, torque = self._wrench(inputs, self.theta if theta is None else np.asarray(theta, dtype=float))
+        force = np.asarray(force, dtype=float).reshape(inputs.n, 3)
+        torque = np.zeros((inputs.n, 3)) if torque is None else np.asarray(torque, dtype=float).reshape(inputs.n, 3)
+        return force, torque
+
+    def force_W(self, inputs: EffectInputs) -> np.ndarray:
+        return self.wrench(inputs)[0]
+
+    def casadi_force_W(self, p_W: Any, v_W: Any, q: Any, f_c_n: Any, neighbor_dp_W: Any = None) -> Any:
+        """The force as a CasADi expression of the NMPC's state and collective thrust."""
+        raise NotImplementedError(f"effect '{self.name}' is not a memoryless function of the NMPC state and input")
+
+    def _wrench(self, inputs: EffectInputs, theta: np.ndarray) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        vals = ", ".join(f"{k}={v:.4g}" for k, v in self.values.items())
+        return f"{type(self).__name__}({vals})"
+
+
+EFFECTS: dict[str, type[Effect]] = {}
+
+
+def register(cls: type[Effect]) -> type[Effect]:
+    EFFECTS[cls.name] = cls
+    return cls
+
+
+def _rotor_speed_change(inputs: EffectInputs, actual_krpm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wrench of the rotors at ``actual_krpm`` minus the wrench at the logged rotor speeds."""
+    f0, t0 = inputs.nominal_wrench()
+    f1, t1 = inputs.nominal_wrench(actual_krpm)
+    return inputs.z_W * (f1 - f0)[:, None], t1 - t0
+
+
+@register
+class ThrustCoefficientError(Effect):
+    name = "thrust_coefficient_error"
+    description = "Every rotor's thrust and torque coefficient off by the same fraction: f = (1 + e) k_t Omega^2."
+    parameters = (Parameter("relative_error", "1", -0.5, 0.5, 0.0, "fractional error of k_t (and k_q)"),)
+    requires = frozenset({"rotor_speed"})
+    primary = "relative_error"
+    regressor = "collective thrust (N)"
+
+    def _wrench(self, inputs, theta):
+        f_c, tau = inputs.nominal_wrench()
+        return inputs.z_W * (theta[0] * f_c)[:, None], np.asarray(theta[0])[..., None] * tau
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        return _scale(thrust_axis_world(q), self.theta[0] * f_c_n)
+
+
+@register
+class MassError(Effect):
+    name = "mass_error"
+    description = (
+        "True mass m + dm: in the nominal model's form the force -dm / (m + dm) * f_c z_B (torques unchanged)."
+    )
+    parameters = (Parameter("mass_error_kg", "kg", -1.0, 1.0, 0.0, "true mass minus the vehicle file's mass"),)
+    requires = frozenset({"rotor_speed"})
+    primary = "mass_error_kg"
+    regressor = "collective thrust (N)"
+
+    def _factor(self, inputs_vehicle: Vehicle, dm: float) -> float:
+        return -dm / np.maximum(inputs_vehicle.mass_kg + dm, 1e-3)
+
+    def _wrench(self, inputs, theta):
+        f_c, _ = inputs.nominal_wrench()
+        return inputs.z_W * (self._factor(inputs.vehicle, theta[0]) * f_c)[:, None], None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None, vehicle: Vehicle | None = None):
+        if vehicle is None:
+            raise ValueError("mass_error needs the vehicle for its CasADi form")
+        return _scale(thrust_axis_world(q), self._factor(vehicle, self.theta[0]) * f_c_n)
+
+
+def _body_drag(v_W: Any, q: Any, d_xy: float, d_z: float, scale: Any = 1.0) -> Any:
+    vx, vy, vz = _parts(quat_rotate(quat_conjugate(q), v_W), 3)
+    f_B = _stack([-d_xy * vx * scale, -d_xy * vy * scale, -d_z * vz * scale])
+    return quat_rotate(q, f_B)
+
+
+@register
+class RotorDrag(Effect):
+    name = "rotor_drag"
+    description = "Linear rotor (blade-flapping and induced) drag in the body frame: f_B = -diag(d_xy, d_xy, d_z) v_B."
+    parameters = (
+        Parameter("d_xy_nspm", "N s/m", 0.0, 3.0, 0.1, "drag coefficient along body x and y"),
+        Parameter("d_z_nspm", "N s/m", 0.0, 3.0, 0.05, "drag coefficient along body z"),
+    )
+    primary = "d_xy_nspm"
+    regressor = "body velocity (m/s)"
+
+    def _wrench(self, inputs, theta):
+        return _body_drag(inputs.v_W, inputs.q, theta[0], theta[1]), None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        return _body_drag(v_W, q, self.theta[0], self.theta[1])
+
+
+@register
+class RotorDragScaled(Effect):
+    name = "rotor_drag_scaled"
+    description = (
+        "Rotor drag growing with rotor speed: f_B = -(sum Omega / (4 Omega_hover)) diag(d_xy, d_xy, d_z) v_B, "
+        "coefficients at the hover rotor speed."
+    )
+    parameters = RotorDrag.parameters
+    requires = frozenset({"rotor_speed"})
+    primary = "d_xy_nspm"
+    regressor = "body velocity (m/s)"
+
+    def _wrench(self, inputs, theta):
+        scale = np.sum(inputs.rotor_speed_krpm, axis=-1) / (4.0 * inputs.vehicle.hover_rotor_speed_krpm)
+        return _body_drag(inputs.v_W, inputs.q, theta[0], theta[1], scale), None
+
+
+@register
+class QuadraticDrag(Effect):
+    name = "quadratic_drag"
+    description = "Quadratic airframe drag in the world frame: f = -c |v| v."
+    parameters = (Parameter("c_ns2pm2", "N s^2/m^2", 0.0, 2.0, 0.02, "quadratic drag coefficient"),)
+    primary = "c_ns2pm2"
+    regressor = "speed (m/s)"
+
+    def _wrench(self, inputs, theta):
+        return self.casadi_force_W(None, inputs.v_W, None, None), None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        return _scale(v_W, -self.theta[0] * _norm(v_W))
+
+
+GROUND_HEIGHT_M = 0.0  # the ground plane, world ENU z
+_GROUND_RATIO_MAX = 0.6  # R / (4 h) is capped here: the Cheeseman-Bennett form diverges at h = R / 4
+
+
+def _ground_factor(pz_m: Any, radius_m: float) -> Any:
+    h = _fmax(pz_m - GROUND_HEIGHT_M, 1e-3)
+    ratio = _fmin(radius_m / (4.0 * h), _GROUND_RATIO_MAX)
+    return 1.0 / (1.0 - ratio * ratio) - 1.0
+
+
+@register
+class GroundEffect(Effect):
+    name = "ground_effect"
+    description = (
+        "Cheeseman-Bennett ground effect: thrust multiplied by 1 / (1 - (R / 4h)^2) at height h above the ground "
+        f"(z = {GROUND_HEIGHT_M} m), R an effective rotor radius."
+    )
+    parameters = (Parameter("rotor_radius_m", "m", 0.0, 0.5, 0.08, "effective rotor radius R"),)
+    requires = frozenset({"rotor_speed"})
+    primary = "rotor_radius_m"
+    regressor = "height above ground (m)"
+
+    def _wrench(self, inputs, theta):
+        f_c, _ = inputs.nominal_wrench()
+        factor = _ground_factor(inputs.p_W[:, 2], theta[0])
+        return inputs.z_W * (factor * f_c)[:, None], None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        return _scale(thrust_axis_world(q), _ground_factor(_parts(p_W, 3)[2], self.theta[0]) * f_c_n)
+
+
+DOWNWASH_REFERENCE_SEPARATION_M = 1.0
+_DOWNWASH_GATE_M = 0.05  # width of the smooth switch-on as the neighbour rises above the ego vehicle
+
+
+def _downwash_fz(dp_W: Any, force_n: float, decay_m: float, radius_m: float) -> Any:
+    dx, dy, dz = _parts(dp_W, 3)
+    above = _fmax(dz, 0.0)
+    gate = 1.0 / (1.0 + _exp(-dz / _DOWNWASH_GATE_M))
+    radial = _exp(-(dx * dx + dy * dy) / (2.0 * radius_m * radius_m))
+    return -force_n * _exp(-(above - DOWNWASH_REFERENCE_SEPARATION_M) / decay_m) * radial * gate
+
+
+@register
+class Downwash(Effect):
+    name = "downwash"
+    description = (
+        "Downwash of a neighbour above, a kernel in vertical separation dz and horizontal offset r: "
+        f"f_z = -F exp(-(dz - {DOWNWASH_REFERENCE_SEPARATION_M}) / lambda) exp(-r^2 / (2 sigma^2)) for dz > 0."
+    )
+    parameters = (
+        Parameter(
+            "force_n",
+            "N",
+            0.0,
+            60.0,
+            1.0,
+            f"downward force directly below at {DOWNWASH_REFERENCE_SEPARATION_M} m separation",
+        ),
+        Parameter("decay_length_m", "m", 0.05, 5.0, 1.0, "vertical decay length lambda"),
+        Parameter("radius_m", "m", 0.05, 2.0, 0.3, "horizontal width sigma"),
+    )
+    requires = frozenset({"neighbor", "rotor_speed"})
+    primary = "force_n"
+    regressor = "vertical separation to the neighbour (m)"
+
+    def _wrench(self, inputs, theta):
+        force = np.zeros((inputs.n, 3))
+        dp = inputs.neighbor_dp_W
+        if dp is None:
+            return force, None
+        ok = np.isfinite(dp[:, 2])
+        force[ok, 2] = _downwash_fz(dp[ok], *(np.broadcast_to(th, (inputs.n,))[ok] for th in theta))
+        return force, None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        if neighbor_dp_W is None:
+            raise ValueError("downwash needs the neighbour's relative position")
+        fz = _downwash_fz(neighbor_dp_W, *self.theta)
+        return _stack([0.0 * fz, 0.0 * fz, fz])
+
+
+def first_order_lag(t_s: np.ndarray, x: np.ndarray, time_constant_s: float) -> np.ndarray:
+    """Samples of ``x`` (held between samples) through ``1 / (tau s + 1)``, starting at rest at ``x[0]``."""
+    from scipy.signal import lfilter
+
+    period = float(np.median(np.diff(t_s)))
+    alpha = 1.0 - math.exp(-period / max(time_constant_s, 1e-6))
+    x = np.asarray(x, dtype=float)
+    zi = (np.array([(1.0 - alpha)]) * x[:1])[None, ...].reshape((1,) + x.shape[1:])
+    y, _ = lfilter([0.0, alpha], [1.0, alpha - 1.0], x, axis=0, zi=zi)
+    return y
+
+
+@register
+class MotorLag(Effect):
+    name = "motor_lag"
+    description = (
+        "First-order lag between the logged rotor speed and the thrust it makes: Omega' = (Omega_log - Omega) / tau."
+    )
+    parameters = (Parameter("time_constant_s", "s", 0.001, 0.3, 0.03, "motor time constant tau"),)
+    requires = frozenset({"rotor_speed"})
+    primary = "time_constant_s"
+    regressor = "rotor acceleration (kRPM/s)"
+
+    def _wrench(self, inputs, theta):
+        lagged = first_order_lag(inputs.t_s, inputs.rotor_speed_krpm, theta[0])
+        return _rotor_speed_change(inputs, lagged)
+
+
+@register
+class Latency(Effect):
+    name = "latency"
+    description = (
+        "Time offset between the rotor-speed log and the state log: the rotors at t spun as logged at t + d "
+        "(d > 0: rotor speeds stamped late)."
+    )
+    parameters = (Parameter("delay_s", "s", -0.2, 0.2, 0.0, "time offset d of the rotor-speed stamps"),)
+    requires = frozenset({"rotor_speed"})
+    primary = "delay_s"
+    regressor = "rotor acceleration (kRPM/s)"
+
+    def _wrench(self, inputs, theta):
+        t = inputs.t_s
+        shifted = np.stack([np.interp(t + theta[0], t, inputs.rotor_speed_krpm[:, i]) for i in range(4)], axis=-1)
+        return _rotor_speed_change(inputs, shifted)
+
+
+@register
+class ForceBias(Effect):
+    name = "force_bias"
+    description = "A constant force in the world frame (steady wind, a tether, a calibration offset)."
+    parameters = (
+        Parameter("fx_n", "N", -30.0, 30.0, 0.0, "world x (east) component"),
+        Parameter("fy_n", "N", -30.0, 30.0, 0.0, "world y (north) component"),
+        Parameter("fz_n", "N", -30.0, 30.0, 0.0, "world z (up) component"),
+    )
+    primary = "fz_n"
+    regressor = "time (s)"
+
+    def _wrench(self, inputs, theta):
+        return np.broadcast_to(theta, (inputs.n, 3)), None
+
+    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
+        return _stack([self.theta[0] + 0.0 * f_c_n, self.theta[1] + 0.0 * f_c_n, self.theta[2] + 0.0 * f_c_n])
+
+
+@register
+class BatterySag(Effect):
+    name = "battery_sag"
+    description = "Thrust changing with battery voltage V: f = k (V - V_ref) f_c z_B."
+    parameters = (
+        Parameter("thrust_per_volt_1pv", "1/V", -0.5, 0.5, 0.0, "fractional thrust change per volt"),
+        Parameter("reference_voltage_v", "V", 3.0, 60.0, 15.2, "voltage at which the nominal k_t holds"),
+    )
+    requires = frozenset({"rotor_speed", "battery"})
+    primary = "thrust_per_volt_1pv"
+    regressor = "battery voltage (V)"
+
+    def _wrench(self, inputs, theta):
+        f_c, _ = inputs.nominal_wrench()
+        factor = theta[0] * (inputs.vbat_v - theta[1])
+        return inputs.z_W * (factor * f_c)[:, None], None
+
+
+def total_wrench(effects: Iterable[Effect], inputs: EffectInputs) -> tuple[np.ndarray, np.ndarray]:
+    force, torque = np.zeros((inputs.n, 3)), np.zeros((inputs.n, 3))
+    for e in effects:
+        f, t = e.wrench(inputs)
+        force = force + f
+        torque = torque + t
+    return force, torque
+
+
+def effect_from_table(name: str, table: Mapping[str, Any], path: Any = None) -> Effect:
+    """One ``[effects.<name>]`` table -> an Effect; unknown names or parameters and bad values raise."""
+    if name not in EFFECTS:
+        raise VehicleFileError(f"unknown effect (known: {sorted(EFFECTS)})", path=path, field=f"effects.{name}")
+    cls = EFFECTS[name]
+    if not isinstance(table, Mapping):
+        raise VehicleFileError("expected a table of parameter values", path=path, field=f"effects.{name}")
+    names = [p.name for p in cls.parameters]
+    for key in table:
+        if key not in names and key not in _EFFECT_METADATA_KEYS:
+            raise VehicleFileError(f"unknown parameter (expected {names})", path=path, field=f"effects.{name}.{key}")
+    values = {}
+    for p in cls.parameters:
+        field = f"effects.{name}.{p.name}"
+        if p.name not in table:
+            raise VehicleFileError(f"missing parameter ({p.unit})", path=path, field=field)
+        v = table[p.name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise VehicleFileError(f"expected a finite number in {p.unit}, got {v!r}", path=path, field=field)
+        if not p.low <= v <= p.high:
+            raise VehicleFileError(
+                f"{v} {p.unit} is outside the physical range [{p.low}, {p.high}] {p.unit}", path=path, field=field
+            )
+        values[p.name] = float(v)
+    return cls(values)
+
+
+def load_effects(vehicle: Vehicle, path: Any = None) -> list[Effect]:
+    """The effects of a vehicle file's ``effects`` section, in file order."""
+    return [effect_from_table(name, table, path) for name, table in vehicle.effects.items()]
+
+
+def effects_table(effects: Iterable[Effect], evidence: Mapping[str, Mapping[str, Any]] | None = None) -> dict:
+    """The ``effects`` section for a vehicle file (parameters plus optional evidence tables)."""
+    out: dict[str, Any] = {}
+    for e in effects:
+        entry: dict[str, Any] = dict(e.values)
+        if evidence and e.name in evidence:
+            entry["evidence"] = dict(evidence[e.name])
+        out[e.name] = entry
+    return out
