@@ -39,24 +39,35 @@ def flat_to_state(flat: FlatOutputs, vehicle: Vehicle, f_d_W_n: np.ndarray | Non
     z_b = t / c[:, None]
     yaw = np.asarray(flat.yaw_rad, dtype=float)
     cy, sy = np.cos(yaw), np.sin(yaw)
-    zero = np.zeros_like(yaw)
-    x_c = np.stack([cy, sy, zero], axis=-1)
-    y_c = np.stack([-sy, cy, zero], axis=-1)
-    xb_raw = np.cross(y_c, z_b)
-    n_x = np.linalg.norm(xb_raw, axis=1)
-    x_b = xb_raw / n_x[:, None]
-    y_b = np.cross(z_b, x_b)
+    zx, zy, zz = z_b[:, 0], z_b[:, 1], z_b[:, 2]
+    # x_b = (y_c x z_b) / |.| with y_c = [-sy, cy, 0]
+    xb = np.empty_like(z_b)
+    xb[:, 0] = cy * zz
+    xb[:, 1] = sy * zz
+    xb[:, 2] = -sy * zy - cy * zx
+    n_x = np.sqrt(np.einsum("ij,ij->i", xb, xb))
+    xb /= n_x[:, None]
+    # y_b = z_b x x_b
+    yb = np.empty_like(z_b)
+    yb[:, 0] = zy * xb[:, 2] - zz * xb[:, 1]
+    yb[:, 1] = zz * xb[:, 0] - zx * xb[:, 2]
+    yb[:, 2] = zx * xb[:, 1] - zy * xb[:, 0]
     j = np.asarray(flat.jerk_mps3, dtype=float)
-    wx = -np.einsum("ij,ij->i", y_b, j) / c
-    wy = np.einsum("ij,ij->i", x_b, j) / c
+    wx = -np.einsum("ij,ij->i", yb, j) / c
+    wy = np.einsum("ij,ij->i", xb, j) / c
     yaw_rate = np.asarray(flat.yaw_rate_radps, dtype=float)
-    wz = (yaw_rate * np.einsum("ij,ij->i", x_c, x_b) + wy * np.einsum("ij,ij->i", y_c, z_b)) / n_x
+    xc_dot_xb = cy * xb[:, 0] + sy * xb[:, 1]
+    yc_dot_zb = -sy * zx + cy * zy
+    wz = (yaw_rate * xc_dot_xb + wy * yc_dot_zb) / n_x
     # z_b in the yaw-aligned frame gives pitch and roll of the Z-Y-X rotation.
-    zx = cy * z_b[:, 0] + sy * z_b[:, 1]
-    zy = -sy * z_b[:, 0] + cy * z_b[:, 1]
-    pitch = np.arctan2(zx, z_b[:, 2])
-    roll = np.arctan2(-zy, np.hypot(zx, z_b[:, 2]))
+    z_fwd = cy * zx + sy * zy
+    pitch = np.arctan2(z_fwd, zz)
+    roll = np.arctan2(-yc_dot_zb, np.hypot(z_fwd, zz))
     q = quat_from_euler(roll, pitch, yaw)
     state = np.concatenate([flat.position_m, flat.velocity_mps, q], axis=1)
-    u = np.stack([m * c, wx, wy, wz], axis=-1)
+    u = np.empty((len(c), 4))
+    u[:, 0] = m * c
+    u[:, 1] = wx
+    u[:, 2] = wy
+    u[:, 3] = wz
     return FlatState(np.asarray(flat.t_s, dtype=float), state, u)

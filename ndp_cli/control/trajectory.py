@@ -38,27 +38,52 @@ class PiecewisePolynomial:
     breaks_s: np.ndarray  # (M+1,) segment start times, increasing
     coefficients: np.ndarray  # (M, degree+1) in normalized time
 
-    @property
-    def degree(self) -> int:
-        return self.coefficients.shape[1] - 1
-
     def evaluate(self, t_s: np.ndarray | float, derivative: int = 0) -> np.ndarray:
         """Value or derivative (per second^k) at ``t_s``; held constant outside the breaks."""
-        t = np.asarray(t_s, dtype=float)
-        inside = (t >= self.breaks_s[0]) & (t <= self.breaks_s[-1])
-        tc = np.clip(t, self.breaks_s[0], self.breaks_s[-1])
-        seg = np.clip(np.searchsorted(self.breaks_s, tc, side="right") - 1, 0, len(self.coefficients) - 1)
-        T = self.breaks_s[seg + 1] - self.breaks_s[seg]
-        tau = (tc - self.breaks_s[seg]) / T
-        n = self.degree
-        factors = _derivative_factors(n, derivative)
-        c = self.coefficients[seg] * factors  # (..., n+1)
-        powers = np.arange(n + 1) - derivative
-        tau_pow = np.where(powers >= 0, tau[..., None] ** np.clip(powers, 0, None), 0.0)
-        value = np.sum(c * tau_pow, axis=-1) / T**derivative
-        if derivative > 0:
-            value = np.where(inside, value, 0.0)
-        return value
+        c = _derivative_coefficients(self.coefficients[:, None, :], derivative)
+        return _evaluate(self.breaks_s, c, np.asarray(t_s, dtype=float), derivative)[..., 0]
+
+
+def _derivative_coefficients(coefficients: np.ndarray, k: int) -> np.ndarray:
+    """Coefficients (in tau) of the k-th tau-derivative, same trailing length, zero padded."""
+    n = coefficients.shape[-1] - 1
+    out = np.zeros_like(coefficients)
+    if k <= n:
+        out[..., : n + 1 - k] = coefficients[..., k:] * _derivative_factors(n, k)[k:]
+    return out
+
+
+def _locate(breaks: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Segment index, duration, tau powers (n_t, 8 max) and inside-mask of flat times ``t``."""
+    inside = (t >= breaks[0]) & (t <= breaks[-1])
+    tc = np.clip(t, breaks[0], breaks[-1])
+    seg = np.clip(np.searchsorted(breaks, tc, side="right") - 1, 0, len(breaks) - 2)
+    T = breaks[seg + 1] - breaks[seg]
+    tau = (tc - breaks[seg]) / T
+    return seg, T, tau, inside
+
+
+def _evaluate_many(
+    breaks: np.ndarray, stacks: list[np.ndarray], t: np.ndarray, derivatives: list[int]
+) -> list[np.ndarray]:
+    """For each (coefficients of the k-th tau-derivative (M, axes, n+1), k): the k-th time derivative,
+    shape (n_t, axes), at flat times ``t``."""
+    seg, T, tau, inside = _locate(breaks, t)
+    n_max = max(c.shape[-1] for c in stacks)
+    powers = tau[:, None] ** np.arange(n_max)
+    out = []
+    for c, k in zip(stacks, derivatives, strict=True):
+        value = np.einsum("tj,taj->ta", powers[:, : c.shape[-1]], c[seg]) / (T**k)[:, None]
+        out.append(value * inside[:, None] if k > 0 else value)
+    return out
+
+
+def _evaluate(breaks: np.ndarray, coefficients: np.ndarray, t: np.ndarray, derivative: int) -> np.ndarray:
+    """The ``derivative``-th time derivative at ``t`` (shape t.shape + (axes,)) of stacked piecewise
+    polynomials whose ``derivative``-th tau-derivative has the coefficients (M, axes, n+1) given."""
+    shape = t.shape
+    value = _evaluate_many(breaks, [coefficients], np.atleast_1d(t).ravel(), [derivative])[0]
+    return value.reshape(shape + (coefficients.shape[1],))
 
 
 def min_derivative_polynomial(values: np.ndarray, durations_s: np.ndarray, order: int) -> PiecewisePolynomial:
@@ -147,6 +172,10 @@ class MinSnapTrajectory:
         self.waypoints_m = wp
         self.axes = [min_derivative_polynomial(wp[:, a], self.durations_s, 4) for a in range(3)]
         self.yaw = min_derivative_polynomial(yaw, self.durations_s, 2)
+        self._breaks = self.axes[0].breaks_s
+        position = np.stack([ax.coefficients for ax in self.axes], axis=1)  # (M, 3, 8)
+        self._position_d = [_derivative_coefficients(position, k) for k in range(5)]
+        self._yaw_d = [_derivative_coefficients(self.yaw.coefficients[:, None, :], k) for k in range(3)]
 
     @property
     def duration_s(self) -> float:
@@ -155,19 +184,15 @@ class MinSnapTrajectory:
     def derivative(self, t_s: np.ndarray | float, k: int) -> np.ndarray:
         """k-th derivative of the position, shape (n, 3)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if k < len(self._position_d):
+            return _evaluate(self._breaks, self._position_d[k], t, k)
         return np.stack([ax.evaluate(t, k) for ax in self.axes], axis=-1)
 
     def flat_outputs(self, t_s: np.ndarray | float) -> FlatOutputs:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        return FlatOutputs(
-            t,
-            self.derivative(t, 0),
-            self.derivative(t, 1),
-            self.derivative(t, 2),
-            self.derivative(t, 3),
-            self.yaw.evaluate(t, 0),
-            self.yaw.evaluate(t, 1),
-        )
+        stacks = [*self._position_d[:4], *self._yaw_d[:2]]
+        p, v, a, j, yaw, yaw_rate = _evaluate_many(self._breaks, stacks, t, [0, 1, 2, 3, 0, 1])
+        return FlatOutputs(t, p, v, a, j, yaw[:, 0], yaw_rate[:, 0])
 
 
 class FigureEight:
