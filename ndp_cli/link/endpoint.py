@@ -96,13 +96,25 @@ class VehicleEndpoint:
             try:
                 msgs = self._parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - a hostile packet must never stop the world
+                msgs = None
+            if msgs is None or self._parser.buf_len() > 0:
+                # a datagram holds whole packets: drop a torn tail rather than let it swallow the next datagram
                 self.counters["malformed"] += 1
-                continue
+                self._reset_parser()
+                if msgs is None:
+                    continue
             for msg in msgs:
                 try:
                     self._handle(msg)
                 except Exception:  # noqa: BLE001
                     self.counters["malformed"] += 1
+
+    def _reset_parser(self) -> None:
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
 
     def _handle(self, msg) -> None:
         name = msg.get_type()
@@ -110,13 +122,17 @@ class VehicleEndpoint:
             reason = getattr(msg, "reason", "")
             self.counters["unknown_id" if "unknown MAVLink message ID" in reason else "malformed"] += 1
             return
+        if name.startswith("UNKNOWN_"):
+            self.counters["unknown_id"] += 1
+            return
         self.counters["received"] += 1
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.system_id):
             self.counters["other_system"] += 1
             return
+        self.client_seen = True
         if name == "HEARTBEAT":
-            self.client_seen = True
+            pass
         elif name == "COMMAND_LONG":
             self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                                         msg.param7])
@@ -127,6 +143,7 @@ class VehicleEndpoint:
             self._attitude_target(msg)
         else:
             self.counters["unsupported"] += 1
+            self.counters[f"unsupported:{name}"] += 1
 
     def _attitude_target(self, msg) -> None:
         mask = int(msg.type_mask)

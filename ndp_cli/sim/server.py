@@ -7,9 +7,11 @@ Two schedules, the same world and physics:
 - **lockstep**: the world advances only when its clients let it. A client
   grants a frame with ``COMMAND_LONG`` ``MAV_CMD_USER_1`` (31010,
   :data:`~ndp_cli.link.dialect.MAV_CMD_NDP_LOCKSTEP_ADVANCE`) whose param1 is
-  the absolute frame index the world may advance to. The world advances while
-  its frame is below the smallest grant among the vehicles whose clients have
-  ever granted (vehicles without a lockstep client do not hold it back).
+  the absolute frame index the world may advance to. Once any grant has
+  arrived, the world advances while its frame is below the smallest grant
+  among the vehicles that have a client (a vehicle whose endpoint has received
+  any valid message); a vehicle nobody talks to does not hold it back, a
+  connected client that never grants does.
   Before every frame it reads every waiting packet, so a setpoint sent before
   the grant is applied to that frame: the run is deterministic for a seed.
   Each grant is acknowledged (COMMAND_ACK, result ACCEPTED, result_param2 = the
@@ -175,8 +177,8 @@ class SitlServer:
         last_out = time.monotonic()
         while not self._stop.is_set():
             self._poll_all()
-            grants = [e.lockstep_grant for e in self.endpoints if e.lockstep_grant is not None]
-            if grants and self.world.frame < min(grants):
+            grants = [e.lockstep_grant or 0 for e in self.endpoints if e.client_seen]
+            if any(e.lockstep_grant is not None for e in self.endpoints) and self.world.frame < min(grants):
                 self.world.step()
                 self._send_all()
                 for e in self.endpoints:
