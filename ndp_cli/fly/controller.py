@@ -1,0 +1,129 @@
+"""One vehicle's controller stack: trajectory server -> NMPC -> hover-throttle estimator -> setpoint.
+
+At every control instant ``t`` (s on the round's clock, from the start of the
+take-off) :meth:`VehicleController.step` takes the measured state (ENU / FLU)
+and the neighbours' shared plans and returns body rates (FLU, rad/s) and a
+normalized thrust for ``SET_ATTITUDE_TARGET`` (type_mask 128). With a
+:class:`~ndp_cli.fly.predict.DownwashPredictor` (NDP-NMPC) the disturbance
+sequence is the network's force at each node from the neighbours' shared
+states minus the ego's own predicted states (its previous solution); without
+one (NMPC) it is zero. The hover-throttle estimator is told the predicted
+force at node 0, so a compensated downwash is not mistaken for a throttle
+scale change.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ndp_cli.control.hover_throttle import HoverThrottleEstimator, HoverThrottleOptions
+from ndp_cli.control.nmpc import STATUS_FALLBACK_HOVER, Nmpc, NmpcOptions, NmpcResult
+from ndp_cli.control.reference import TrajectoryServer
+from ndp_cli.fly.bus import SharedPlan
+from ndp_cli.fly.predict import DownwashPredictor
+from ndp_cli.model.dynamics import thrust_axis_world
+from ndp_cli.model.vehicle import Vehicle
+
+CONTROLLERS = ("nmpc", "ndp-nmpc")
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerOptions:
+    controller: str = "nmpc"
+    control_rate_hz: float = 50.0
+    initial_hover_throttle: float = 0.5  # prior of the estimator (PX4's MPC_THR_HOVER default)
+    compensate_estimator: bool = True  # subtract the predicted force from the estimator's measurement
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    rate_B_radps: np.ndarray
+    thrust_normalized: float
+    thrust_n: float
+    result: NmpcResult
+    f_d_W_n: np.ndarray  # predicted force at node 0
+    reference_m: np.ndarray  # reference position at t
+    step_time_s: float  # state in -> command out
+
+
+class VehicleController:
+    def __init__(self, name: str, vehicle: Vehicle, path, options: ControllerOptions,
+                 predictor: DownwashPredictor | None = None, nmpc_options: NmpcOptions | None = None):
+        self.name = name
+        self.vehicle = vehicle
+        self.options = options
+        period = 1.0 / options.control_rate_hz
+        self.nmpc_options = nmpc_options or NmpcOptions(control_period_s=period)
+        self.nmpc = Nmpc(vehicle, self.nmpc_options)
+        N, dt = self.nmpc.horizon, self.nmpc_options.dt_pred_s
+        self.server = TrajectoryServer(path, vehicle, N, dt)
+        self.offsets_s = dt * np.arange(N + 1)
+        self.estimator = HoverThrottleEstimator(
+            vehicle, HoverThrottleOptions(sample_period_s=period, initial_hover_throttle=options.initial_hover_throttle)
+        )
+        self.predictor = predictor
+        self.plan: SharedPlan | None = None
+        self.last_throttle = 0.0
+        self.last_fd_z_n = 0.0
+        self.fail_next = 0  # test hook: make the next n solves report a failure
+
+    def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool) -> None:
+        """Feed the estimator the throttle applied over the last period (only in the air)."""
+        if not in_air or self.last_throttle <= 0:
+            return
+        cos_tilt = float(thrust_axis_world(q_WB)[2])
+        if cos_tilt <= 0.1:
+            return
+        # The estimator measures m (a_z + g) / cos(tilt); a known vertical force is removed from it by
+        # shifting the velocity it differentiates: that force alone accelerates at f_z / m.
+        self._fd_velocity = getattr(self, "_fd_velocity", 0.0)
+        if self.options.compensate_estimator:
+            self._fd_velocity += self.last_fd_z_n / self.vehicle.mass_kg * self.estimator.options.sample_period_s
+        self.estimator.update(vz_mps - self._fd_velocity, self.last_throttle, cos_tilt)
+
+    def disturbance_sequence(self, t_s: float, neighbours: list[SharedPlan]) -> np.ndarray:
+        times = t_s + self.offsets_s
+        if self.predictor is None or not neighbours:
+            return np.zeros((len(times), 3))
+        own = self.plan.at(times) if self.plan is not None else self.server.reference(t_s).states
+        return self.predictor.sequence(times, own, neighbours)
+
+    def step(self, t_s: float, x_meas: np.ndarray, neighbours: list[SharedPlan]) -> Command:
+        t0 = time.perf_counter()
+        fd = self.disturbance_sequence(t_s, neighbours)
+        ref = self.server.reference(t_s, fd if self.predictor is not None else None)
+        res = self.nmpc.step(x_meas, ref, fd)
+        if self.fail_next > 0:
+            self.fail_next -= 1
+            res = dataclasses.replace(res, fallback=True, status=STATUS_FALLBACK_HOVER,
+                                      u=self.nmpc.hover_input.copy())
+            self.nmpc.reset()
+        u = res.u
+        throttle = self.estimator.throttle(float(u[0]))
+        self.last_throttle = throttle
+        self.last_fd_z_n = float(fd[0, 2])
+        self.plan = SharedPlan(self.name, t_s, self.nmpc_options.dt_pred_s, res.predicted_states)
+        return Command(u[1:4].copy(), throttle, float(u[0]), res, fd[0].copy(), ref.states[0, 0:3].copy(),
+                       time.perf_counter() - t0)
+
+    def hover_command(self, q_WB: np.ndarray) -> tuple[np.ndarray, float]:
+        """Level the vehicle and hold its weight: the command after an NMPC failure."""
+        z = thrust_axis_world(np.asarray(q_WB, float))
+        # Rotate the thrust axis back to vertical with a proportional body-rate command (FLU).
+        from ndp_cli.model.frames import quat_conjugate, quat_rotate
+
+        up_B = quat_rotate(quat_conjugate(np.asarray(q_WB, float)), np.array([0.0, 0.0, 1.0]))
+        rate = 4.0 * np.array([-up_B[1], up_B[0], 0.0])  # e_z x up_B turns body z up
+        thrust = self.vehicle.weight_n / max(float(z[2]), 0.5)
+        return np.clip(rate, -2.0, 2.0), self.estimator.throttle(thrust)
+
+
+def state_vector(position_W_m, velocity_W_mps, q_WB) -> np.ndarray:
+    """The NMPC state [p, v, q] (10,)."""
+    q = np.asarray(q_WB, dtype=float)
+    n = math.sqrt(float(np.dot(q, q)))
+    return np.concatenate([np.asarray(position_W_m, float), np.asarray(velocity_W_mps, float), q / n])

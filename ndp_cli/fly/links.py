@@ -1,0 +1,196 @@
+"""How ``ndp fly`` reaches its vehicles, and how time passes for them.
+
+A *link* is one vehicle's offboard interface, with the methods of
+:class:`ndp_cli.link.client.Px4Client` (``poll``, ``connect``, ``arm``,
+``start_offboard``, ``set_body_rates``, ``hold``, ``land``, ``disarm`` and a
+``state`` in ENU / FLU). Over MAVLink the link *is* a ``Px4Client``;
+:class:`InProcessLink` gives the same interface straight onto a SITL
+:class:`~ndp_cli.sim.world.World` for fast lockstep batches.
+
+A *driver* owns the clock: :meth:`advance` lets time run to the next control
+instant and returns the controller's time ``now_s``:
+
+- :class:`InProcessDriver`: steps the world (lockstep, no sockets);
+- :class:`UdpLockstepDriver`: grants frames to ndp's SITL over MAVLink;
+- :class:`RealtimeDriver`: waits on the wall clock, polling the links.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ndp_cli.link import px4
+from ndp_cli.link.client import LinkError, VehicleState
+from ndp_cli.sim.autopilot import Result
+
+
+class InProcessLink:
+    """One SITL vehicle through the in-process API, with a Px4Client's interface (ENU / FLU)."""
+
+    def __init__(self, world, index: int, url: str | None = None):
+        self.world = world
+        self.index = index
+        self.url = url or f"sitl-inprocess:{index}"
+        self.state = VehicleState()
+        self.cut = False  # a cut link neither delivers telemetry nor carries commands
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        if self.cut:
+            return 0
+        w, i, s = self.world, self.index, self.state
+        r = w.reading
+        c = w.commanders[i]
+        s.t_s = r.t_s
+        s.position_W_m = r.position_W_m[i].copy()
+        s.velocity_W_mps = r.velocity_W_mps[i].copy()
+        s.q_WB = r.q_WB[i].copy()
+        s.velocity_B_mps = r.velocity_B_mps[i].copy()
+        s.omega_B_radps = r.omega_B_radps[i].copy()
+        s.specific_force_B_mps2 = r.specific_force_B_mps2[i].copy()
+        s.rpm = r.rpm[i].copy()
+        s.battery_v = float(r.battery_v[i])
+        s.armed = c.armed
+        s.main_mode, s.sub_mode = c.main_mode, c.sub_mode
+        s.landed_state = int(c.landed_state)
+        s.has_estimate = True
+        return 1
+
+    def connect(self, timeout_s: float = 10.0) -> VehicleState:
+        if self.poll() == 0:
+            raise LinkError(f"no telemetry within {timeout_s} s", path=self.url)
+        return self.state
+
+    def _expect(self, result: Result, what: str) -> None:
+        if self.cut:
+            raise LinkError(f"{what}: command not acknowledged (link cut)", path=self.url)
+        if result != Result.ACCEPTED:
+            raise LinkError(f"{what} refused by vehicle {self.index}: {Result(result).name}", path=self.url)
+
+    def arm(self) -> None:
+        self._expect(Result.ACCEPTED if self.cut else self.world.arm(self.index), "arming")
+
+    def disarm(self, force: bool = False) -> None:
+        self._expect(Result.ACCEPTED if self.cut else self.world.disarm(self.index, force), "disarming")
+
+    def start_offboard(self) -> None:
+        self._expect(Result.ACCEPTED if self.cut else self.world.set_mode(self.index, px4.MAIN_OFFBOARD),
+                     "OFFBOARD")
+
+    def hold(self) -> None:
+        self._expect(Result.ACCEPTED if self.cut else
+                     self.world.set_mode(self.index, px4.MAIN_AUTO, px4.SUB_AUTO_LOITER), "Hold")
+
+    def land(self) -> None:
+        self._expect(Result.ACCEPTED if self.cut else
+                     self.world.set_mode(self.index, px4.MAIN_AUTO, px4.SUB_AUTO_LAND), "landing")
+
+    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> None:
+        if not self.cut:
+            self.world.set_attitude_target(self.index, px4.TYPE_MASK_BODY_RATES, np.zeros(4),
+                                           np.asarray(body_rate_B_radps, float), float(thrust_normalized))
+
+    def close(self) -> None:
+        pass
+
+
+class InProcessDriver:
+    """Lockstep on the in-process world: ``advance`` steps it to the next control instant."""
+
+    lockstep = True
+
+    def __init__(self, world, frames_per_step: int):
+        self.world = world
+        self.frames_per_step = frames_per_step
+        self.period_s = frames_per_step * world.dt_s
+
+    def now_s(self) -> float:
+        return self.world.t_s
+
+    def advance(self, links) -> float:
+        self.world.step(self.frames_per_step)
+        for link in links:
+            link.poll()
+        return self.world.t_s
+
+    def wait(self, links, seconds: float) -> float:
+        frames = max(1, int(round(seconds / self.world.dt_s)))
+        self.world.step(frames)
+        for link in links:
+            link.poll()
+        return self.world.t_s
+
+
+class UdpLockstepDriver:
+    """Lockstep over MAVLink with ndp's SITL: each step grants the frames of one control period."""
+
+    lockstep = True
+
+    def __init__(self, clients, frame_dt_s: float, frames_per_step: int, timeout_s: float = 10.0):
+        self.clients = clients
+        self.frame_dt_s = frame_dt_s
+        self.frames_per_step = frames_per_step
+        self.period_s = frames_per_step * frame_dt_s
+        self.timeout_s = timeout_s
+        self.frame = max((c.lockstep_frame or 0) for c in clients) if clients else 0
+
+    def now_s(self) -> float:
+        return self.frame * self.frame_dt_s
+
+    def _to(self, frame: int) -> float:
+        from ndp_cli.link.client import lockstep_advance
+
+        lockstep_advance(self.clients, frame, self.timeout_s)
+        self.frame = frame
+        return self.now_s()
+
+    def advance(self, links) -> float:
+        return self._to(self.frame + self.frames_per_step)
+
+    def wait(self, links, seconds: float) -> float:
+        return self._to(self.frame + max(1, int(round(seconds / self.frame_dt_s))))
+
+
+class RealtimeDriver:
+    """Wall-clock control periods; the links are polled while waiting."""
+
+    lockstep = False
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self.t0 = time.monotonic()
+        self.next_s = self.period_s
+        self.late_s = 0.0  # how late the last tick woke up
+
+    def now_s(self) -> float:
+        return time.monotonic() - self.t0
+
+    def advance(self, links) -> float:
+        while True:
+            for link in links:
+                link.poll(0.0)
+            remaining = self.next_s - self.now_s()
+            if remaining <= 0:
+                break
+            links[0].poll(min(remaining, 0.002)) if links else time.sleep(min(remaining, 0.002))
+        now = self.now_s()
+        self.late_s = now - self.next_s
+        self.next_s += self.period_s
+        if now - self.next_s > 10 * self.period_s:  # fell far behind: resynchronize, do not burst
+            self.next_s = now + self.period_s
+        return now
+
+    def wait(self, links, seconds: float) -> float:
+        end = self.now_s() + seconds
+        while self.now_s() < end:
+            for link in links:
+                link.poll(0.0)
+            time.sleep(0.005)
+        self.next_s = self.now_s() + self.period_s
+        return self.now_s()
+
+
+def telemetry_fresh(state: VehicleState) -> bool:
+    return bool(state.has_estimate and math.isfinite(state.t_s))

@@ -1,0 +1,268 @@
+"""Experiment plans for ``ndp fly``: vehicles, their paths, the room (geofence), timing and gating.
+
+A plan is a TOML file, world ENU, SI units::
+
+    name = "paper_experiment"
+    rounds = 3
+    control_rate_hz = 50.0          # 60.0 as in the paper
+    takeoff_s = 3.0                 # ground -> first waypoint
+    settle_s = 2.0                  # hover before and after the pattern
+    leg_s = 6.0                     # duration of every pattern segment (all vehicles in step)
+    landing_height_m = 0.3          # descend to this, then MAV_CMD_NAV_LAND
+
+    [room]                          # the geofence box
+    min_m = [-3.5, -2.0, 0.0]
+    max_m = [3.5, 2.0, 3.0]
+    margin_m = 0.1                  # the fence is the room shrunk by this (not below the floor)
+
+    [safety]
+    max_tilt_deg = 45.0
+    link_timeout_s = 0.5
+    max_nmpc_failures = 10          # consecutive failed solves before the failsafe
+
+    [gating]
+    horizontal_radius_m = 1.0       # the authors' gating of the predicted downwash
+
+    [[vehicles]]
+    name = "uav0"
+    start_m = [-1.5, 0.0, 0.0]
+    waypoints_m = [[-1.5, 0.0, 1.0], [1.5, 0.0, 1.0], ...]
+
+Each vehicle's timeline is the same: take-off from ``start_m`` to its first
+waypoint, hover, the pattern through its waypoints (one leg of ``leg_s`` per
+segment), hover, descend above its last waypoint, land. The tracking metrics
+cover the pattern (:attr:`FlightPlan.pattern_window_s`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ndp_cli.errors import NdpError
+from ndp_cli.model.tomlio import read_toml
+
+
+class PlanError(NdpError):
+    """An experiment plan has a missing or unknown key or an invalid value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class VehiclePlan:
+    name: str
+    start_m: tuple[float, float, float]
+    waypoints_m: tuple[tuple[float, float, float], ...]
+    yaw_rad: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Room:
+    min_m: tuple[float, float, float] = (-3.5, -2.0, 0.0)
+    max_m: tuple[float, float, float] = (3.5, 2.0, 3.0)
+    margin_m: float = 0.1
+
+    @property
+    def fence_min_m(self) -> np.ndarray:
+        lo = np.asarray(self.min_m, dtype=float) + self.margin_m
+        lo[2] = -math.inf  # the floor is no fence: the vehicle rests on it
+        return lo
+
+    @property
+    def fence_max_m(self) -> np.ndarray:
+        return np.asarray(self.max_m, dtype=float) - self.margin_m
+
+    def inside(self, p_m: np.ndarray) -> bool:
+        p = np.asarray(p_m, dtype=float)
+        return bool(np.all(p >= self.fence_min_m) and np.all(p <= self.fence_max_m))
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyLimits:
+    max_tilt_deg: float = 45.0
+    link_timeout_s: float = 0.5
+    max_nmpc_failures: int = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class Gating:
+    horizontal_radius_m: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightPlan:
+    name: str
+    vehicles: tuple[VehiclePlan, ...]
+    rounds: int = 3
+    control_rate_hz: float = 50.0
+    takeoff_s: float = 3.0
+    settle_s: float = 2.0
+    leg_s: float = 6.0
+    landing_height_m: float = 0.3
+    descent_s: float = 3.0
+    room: Room = Room()
+    safety: SafetyLimits = SafetyLimits()
+    gating: Gating = Gating()
+    source: str | None = None
+
+    @property
+    def legs(self) -> int:
+        return len(self.vehicles[0].waypoints_m) - 1
+
+    @property
+    def pattern_window_s(self) -> tuple[float, float]:
+        """Start and end of the pattern on the round's clock (s from the start of the take-off)."""
+        t0 = self.takeoff_s + self.settle_s
+        return t0, t0 + self.legs * self.leg_s
+
+    @property
+    def flight_s(self) -> float:
+        """Take-off to the landing command."""
+        return self.pattern_window_s[1] + self.settle_s + self.descent_s
+
+    def replace(self, **changes: Any) -> FlightPlan:
+        return dataclasses.replace(self, **changes)
+
+
+# ----------------------------------------------------------------------------- loading
+
+_TOP = {
+    "name", "rounds", "control_rate_hz", "takeoff_s", "settle_s", "leg_s", "landing_height_m", "descent_s",
+    "room", "safety", "gating", "vehicles",
+}
+
+
+def _fail(path: str, field: str, expected: str, value: Any) -> PlanError:
+    return PlanError(f"expected {expected}, got {value!r}", path=path, field=field)
+
+
+def _number(data: Mapping[str, Any], key: str, default: float, path: str, prefix: str = "",
+            positive: bool = True) -> float:
+    value = data.get(key, default)
+    field = f"{prefix}{key}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(path, field, "a finite number", value)
+    if positive and value <= 0:
+        raise _fail(path, field, "a positive number", value)
+    return float(value)
+
+
+def _point(value: Any, path: str, field: str) -> tuple[float, float, float]:
+    if (not isinstance(value, list) or len(value) != 3
+            or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in value)):
+        raise _fail(path, field, "a point [x, y, z] in m", value)
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def _check_keys(data: Mapping[str, Any], allowed: set[str], path: str, prefix: str) -> None:
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise PlanError(f"unknown key (allowed: {sorted(allowed)})", path=path, field=f"{prefix}{unknown[0]}")
+
+
+def _table(data: Mapping[str, Any], key: str, path: str) -> Mapping[str, Any]:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise _fail(path, key, "a table", value)
+    return value
+
+
+def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> FlightPlan:
+    """Build and validate a plan; every error names the file and the field."""
+    p = str(path)
+    _check_keys(data, _TOP, p, "")
+    name = data.get("name", Path(p).stem)
+    if not isinstance(name, str) or not name:
+        raise _fail(p, "name", "a non-empty string", name)
+    rounds = data.get("rounds", 3)
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+        raise _fail(p, "rounds", "an integer >= 1", rounds)
+    rate = _number(data, "control_rate_hz", 50.0, p)
+    if not 10.0 <= rate <= 250.0:
+        raise _fail(p, "control_rate_hz", "a rate from 10 to 250 Hz", rate)
+
+    room_d = _table(data, "room", p)
+    _check_keys(room_d, {"min_m", "max_m", "margin_m"}, p, "room.")
+    room = Room(
+        _point(room_d.get("min_m", list(Room.min_m)), p, "room.min_m"),
+        _point(room_d.get("max_m", list(Room.max_m)), p, "room.max_m"),
+        _number(room_d, "margin_m", Room.margin_m, p, "room.", positive=False),
+    )
+    if not np.all(np.asarray(room.max_m) - np.asarray(room.min_m) > 2 * room.margin_m):
+        raise _fail(p, "room.max_m", "a box larger than room.min_m by more than twice the margin", room.max_m)
+
+    safety_d = _table(data, "safety", p)
+    _check_keys(safety_d, {"max_tilt_deg", "link_timeout_s", "max_nmpc_failures"}, p, "safety.")
+    tilt = _number(safety_d, "max_tilt_deg", SafetyLimits.max_tilt_deg, p, "safety.")
+    if tilt >= 90:
+        raise _fail(p, "safety.max_tilt_deg", "a tilt limit below 90 deg", tilt)
+    failures = safety_d.get("max_nmpc_failures", SafetyLimits.max_nmpc_failures)
+    if isinstance(failures, bool) or not isinstance(failures, int) or failures < 1:
+        raise _fail(p, "safety.max_nmpc_failures", "an integer >= 1", failures)
+    safety = SafetyLimits(tilt, _number(safety_d, "link_timeout_s", SafetyLimits.link_timeout_s, p, "safety."),
+                          failures)
+
+    gating_d = _table(data, "gating", p)
+    _check_keys(gating_d, {"horizontal_radius_m"}, p, "gating.")
+    gating = Gating(_number(gating_d, "horizontal_radius_m", Gating.horizontal_radius_m, p, "gating."))
+
+    vehicles_d = data.get("vehicles")
+    if not isinstance(vehicles_d, list) or not vehicles_d:
+        raise _fail(p, "vehicles", "a list of [[vehicles]] tables", vehicles_d)
+    if len(vehicles_d) > 8:
+        raise _fail(p, "vehicles", "at most 8 vehicles", len(vehicles_d))
+    vehicles = []
+    for i, vd in enumerate(vehicles_d):
+        prefix = f"vehicles[{i}]."
+        if not isinstance(vd, Mapping):
+            raise _fail(p, f"vehicles[{i}]", "a table", vd)
+        _check_keys(vd, {"name", "start_m", "waypoints_m", "yaw_rad"}, p, prefix)
+        vname = vd.get("name", f"uav{i}")
+        if not isinstance(vname, str) or not vname.isidentifier():
+            raise _fail(p, prefix + "name", "a name of letters, digits and _", vname)
+        if "start_m" not in vd:
+            raise PlanError("missing key", path=p, field=prefix + "start_m")
+        start = _point(vd["start_m"], p, prefix + "start_m")
+        wps = vd.get("waypoints_m")
+        if not isinstance(wps, list) or len(wps) < 2:
+            raise _fail(p, prefix + "waypoints_m", "a list of at least 2 points", wps)
+        points = tuple(_point(w, p, f"{prefix}waypoints_m[{k}]") for k, w in enumerate(wps))
+        for k, w in enumerate(points):
+            if not room.inside(np.asarray(w)) or w[2] <= 0:
+                raise _fail(p, f"{prefix}waypoints_m[{k}]", "a point inside the room's fence, above the floor", w)
+        if not room.inside(np.asarray(start)):
+            raise _fail(p, prefix + "start_m", "a point inside the room's fence", start)
+        yaw = _number(vd, "yaw_rad", 0.0, p, prefix, positive=False)
+        vehicles.append(VehiclePlan(vname, start, points, yaw))
+    names = [v.name for v in vehicles]
+    if len(set(names)) != len(names):
+        raise _fail(p, "vehicles", "distinct vehicle names", names)
+    legs = {len(v.waypoints_m) for v in vehicles}
+    if len(legs) != 1:
+        raise _fail(p, "vehicles", "the same number of waypoints for every vehicle (they fly in step)",
+                    {v.name: len(v.waypoints_m) for v in vehicles})
+    plan = FlightPlan(
+        name=name,
+        vehicles=tuple(vehicles),
+        rounds=rounds,
+        control_rate_hz=rate,
+        takeoff_s=_number(data, "takeoff_s", FlightPlan.takeoff_s, p),
+        settle_s=_number(data, "settle_s", FlightPlan.settle_s, p),
+        leg_s=_number(data, "leg_s", FlightPlan.leg_s, p),
+        landing_height_m=_number(data, "landing_height_m", FlightPlan.landing_height_m, p),
+        descent_s=_number(data, "descent_s", FlightPlan.descent_s, p),
+        room=room,
+        safety=safety,
+        gating=gating,
+        source=str(path),
+    )
+    return plan
+
+
+def load_plan(path: str | Path) -> FlightPlan:
+    """Read and validate a plan TOML file."""
+    return plan_from_dict(read_toml(path, PlanError), path)

@@ -1,0 +1,63 @@
+"""The safety monitor of one vehicle: geofence, tilt limit, link loss, NMPC failures.
+
+Checked at every control step on the latest telemetry (ENU). Its verdict is
+one of :data:`OK`, :data:`HOVER` (the NMPC failed this step: send a hover
+command), :data:`FAILSAFE` (fence breach, tilt beyond the limit or repeated
+NMPC failures: switch the vehicle to hold or land and stop streaming) and
+:data:`LINK_LOST` (no telemetry within the timeout: stop streaming and leave
+the vehicle to its own offboard-loss failsafe).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ndp_cli.fly.plan import Room, SafetyLimits
+from ndp_cli.model.dynamics import thrust_axis_world
+
+OK = "ok"
+HOVER = "hover"
+FAILSAFE = "failsafe"
+LINK_LOST = "link_lost"
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    action: str
+    reason: str = ""
+
+
+class SafetyMonitor:
+    def __init__(self, room: Room, limits: SafetyLimits):
+        self.room = room
+        self.limits = limits
+        self.consecutive_failures = 0
+        self.tripped: Verdict | None = None
+
+    def check(self, now_s: float, last_telemetry_s: float, position_W_m: np.ndarray, q_WB: np.ndarray,
+              nmpc_failed: bool) -> Verdict:
+        """Verdict for this control step (``now_s`` and ``last_telemetry_s`` on the controller's clock)."""
+        if self.tripped is not None:
+            return self.tripped
+        if not math.isfinite(last_telemetry_s) or now_s - last_telemetry_s > self.limits.link_timeout_s:
+            return self._trip(LINK_LOST, f"no telemetry for {now_s - last_telemetry_s:.2f} s")
+        if not self.room.inside(position_W_m):
+            p = np.round(np.asarray(position_W_m, dtype=float), 2).tolist()
+            return self._trip(FAILSAFE, f"geofence breached at {p} m")
+        tilt_deg = math.degrees(math.acos(float(np.clip(thrust_axis_world(np.asarray(q_WB, float))[2], -1, 1))))
+        if tilt_deg > self.limits.max_tilt_deg:
+            return self._trip(FAILSAFE, f"tilt {tilt_deg:.1f} deg beyond {self.limits.max_tilt_deg:g} deg")
+        if nmpc_failed:
+            self.consecutive_failures += 1
+            if self.consecutive_failures >= self.limits.max_nmpc_failures:
+                return self._trip(FAILSAFE, f"{self.consecutive_failures} consecutive NMPC failures")
+            return Verdict(HOVER, "NMPC failure")
+        self.consecutive_failures = 0
+        return Verdict(OK)
+
+    def _trip(self, action: str, reason: str) -> Verdict:
+        self.tripped = Verdict(action, reason)
+        return self.tripped

@@ -1,0 +1,342 @@
+"""``ndp fly``: the plan's rounds with one controller, against the built-in SITL or external vehicles.
+
+Run folder (read by ``ndp report``)::
+
+    RUN/manifest.json                 stage "fly", controller, plan, rounds, model bundle + hash, ...
+    RUN/rounds/round_XX/tracking.parquet
+    RUN/rounds/round_XX/log.mcap      MAVROS layout (``ndp ingest`` reads it)
+    RUN/rounds/round_XX/metrics.json
+    RUN/summary.json                  per-round and over-round figures per vehicle
+
+The folder is written beside its target and renamed into place when the run
+ends, so an older run at the same path is replaced only by a finished one. An
+interrupted run (Ctrl-C) lands the vehicles and keeps the rounds it finished.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+import socket
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ndp_cli.artifacts import atomic_path, make_manifest, sha256_file, write_json_atomic
+from ndp_cli.errors import InputDataError, NdpError
+from ndp_cli.fly import outputs
+from ndp_cli.fly.bus import LocalBus, UdpBus
+from ndp_cli.fly.controller import CONTROLLERS, ControllerOptions, VehicleController
+from ndp_cli.fly.path import FlightPath
+from ndp_cli.fly.plan import FlightPlan, load_plan
+from ndp_cli.fly.predict import DownwashPredictor
+from ndp_cli.fly.runner import InterruptedRound, RoundRecord, fly_round
+from ndp_cli.report import metrics as m
+
+STAGE = "fly"
+SCHEMA_VERSION = 1
+SUMMARY_NAME = "summary.json"
+HEADLINE_KEY = "all.z_m"
+
+
+@dataclasses.dataclass(frozen=True)
+class FlyOptions:
+    controller: str = "nmpc"
+    model: Path | None = None  # model bundle (required for ndp-nmpc)
+    rounds: int | None = None  # None: the plan's
+    sitl: bool = True
+    lockstep: bool = True
+    transport: str = "inprocess"  # SITL only: "inprocess" (lockstep) or "udp" (MAVLink on free local ports)
+    connect: tuple[str, ...] = ()  # external vehicles, one URL per plan vehicle, e.g. udpin:0.0.0.0:14540
+    arm: bool = False  # allow arming vehicles that are not the built-in SITL
+    seed: int = 1  # SITL seed of round 1 (round r uses seed + r - 1)
+    scenario: Path | None = None  # SITL scenario file (default scenario when None)
+    vehicle_file: Path | None = None  # the controller's nominal vehicle (default: the paper's Table I)
+    control_rate_hz: float | None = None  # None: the plan's
+    gating_radius_m: float | None = None  # None: the plan's
+    initial_hover_throttle: float = 0.5
+    bus_bind: str | None = None  # UDP bus: listen address host:port (None: the in-process bus)
+    bus_peers: tuple[str, ...] = ()
+    first_round: int = 1
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise InputDataError(f"unknown controller '{self.controller}'; expected one of {list(CONTROLLERS)}",
+                                 field="controller")
+        if self.controller == "ndp-nmpc" and self.model is None:
+            raise InputDataError("ndp-nmpc needs a model bundle (--model DIR from 'ndp train')", field="model")
+        if self.transport not in ("inprocess", "udp"):
+            raise InputDataError(f"unknown transport '{self.transport}'", field="transport")
+        if self.rounds is not None and self.rounds < 1:
+            raise InputDataError(f"expected rounds >= 1, got {self.rounds}", field="rounds")
+
+
+@dataclasses.dataclass(frozen=True)
+class FlyResult:
+    out: Path
+    manifest: dict[str, Any]
+    summary: dict[str, Any]
+    interrupted: bool
+
+
+# ----------------------------------------------------------------------------- set-up
+
+
+def effective_plan(plan: FlightPlan, options: FlyOptions) -> FlightPlan:
+    changes: dict[str, Any] = {}
+    if options.rounds is not None:
+        changes["rounds"] = options.rounds
+    if options.control_rate_hz is not None:
+        changes["control_rate_hz"] = float(options.control_rate_hz)
+    if options.gating_radius_m is not None:
+        changes["gating"] = dataclasses.replace(plan.gating, horizontal_radius_m=float(options.gating_radius_m))
+    return plan.replace(**changes) if changes else plan
+
+
+def sitl_timing(control_rate_hz: float) -> tuple[float, float, int]:
+    """``(frame_hz, physics_hz, frames per control step)``: frames of at most 10 ms, a whole number per step."""
+    frames = max(1, int(round(100.0 / control_rate_hz)))
+    frame_hz = control_rate_hz * frames
+    substeps = max(1, int(-(-500.0 // frame_hz)))
+    return frame_hz, frame_hz * substeps, frames
+
+
+def _sitl_world(plan: FlightPlan, options: FlyOptions, round_index: int):
+    from ndp_cli.sim.scenario import TimingOptions, load_scenario
+    from ndp_cli.sim.world import World
+
+    frame_hz, physics_hz, frames = sitl_timing(plan.control_rate_hz)
+    base = load_scenario(options.scenario)
+    scenario = base.replace(
+        vehicles=len(plan.vehicles),
+        seed=options.seed + round_index - 1,
+        initial_positions_m=tuple(v.start_m for v in plan.vehicles),
+        initial_yaw_rad=plan.vehicles[0].yaw_rad,
+        timing=TimingOptions(physics_hz=physics_hz, frame_hz=frame_hz, lockstep=options.lockstep),
+    )
+    return World(scenario, record_truth=False), frames
+
+
+def free_port_base(count: int, attempts: int = 50) -> int:
+    """A base port with ``count`` consecutive free UDP ports on 127.0.0.1."""
+    for _ in range(attempts):
+        base = random.randint(20000, 60000 - count)
+        socks = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise NdpError("no free local UDP ports for the SITL endpoints")
+
+
+class _Session:
+    """Links, driver and clean-up for one round."""
+
+    def __init__(self, plan: FlightPlan, options: FlyOptions, round_index: int):
+        from ndp_cli.fly.links import InProcessDriver, InProcessLink, RealtimeDriver, UdpLockstepDriver
+
+        self.server = None
+        self.world = None
+        self.clients: list = []
+        n = len(plan.vehicles)
+        period = 1.0 / plan.control_rate_hz
+        if options.connect:
+            from ndp_cli.link.client import Px4Client
+
+            self.links = [Px4Client(url, target_system=i + 1) for i, url in enumerate(options.connect)]
+            self.clients = self.links
+            self.driver = RealtimeDriver(period)
+            return
+        self.world, frames = _sitl_world(plan, options, round_index)
+        if options.transport == "inprocess":
+            if not options.lockstep:
+                raise InputDataError("the in-process SITL runs in lockstep; use transport 'udp' for real time",
+                                     field="transport")
+            self.links = [InProcessLink(self.world, i) for i in range(n)]
+            self.driver = InProcessDriver(self.world, frames)
+            return
+        from ndp_cli.link.client import Px4Client
+        from ndp_cli.sim.server import Ports, SitlServer
+
+        vehicle_base = free_port_base(n)
+        client_base = free_port_base(n)
+        self.server = SitlServer(self.world, lockstep=options.lockstep,
+                                 ports=Ports(vehicle_port_base=vehicle_base, client_port_base=client_base))
+        self.links = [Px4Client(f"udpin:127.0.0.1:{client_base + i}", target_system=i + 1) for i in range(n)]
+        self.clients = self.links
+        self.server.start()
+        if options.lockstep:
+            self.driver = UdpLockstepDriver(self.links, self.world.dt_s, frames)
+        else:
+            self.driver = RealtimeDriver(period)
+
+    def close(self) -> None:
+        for c in self.clients:
+            try:
+                c.close()
+            except OSError:
+                pass
+        if self.server is not None:
+            self.server.stop()
+
+
+def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredictor | None):
+    from ndp_cli.model.vehicle import load_vehicle
+
+    vehicle = load_vehicle(options.vehicle_file)
+    copts = ControllerOptions(controller=options.controller, control_rate_hz=plan.control_rate_hz,
+                              initial_hover_throttle=options.initial_hover_throttle)
+    return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor) for v in plan.vehicles]
+
+
+def _bus(options: FlyOptions):
+    if options.bus_bind is None:
+        return LocalBus()
+    return UdpBus(options.bus_bind, list(options.bus_peers))
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+def summarize(plan: FlightPlan, controller: str, round_metrics: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per vehicle: every metric per round and its mean/min/max over rounds (``report.metrics.over_rounds``)."""
+    names = [v.name for v in plan.vehicles]
+    vehicles: dict[str, Any] = {}
+    for name in names:
+        per_round = [rm["vehicles"].get(name, {}).get("metrics", {}) for rm in round_metrics]
+        keys = sorted({k for r in per_round for k in r})
+        vehicles[name] = {
+            "per_round": per_round,
+            "over_rounds": {k: m.over_rounds([r.get(k, float("nan")) for r in per_round]).as_dict() for k in keys},
+        }
+    lowers = [rm.get("lower_vehicle") for rm in round_metrics if rm.get("lower_vehicle")]
+    lower = max(set(lowers), key=lowers.count) if lowers else None
+    return {"controller": controller, "plan": plan.name, "rounds": len(round_metrics), "lower_vehicle": lower,
+            "vehicles": vehicles, "interrupted": any(rm.get("interrupted") for rm in round_metrics),
+            "events": [e | {"round": i + 1} for i, rm in enumerate(round_metrics) for e in rm.get("events", [])
+                       if e["event"] not in ("connected", "offboard", "land", "landed")]}
+
+
+def compare(baseline: dict[str, Any], other: dict[str, Any], key: str = HEADLINE_KEY) -> dict[str, Any]:
+    """The reduction of ``other`` against ``baseline`` for the lower vehicle, as ``ndp report`` computes it.
+
+    Mean: reduction of the mean over rounds; range: each round of ``other`` against the baseline's mean.
+    """
+    veh = baseline.get("lower_vehicle") or other.get("lower_vehicle")
+    b = baseline["vehicles"][veh]["over_rounds"][key]["mean"]
+    o_rounds = [r.get(key, float("nan")) for r in other["vehicles"][veh]["per_round"]]
+    o = other["vehicles"][veh]["over_rounds"][key]["mean"]
+    per = m.over_rounds([m.reduction_pct(b, v) for v in o_rounds])
+    return {"vehicle": veh, "key": key, "baseline": baseline["controller"], "controller": other["controller"],
+            "baseline_mean_m": b, "mean_m": o, "reduction_pct": m.reduction_pct(b, o),
+            "reduction_min_pct": per.min, "reduction_max_pct": per.max}
+
+
+def read_summary(run: str | Path) -> dict[str, Any]:
+    import json
+
+    from ndp_cli.artifacts import read_manifest
+    from ndp_cli.errors import ArtifactError
+
+    run = Path(run)
+    read_manifest(run, STAGE, (SCHEMA_VERSION,))
+    path = run / SUMMARY_NAME
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ArtifactError("missing summary of an ndp fly run", path=path) from exc
+    except json.JSONDecodeError as exc:
+        raise ArtifactError(f"unreadable JSON ({exc.msg})", path=path) from exc
+
+
+# ----------------------------------------------------------------------------- the stage
+
+
+def fly(
+    plan_path: str | Path | FlightPlan,
+    out: str | Path,
+    options: FlyOptions = FlyOptions(),
+    on_round: Callable[[int, dict[str, Any]], None] | None = None,
+    on_step: Callable[[float], None] | None = None,
+    session_hook: Callable[[Any, list], None] | None = None,
+) -> FlyResult:
+    """Fly every round of the plan with ``options.controller``; write the run folder ``out``."""
+    plan = plan_path if isinstance(plan_path, FlightPlan) else load_plan(plan_path)
+    plan = effective_plan(plan, options)
+    if options.connect:
+        if len(options.connect) != len(plan.vehicles):
+            raise InputDataError(f"{len(options.connect)} --connect URLs for {len(plan.vehicles)} plan vehicles",
+                                 field="connect")
+        if not options.arm:
+            raise NdpError("refusing to arm vehicles that are not the built-in SITL; pass --arm to fly them",
+                           field="arm")
+    elif not options.sitl:
+        raise InputDataError("choose --sitl or --connect URL", field="sitl")
+    predictor = None
+    model_entry = None
+    if options.controller == "ndp-nmpc":
+        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m)
+        model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
+                       "gamma": predictor.bundle.gamma}
+    out = Path(out)
+    inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
+    round_metrics: list[dict[str, Any]] = []
+    interrupted = False
+    mode = ("connect" if options.connect else
+            f"sitl-{options.transport}-{'lockstep' if options.lockstep else 'realtime'}")
+    with atomic_path(out) as tmp:
+        tmp.mkdir()
+        for r in range(options.first_round, options.first_round + plan.rounds):
+            session = _Session(plan, options, r)
+            bus = _bus(options)
+            try:
+                controllers = _controllers(plan, options, predictor)
+                if session_hook is not None:
+                    session_hook(session, controllers)
+                try:
+                    record: RoundRecord = fly_round(plan, [v.name for v in plan.vehicles], session.links,
+                                                    session.driver, controllers, bus, on_step=on_step)
+                except InterruptedRound as exc:
+                    record = exc.record
+                    interrupted = True
+            finally:
+                bus.close()
+                session.close()
+            rm = outputs.write_round(tmp / "rounds" / f"round_{r:02d}", plan, record)
+            rm["round"] = r
+            rm["seed"] = options.seed + r - 1
+            round_metrics.append(rm)
+            if on_round is not None:
+                on_round(r, rm)
+            if interrupted:
+                break
+        manifest = make_manifest(
+            STAGE, SCHEMA_VERSION, inputs=inputs,
+            parameters={k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
+            controller=options.controller, plan=plan.name, plan_path=plan.source, rounds=len(round_metrics),
+            model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
+            gating_radius_m=plan.gating.horizontal_radius_m, interrupted=interrupted,
+            vehicles=[v.name for v in plan.vehicles],
+        )
+        summary = summarize(plan, options.controller, round_metrics)
+        write_json_atomic(tmp / "manifest.json", manifest)
+        write_json_atomic(tmp / SUMMARY_NAME, summary)
+    result = FlyResult(out, manifest, summary, interrupted)
+    if interrupted:
+        raise FlyInterrupted(result)
+    return result
+
+
+class FlyInterrupted(KeyboardInterrupt):
+    """The run was interrupted; the vehicles have landed and the finished rounds are on disk."""
+
+    def __init__(self, result: FlyResult):
+        super().__init__("interrupted")
+        self.result = result
