@@ -38,8 +38,12 @@ def _stats_us(values_s: np.ndarray) -> tuple[float, float]:
     return float(np.median(values_s) * 1e6), float(np.percentile(values_s, 99) * 1e6)
 
 
-def _timed_loop(controller, server, steps, disturbance):
-    """Closed loop recording wall and thread-CPU time of each controller step."""
+def _timed_loop(controller, server, steps, disturbance, pace_s=0.0):
+    """Closed loop recording wall and thread-CPU time of each controller step.
+
+    ``pace_s``: sleep before each step, as a periodic control task waits for its next period (a task
+    that never sleeps is preempted for whole scheduler slices on a loaded machine).
+    """
     from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
 
     v = controller.vehicle
@@ -57,6 +61,8 @@ def _timed_loop(controller, server, steps, disturbance):
     for i in range(steps):
         t = i * dt
         fd_seq = disturbance(t + offsets)
+        if pace_s:
+            time.sleep(pace_s)
         r0 = time.perf_counter()
         ref = server.reference(t, fd_seq)
         c0 = time.thread_time()
@@ -100,6 +106,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--vm-steps", type=int, default=300)
+    parser.add_argument("--pace-ms", type=float, default=1.0, help="sleep before each step (periodic task)")
     args = parser.parse_args()
     core = _pin_one_core()
 
@@ -117,8 +124,12 @@ def main() -> None:
     t0 = time.perf_counter()
     controller = Nmpc(vehicle, NmpcOptions())
     setup_s = time.perf_counter() - t0
-    wall, cpu, ref_wall, err, active, statuses, snaps = _timed_loop(controller, server, args.steps, pulse)
+    wall, cpu, ref_wall, err, active, statuses, snaps = _timed_loop(
+        controller, server, args.steps, pulse, args.pace_ms * 1e-3
+    )
     med, p99 = _stats_us(wall)
+    busy_wall, *_ = _timed_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps, pulse, 0.0)
+    bmed, bp99 = _stats_us(busy_wall)
     cmed, cp99 = _stats_us(cpu)
     rmed, rp99 = _stats_us(ref_wall)
     rmse = np.sqrt(np.mean(err[60:] ** 2, axis=0))
@@ -128,6 +139,7 @@ def main() -> None:
     )
     print(f"  compiled RTI step     wall median {med:8.1f} us  p99 {p99:8.1f} us")
     print(f"  compiled RTI step     cpu  median {cmed:8.1f} us  p99 {cp99:8.1f} us")
+    print(f"  same, never sleeping  wall median {bmed:8.1f} us  p99 {bp99:8.1f} us  (scheduler slices in the tail)")
     print(f"  trajectory server     wall median {rmed:8.1f} us  p99 {rp99:8.1f} us")
     print(f"  statuses {statuses}, steps with active input bounds {int(np.count_nonzero(active))}")
     print(f"  position RMSE after 1 s (x, y, z) = {np.round(rmse * 1e3, 2)} mm")
@@ -154,6 +166,7 @@ def main() -> None:
     print(f"  load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} cores: figures are noisy")
     print(
         f"nmpc_rti median_us={med:.1f} p99_us={p99:.1f} cpu_median_us={cmed:.1f} cpu_p99_us={cp99:.1f} "
+        f"busy_median_us={bmed:.1f} busy_p99_us={bp99:.1f} "
         f"vm_median_us={vmed:.1f} speedup_vs_vm={vmed / med:.1f} qp_us={own:.1f} hpipm_qp_us={hp_med:.1f} "
         f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f}"
     )
