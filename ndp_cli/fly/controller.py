@@ -25,6 +25,7 @@ from ndp_cli.control.nmpc import STATUS_FALLBACK_HOVER, Nmpc, NmpcOptions, NmpcR
 from ndp_cli.control.reference import TrajectoryServer
 from ndp_cli.fly.bus import SharedPlan
 from ndp_cli.fly.predict import DownwashPredictor
+from ndp_cli.fly.throttle import RotorThrottleMap
 from ndp_cli.model.dynamics import thrust_axis_world
 from ndp_cli.model.vehicle import Vehicle
 
@@ -37,6 +38,7 @@ class ControllerOptions:
     control_rate_hz: float = 50.0
     initial_hover_throttle: float = 0.5  # prior of the estimator (PX4's MPC_THR_HOVER default)
     compensate_estimator: bool = True  # subtract the predicted force from the estimator's measurement
+    throttle_map: str = "rotor"  # "rotor": affine map fitted to ESC rpm (estimator until fitted); "estimator"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,14 +67,22 @@ class VehicleController:
         self.estimator = HoverThrottleEstimator(
             vehicle, HoverThrottleOptions(sample_period_s=period, initial_hover_throttle=options.initial_hover_throttle)
         )
+        self.rotor_map = RotorThrottleMap(vehicle, period) if options.throttle_map == "rotor" else None
         self.predictor = predictor
         self.plan: SharedPlan | None = None
         self.last_throttle = 0.0
         self.last_fd_z_n = 0.0
         self.fail_next = 0  # test hook: make the next n solves report a failure
 
-    def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool) -> None:
-        """Feed the estimator the throttle applied over the last period (only in the air)."""
+    def throttle(self, thrust_n: float) -> float:
+        if self.rotor_map is not None and self.rotor_map.ready:
+            return self.rotor_map.throttle(thrust_n)
+        return self.estimator.throttle(thrust_n)
+
+    def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool, rpm=None) -> None:
+        """Feed the estimator (and the rotor map) the throttle applied over the last period (only in the air)."""
+        if self.rotor_map is not None and rpm is not None:
+            self.rotor_map.update(self.last_throttle, rpm, in_air)
         if not in_air or self.last_throttle <= 0:
             return
         cos_tilt = float(thrust_axis_world(q_WB)[2])
@@ -103,7 +113,7 @@ class VehicleController:
                                       u=self.nmpc.hover_input.copy())
             self.nmpc.reset()
         u = res.u
-        throttle = self.estimator.throttle(float(u[0]))
+        throttle = self.throttle(float(u[0]))
         self.last_throttle = throttle
         self.last_fd_z_n = float(fd[0, 2])
         self.plan = SharedPlan(self.name, t_s, self.nmpc_options.dt_pred_s, res.predicted_states)
@@ -119,7 +129,7 @@ class VehicleController:
         up_B = quat_rotate(quat_conjugate(np.asarray(q_WB, float)), np.array([0.0, 0.0, 1.0]))
         rate = 4.0 * np.array([-up_B[1], up_B[0], 0.0])  # e_z x up_B turns body z up
         thrust = self.vehicle.weight_n / max(float(z[2]), 0.5)
-        return np.clip(rate, -2.0, 2.0), self.estimator.throttle(thrust)
+        return np.clip(rate, -2.0, 2.0), self.throttle(thrust)
 
 
 def state_vector(position_W_m, velocity_W_mps, q_WB) -> np.ndarray:

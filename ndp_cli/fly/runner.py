@@ -143,7 +143,7 @@ def fly_round(
                     _event(events, t, name, "failsafe_land", verdict.reason)
                     _safe(events, t, name, "land", link.land)
                     continue
-                ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground)
+                ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
                 cmd = ctl.step(t, x, bus.neighbours(name))
                 nmpc_failed = cmd.result.fallback or failed_before
                 verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, nmpc_failed)
