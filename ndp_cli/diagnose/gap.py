@@ -35,7 +35,7 @@ class RegimeThresholds:
     hover_speed_mps: float = 0.3
     hover_rate_radps: float = 0.5
     fast_speed_mps: float = 1.5
-    near_ground_m: float = 0.5
+    near_ground_m: float = 0.3
     under_vehicle_radius_m: float = 0.8
     under_vehicle_max_dz_m: float = 3.0
     high_thrust_ratio: float = 1.3
@@ -107,7 +107,7 @@ def regimes(inputs: EffectInputs, th: RegimeThresholds | None = None) -> dict[st
     return {
         "hover": (speed < th.hover_speed_mps)
         & (rate < th.hover_rate_radps)
-        & (height > th.near_ground_m)
+        & (height > 2 * th.near_ground_m)
         & ~under
         & (tilt < 10.0),
         "fast_flight": speed > th.fast_speed_mps,

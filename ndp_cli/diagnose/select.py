@@ -40,6 +40,7 @@ class SelectOptions:
     min_gain: float = 0.05  # fraction of the held-out weighted residual energy a candidate must remove
     max_effects: int = 3
     max_nfev: int = 30
+    tie_gain: float = 0.01  # candidates this close to the best gain are told apart by BIC
 
 
 # Effects whose force and torque are linear in their parameters: predicted from a cached basis.
@@ -252,6 +253,11 @@ def forward_select(
         n_eff_ratio = effective_sample_size(base_errors, 6) / (len(base_errors) / 6.0)
         scores = [score_candidate(fs, chosen, c, base_cv, base_train, n_eff_ratio, opts) for c in remaining]
         scores.sort(key=lambda s: s.gain, reverse=True)
+        tied = [s for s in scores if s.accepted and s.gain >= scores[0].gain - opts.tie_gain]
+        if len(tied) > 1:
+            pick = min(tied, key=lambda s: s.delta_bic)
+            scores.remove(pick)
+            scores.insert(0, pick)
         best = scores[0]
         rounds.append(SelectionRound(tuple(scores), best.name if best.accepted else None))
         if not best.accepted:

@@ -37,6 +37,8 @@ from ndp_cli.model.vehicle import Vehicle, load_vehicle
 
 DIAGNOSIS_SCHEMA_VERSION = 1
 NO_DISCREPANCY = "no significant discrepancy"
+# Refinements of another candidate that the data rarely tells apart from it; test them by asking for them.
+REFINEMENTS = ("rotor_drag_scaled",)
 _REQUIREMENT_TEXT = {
     "rotor_speed": "rotor speeds (ESC telemetry)",
     "neighbor": "a second vehicle in the flight table",
@@ -186,7 +188,7 @@ def diagnose(
     fs = FitSet([p.inputs for p in data.pieces], resid, folds, weight)
 
     # 2. candidates: those the data can test
-    names = opts.candidates if opts.candidates is not None else tuple(EFFECTS)
+    names = opts.candidates if opts.candidates is not None else tuple(n for n in EFFECTS if n not in REFINEMENTS)
     unknown = [n for n in names if n not in EFFECTS]
     if unknown:
         raise InputDataError(f"unknown candidate effect (known: {sorted(EFFECTS)})", field=unknown[0])

@@ -421,7 +421,7 @@ def first_order_lag(t_s: np.ndarray, x: np.ndarray, time_constant_s: float) -> n
     period = float(np.median(np.diff(t_s)))
     alpha = 1.0 - math.exp(-period / max(time_constant_s, 1e-6))
     x = np.asarray(x, dtype=float)
-    zi = (np.array([(1.0 - alpha)]) * x[:1])[None, ...].reshape((1,) + x.shape[1:])
+    zi = x[:1].copy()  # steady state at x[0]
     y, _ = lfilter([0.0, alpha], [1.0, alpha - 1.0], x, axis=0, zi=zi)
     return y
 

@@ -1,0 +1,47 @@
+"""``ndp diagnose``: name the effect the model misses, add it, show the gap shrink."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ndp_cli.commands._common import console, stage_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("diagnose")
+    @stage_errors
+    def diagnose_cmd(
+        flights: Path = typer.Argument(..., help="Flight table: the folder 'ndp ingest' wrote, or its parquet file."),
+        vehicle: Path = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's vehicle)."),
+        out: Path = typer.Option(..., "--out", help="Output folder (replaced atomically)."),
+        model: Path = typer.Option(None, "--model", help="Augmented model file from an earlier run, to iterate."),
+        min_gain: float = typer.Option(0.05, "--min-gain", help="Held-out residual fraction a candidate must remove."),
+        candidate: list[str] = typer.Option(None, "--candidate", help="Test only these effects (repeatable)."),
+        no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+    ) -> None:
+        """Measure the model-data gap, name the missing effect with its evidence, write an augmented model."""
+        import dataclasses
+
+        from ndp_cli.diagnose.select import SelectOptions
+        from ndp_cli.diagnose.stage import DiagnoseOptions, diagnose
+
+        opts = DiagnoseOptions(
+            select=dataclasses.replace(SelectOptions(), min_gain=min_gain),
+            figures=not no_figures,
+            candidates=tuple(candidate) if candidate else None,
+        )
+        result = diagnose(flights, vehicle, out, model, opts)
+        console.print(f"verdict: {result.verdict}")
+        for e in result.named:
+            params = ", ".join(
+                f"{k} = {p['value']:.4g} ± {p['ci95_halfwidth']:.2g} {p['unit']}" for k, p in e.parameters.items()
+            )
+            console.print(
+                f"  {e.name}: {params}; held-out variance explained {e.heldout_variance_explained:.1%}, "
+                f"acts in {e.regime}, margin over {e.runner_up} {e.margin_over_runner_up:.1%}"
+            )
+        for name, why in result.untestable.items():
+            console.print(f"  cannot test {name}: {why}")
+        console.print(f"wrote {result.out_dir} ({result.summary['wall_time_s']:.1f} s)")

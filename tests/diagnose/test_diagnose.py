@@ -1,0 +1,134 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from ndp_cli import tables as T
+from ndp_cli.cli import app
+from ndp_cli.diagnose.stage import NO_DISCREPANCY, diagnose
+from ndp_cli.model.effects import load_effects
+from ndp_cli.model.vehicle import load_vehicle
+
+runner = CliRunner()
+SHORT = {"duration_s": 24.0, "gap_s": (11.0, 11.3)}
+
+
+def _check_named(result, truth):
+    name = next(iter(truth))
+    first = result.named[0]
+    assert first.name == name
+    primary = {
+        "thrust_coefficient_error": "relative_error",
+        "rotor_drag": "d_xy_nspm",
+        "ground_effect": "rotor_radius_m",
+        "downwash": "force_n",
+        "motor_lag": "time_constant_s",
+        "mass_error": "mass_error_kg",
+        "latency": "delay_s",
+    }[name]
+    want = truth[name][primary]
+    assert first.parameters[primary]["value"] == pytest.approx(want, rel=0.15)
+    fall = result.summary["heldout"]["residual_rms_fall"][first.regime]
+    assert fall >= 0.6
+
+
+def test_cli_end_to_end_names_thrust_error_and_iterates_to_nothing(tmp_path, flight_folder):
+    folder, truth = flight_folder("thrust_coefficient_error", 3, **SHORT)
+    out = tmp_path / "diag"
+    res = runner.invoke(app, ["diagnose", str(folder), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "verdict: thrust_coefficient_error" in res.output
+    summary = json.loads((out / "diagnosis.json").read_text())
+    named = summary["named"][0]
+    want = truth["thrust_coefficient_error"]["relative_error"]
+    assert named["parameters"]["relative_error"]["value"] == pytest.approx(want, rel=0.15)
+    assert summary["heldout"]["residual_rms_fall"][named["regime"]] >= 0.6
+    assert named["heldout_variance_explained"] > 0.5
+    assert {"report.md", "augmented_model.toml", "manifest.json"} <= {p.name for p in out.iterdir()}
+    assert (out / "figures" / "regressor_thrust_coefficient_error.png").stat().st_size > 1000
+    assert "thrust_coefficient_error" in (out / "report.md").read_text()
+    # the augmented model loads, holds the fitted term, and the next iteration finds nothing more
+    effects = load_effects(load_vehicle(out / "augmented_model.toml"))
+    assert effects[0].values["relative_error"] == pytest.approx(named["parameters"]["relative_error"]["value"])
+    out2 = tmp_path / "diag2"
+    res = runner.invoke(
+        app, ["diagnose", str(folder), "--out", str(out2), "--model", str(out / "augmented_model.toml")]
+    )
+    assert res.exit_code == 0, res.output
+    assert f"verdict: {NO_DISCREPANCY}" in res.output
+    s2 = json.loads((out2 / "diagnosis.json").read_text())
+    assert s2["model_effects"] == ["thrust_coefficient_error"]
+    assert s2["no_discrepancy_evidence"]["best_cv_gain"] < 0.05
+
+
+def test_null_case_says_no_significant_discrepancy(tmp_path, flight_folder):
+    folder, truth = flight_folder("null", 1, **SHORT)
+    result = diagnose(folder, None, tmp_path / "out")
+    assert truth == {} and result.named == ()
+    assert result.verdict == NO_DISCREPANCY
+    assert "no_discrepancy_evidence" in result.summary
+    assert not (tmp_path / "out" / "augmented_model.toml").exists()
+
+
+def test_without_esc_telemetry_it_lists_untestable_candidates(tmp_path, flight_folder):
+    folder, truth = flight_folder("thrust_coefficient_error", 3, esc_telemetry=False, **SHORT)
+    result = diagnose(folder, None, tmp_path / "out")
+    for name in ("thrust_coefficient_error", "mass_error", "motor_lag", "latency", "ground_effect", "downwash"):
+        assert "rotor speeds" in result.untestable[name]
+    assert all(e.name not in result.untestable for e in result.named)
+    assert not result.summary["heldout"]["replay_before"]["available"]
+
+
+def _bad_run(tmp_path, args):
+    out = tmp_path / "out"
+    out.mkdir(exist_ok=True)
+    (out / "keep.txt").write_text("old")
+    res = runner.invoke(app, ["diagnose", *args, "--out", str(out)])
+    assert res.exit_code == 2
+    assert res.output.startswith("ERROR: ") and len(res.output.strip().splitlines()) == 1
+    assert (out / "keep.txt").read_text() == "old"
+    return res.output
+
+
+def test_bad_inputs_are_one_line_errors_and_keep_old_output(tmp_path, flight_folder, vehicle):
+    folder, _ = flight_folder("null", 1, **SHORT)
+    df = pd.read_parquet(folder / "flights.parquet")
+    df.drop(columns=["qx"]).to_parquet(tmp_path / "noq.parquet")
+    assert "field 'qx'" in _bad_run(tmp_path, [str(tmp_path / "noq.parquet")])
+    df[df.t_s < 4.0].to_parquet(tmp_path / "short.parquet")
+    assert "cross-validation needs" in _bad_run(tmp_path, [str(tmp_path / "short.parquet")])
+    bad = vehicle.replace(effects={"wind_shear": {"k": 1.0}})
+    bad.save(tmp_path / "unknown.toml")
+    assert "unknown effect" in _bad_run(tmp_path, [str(folder), "--model", str(tmp_path / "unknown.toml")])
+    bad = vehicle.replace(effects={"ground_effect": {"rotor_radius_m": 3.0}})
+    bad.save(tmp_path / "range.toml")
+    msg = _bad_run(tmp_path, [str(folder), "--model", str(tmp_path / "range.toml")])
+    assert "effects.ground_effect.rotor_radius_m" in msg and "physical range" in msg
+    df.drop(columns=list(T.ROTOR_SPEED) + list(T.SPECIFIC_FORCE)).to_parquet(tmp_path / "nothrust.parquet")
+    assert "thrust cannot be evaluated" in _bad_run(tmp_path, [str(tmp_path / "nothrust.parquet")])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "case",
+    [
+        "rotor_drag",
+        "ground_effect",
+        "downwash",
+        "motor_lag",
+        "mass_error",
+        "latency",
+        "rotor_drag+ground_effect",
+        "thrust_coefficient_error+downwash",
+    ],
+)
+def test_every_hidden_effect_is_named_first(tmp_path, flight_folder, case):
+    folder, truth = flight_folder(case, 0)
+    result = diagnose(folder, None, tmp_path / "out")
+    assert result.named and result.named[0].name in truth
+    first = {result.named[0].name: truth[result.named[0].name]}
+    _check_named(result, first)
+    assert {e.name for e in result.named} >= set(truth)
+    assert np.isfinite(result.summary["wall_time_s"])
