@@ -38,9 +38,10 @@ DEFAULT_RATE_HZ = {
     "EXTENDED_SYS_STATE": 100.0,
 }
 # sent in this order within a frame; ODOMETRY last, so a client that has it has the whole frame
-STREAM_ORDER = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ESC_STATUS", "HIGHRES_IMU", "ATTITUDE",
-                "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY")
+STREAM_ORDER = ("HEARTBEAT", "ESC_STATUS", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "ATTITUDE_QUATERNION",
+                "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY")
 ON_REQUEST = ("AUTOPILOT_VERSION", "HOME_POSITION")
+MAX_DATAGRAM_BYTES = 1400
 
 
 class VehicleLink(Protocol):
@@ -72,6 +73,7 @@ class VehicleEndpoint:
         self.lockstep_grant: int | None = None
         self._pending_advance_ack = False
         self.client_seen = False
+        self._out: list[bytes] = []
 
     def close(self) -> None:
         self.sock.close()
@@ -108,6 +110,7 @@ class VehicleEndpoint:
                     self._handle(msg)
                 except Exception:  # noqa: BLE001
                     self.counters["malformed"] += 1
+            self.flush()
 
     def _reset_parser(self) -> None:
         p = self._parser
@@ -202,6 +205,7 @@ class VehicleEndpoint:
         if self._pending_advance_ack and self.lockstep_grant is not None and frame >= self.lockstep_grant:
             self._pending_advance_ack = False
             self._ack(MAV_CMD_NDP_LOCKSTEP_ADVANCE, int(mavlink.MAV_RESULT_ACCEPTED), 100, int(frame))
+        self.flush()
 
     def _set_interval(self, msg_id: float, interval_us: float) -> int:
         name = _name_of(msg_id)
@@ -227,11 +231,20 @@ class VehicleEndpoint:
 
     # --- sending --------------------------------------------------------------------------------
     def _send(self, msg) -> None:
+        """Queue a packet; :meth:`flush` sends the queue as one datagram (whole packets, as PX4 batches them)."""
+        self._out.append(msg.pack(self.mav))
+        self.counters["sent"] += 1
+        if sum(len(b) for b in self._out) > MAX_DATAGRAM_BYTES - 300:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._out:
+            return
         try:
-            self.sock.sendto(msg.pack(self.mav), self.address)
-            self.counters["sent"] += 1
+            self.sock.sendto(b"".join(self._out), self.address)
         except OSError:
             self.counters["send_errors"] += 1
+        self._out.clear()
 
     def send_due(self, t_s: float, tel, only: tuple[str, ...] | None = None) -> None:
         """Send the streams due at ``t_s`` (and any requested message), in :data:`STREAM_ORDER`."""
@@ -251,6 +264,7 @@ class VehicleEndpoint:
     def resend(self, tel, names: tuple[str, ...]) -> None:
         for name in names:
             self._send(self._encode(name, tel))
+        self.flush()
 
     def _encode(self, name: str, tel):
         m = self.mav

@@ -132,6 +132,9 @@ class SitlServer:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
     def endpoint_lines(self) -> list[str]:
         return [e.endpoint_text() for e in self.endpoints]
 
@@ -205,7 +208,72 @@ class SitlServer:
                 self._wait(remaining)
             self.world.step()
             self._send_all()
+            for e in self.endpoints:
+                e.flush()
             self.frame_wall_s.append(time.monotonic())
             next_t += dt
             if time.monotonic() - next_t > 10 * dt:  # fell far behind: resynchronize, do not burst
                 next_t = time.monotonic() + dt
+
+
+# --- the server in its own process (no GIL shared with the clients) -----------------------------
+
+
+def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path) -> None:
+    import json
+
+    world = World(scenario, record_truth=truth_path is not None)
+    server = SitlServer(world, lockstep=lockstep, ports=ports)
+    server._stop = stop
+    ready.set()
+    try:
+        server.run()
+    finally:
+        for e in server.endpoints:
+            e.close()
+        if truth_path is not None:
+            world.write_truth(truth_path)
+        if report_path is not None:
+            report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
+                      "hard_landings": [c.hard_landings for c in world.commanders],
+                      "max_impact_mps": [c.max_impact_mps for c in world.commanders]}
+            with open(report_path, "w") as fh:
+                json.dump(report, fh)
+
+
+class SitlProcess:
+    """A :class:`SitlServer` in a child process; truth (and a JSON report) are written when it stops."""
+
+    def __init__(self, scenario, *, lockstep: bool, ports: Ports = Ports(), truth_path=None, report_path=None):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._ready = ctx.Event()
+        self._stop = ctx.Event()
+        self.process = ctx.Process(
+            target=_serve_child,
+            args=(scenario, lockstep, ports, None if truth_path is None else str(truth_path), self._ready, self._stop,
+                  None if report_path is None else str(report_path)),
+            name="ndp-sitl",
+            daemon=True,
+        )
+
+    def start(self, timeout_s: float = 60.0) -> SitlProcess:
+        self.process.start()
+        if not self._ready.wait(timeout_s):
+            self.stop()
+            raise RuntimeError("the SITL process did not start")
+        return self
+
+    def stop(self, timeout_s: float = 60.0) -> None:
+        self._stop.set()
+        self.process.join(timeout_s)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(5.0)
+
+    def __enter__(self) -> SitlProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,26 +1,6 @@
-import random
-import socket
-
 import pytest
 
-
-def _free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_port_bases(n: int) -> tuple[int, int]:
-    """Two UDP port bases with ``n`` free ports each (vehicle side, client side)."""
-    for _ in range(200):
-        v = random.randrange(20000, 60000, 16)
-        c = v + 8
-        if all(_free(v + i) and _free(c + i) for i in range(n)):
-            return v, c
-    raise RuntimeError("no free UDP ports")
+from ndp_cli.link.ports import free_port_bases
 
 
 @pytest.fixture

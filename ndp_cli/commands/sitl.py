@@ -1,0 +1,130 @@
+"""``ndp sitl``: serve the multi-vehicle SITL, fly the data campaign, write sysid recordings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ndp_cli.commands._common import console, stage_errors
+
+
+def register(app: typer.Typer) -> None:
+    group = typer.Typer(help="The built-in PX4-like SITL: serve it, collect the campaign, sysid data.",
+                        no_args_is_help=True)
+
+    @group.command("serve")
+    @stage_errors
+    def serve(
+        vehicles: int = typer.Option(2, "--vehicles", help="Number of vehicles (1-8)."),
+        scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
+        lockstep: bool = typer.Option(False, "--lockstep", help="Advance only as clients grant frames."),
+        vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
+        client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
+        truth: Path | None = typer.Option(None, "--truth", help="Write the truth file here on exit."),
+        duration_s: float | None = typer.Option(None, "--duration", help="Stop after this many seconds of wall time."),
+    ) -> None:
+        """Run the SITL until Ctrl-C, printing each vehicle's MAVLink endpoint."""
+        import time
+
+        from ndp_cli.sim.scenario import load_scenario
+        from ndp_cli.sim.server import Ports, SitlServer
+        from ndp_cli.sim.world import World
+
+        scen = load_scenario(scenario)
+        if scen.initial_positions_m is not None and len(scen.initial_positions_m) != vehicles:
+            scen = scen.replace(initial_positions_m=None)
+        scen = scen.replace(vehicles=vehicles)
+        world = World(scen, record_truth=truth is not None)
+        server = SitlServer(world, lockstep=lockstep or scen.timing.lockstep,
+                            ports=Ports(vehicle_port_base, client_port_base))
+        mode = "lockstep" if server.lockstep else "real time"
+        console.print(f"ndp SITL: {vehicles} vehicle(s), {mode}, physics {scen.timing.physics_hz:g} Hz, "
+                      f"telemetry {scen.timing.frame_hz:g} Hz, seed {scen.seed}")
+        for line in server.endpoint_lines():
+            console.print("  " + line)
+        console.print("Ctrl-C to stop.")
+        server.start()
+        t0 = time.monotonic()
+        try:
+            while server.running():
+                time.sleep(0.2)
+                if duration_s is not None and time.monotonic() - t0 >= duration_s:
+                    break
+        except KeyboardInterrupt:
+            console.print("stopping")
+        finally:
+            server.stop()
+        if server.error is not None:
+            raise server.error
+        console.print(f"served {world.frame} frames ({world.t_s:.2f} s simulated)")
+        for i, counters in enumerate(server.counters()):
+            shown = {k: v for k, v in sorted(counters.items()) if not k.startswith("unsupported:")}
+            console.print(f"  vehicle {i}: " + ", ".join(f"{k} {v}" for k, v in shown.items()))
+        if truth is not None:
+            console.print(f"truth: {world.write_truth(truth)}")
+
+    @group.command("collect")
+    @stage_errors
+    def collect(
+        out: Path = typer.Option(..., "--out", help="Output folder for logs, truth and manifest."),
+        duration_s: float = typer.Option(570.0, "--duration", help="Seconds of passes (the paper flew 570 s)."),
+        scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the flight plan."),
+        formats: str = typer.Option("mcap,bag", "--formats", help="Log formats: mcap, bag, db3 (comma separated)."),
+        vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
+        client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
+    ) -> None:
+        """Fly the paper's downwash campaign through MAVLink (lockstep) and log it as MAVROS topics."""
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        from ndp_cli.errors import NdpError
+        from ndp_cli.sim.campaign import LOG_FORMATS, CampaignOptions, run_campaign
+        from ndp_cli.sim.scenario import load_scenario
+
+        fmts = tuple(f.strip() for f in formats.split(",") if f.strip())
+        bad = [f for f in fmts if f not in LOG_FORMATS]
+        if bad or not fmts:
+            raise NdpError(f"expected formats from {sorted(LOG_FORMATS)}, got {formats!r}", field="--formats")
+        if duration_s <= 0:
+            raise NdpError(f"expected a positive duration, got {duration_s}", field="--duration")
+        scen = load_scenario(scenario)
+        opts = CampaignOptions(duration_s=duration_s, seed=seed, formats=fmts)
+        with Progress(TextColumn("collect"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s sim"),
+                      TimeRemainingColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("collect", total=1.0)
+
+            def progress(t_s: float, total_s: float) -> None:
+                bar.update(task, completed=t_s, total=total_s)
+
+            result = run_campaign(out, opts, scen, port_bases=(vehicle_port_base, client_port_base),
+                                  progress=progress)
+        console.print(f"collected {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s wall "
+                      f"({result.sim_time_s / result.wall_time_s:.1f}x real time), {result.passes} passes, "
+                      f"{result.samples} odometry samples per vehicle, closest approach "
+                      f"{result.min_separation_m:.2f} m")
+        for fmt, path in result.logs.items():
+            console.print(f"  {fmt}: {path}")
+        console.print(f"  truth: {result.truth}")
+        console.print(f"  manifest: {result.out_dir / 'manifest.json'}")
+
+    @group.command("sysid-data")
+    @stage_errors
+    def sysid_data(
+        out: Path = typer.Option(..., "--out", help="Output folder for the recordings."),
+        scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the recordings' noise."),
+    ) -> None:
+        """Write load-cell and bifilar recordings of the SITL's true vehicle, as `ndp sysid` reads them."""
+        from ndp_cli.sim.scenario import load_scenario
+        from ndp_cli.sim.sysid_data import SysidDataOptions, write_sysid_data
+
+        result = write_sysid_data(out, load_scenario(scenario), SysidDataOptions(seed=seed))
+        for path in result.loadcell:
+            console.print(f"load cell: {path}")
+        for axis, path in result.bifilar.items():
+            console.print(f"bifilar {axis}: {path}")
+        console.print(f"setup (mass, pendulum geometry, commands): {result.setup}")
+        console.print(f"hidden truth (for scoring only): {result.truth_vehicle}")
+
+    app.add_typer(group, name="sitl", help="The built-in PX4-like SITL: serve it, collect the campaign, sysid data.")

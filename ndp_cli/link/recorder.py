@@ -1,0 +1,95 @@
+"""Record a vehicle's MAVLink telemetry and setpoints as MAVROS-style :class:`VehicleStreams`.
+
+Attach a :class:`StreamRecorder` to a :class:`~ndp_cli.link.client.Px4Client`;
+it keeps what MAVROS would publish: ``local_position/odom`` (pose ENU, twist
+in body FLU) from ODOMETRY, ``esc_status`` from ESC_STATUS, ``imu/data`` from
+HIGHRES_IMU with the attitude of the same instant, ``setpoint_raw/attitude``
+from what the client sent, ``battery`` from SYS_STATUS. Times are the
+vehicle's clock in seconds; repeated samples (same stamp) are dropped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ndp_cli.link.convert import frd_to_flu
+from ndp_cli.logs.streams import (
+    AttitudeSetpointStream,
+    BatteryStream,
+    EscStream,
+    ImuStream,
+    OdometryStream,
+    VehicleStreams,
+)
+
+
+class StreamRecorder:
+    def __init__(self, client, ns: str):
+        self.client = client
+        self.ns = ns
+        self.recording = True
+        self._odom: list[tuple] = []
+        self._esc: list[tuple] = []
+        self._imu: list[tuple] = []
+        self._sp: list[tuple] = []
+        self._bat: list[tuple] = []
+        self._last_t = {"odom": -1.0, "esc": -1.0, "imu": -1.0}
+        self._stamp_s = 0.0
+        client.listeners.append(self._on_message)
+        client.setpoint_listeners.append(self._on_setpoint)
+
+    def _fresh(self, key: str, t: float) -> bool:
+        if t <= self._last_t[key]:
+            return False
+        self._last_t[key] = t
+        return True
+
+    def _on_message(self, msg) -> None:
+        if not self.recording:
+            return
+        name = msg.get_type()
+        if name == "ODOMETRY":
+            t = msg.time_usec * 1e-6
+            self._stamp_s = t
+            if self._fresh("odom", t):
+                s = self.client.state
+                self._odom.append((t, *s.position_W_m, *s.q_WB, *s.velocity_B_mps, *s.omega_B_radps))
+        elif name == "ESC_STATUS":
+            t = msg.time_usec * 1e-6
+            self._stamp_s = t
+            if self._fresh("esc", t):
+                self._esc.append((t, *msg.rpm[:4]))
+        elif name == "HIGHRES_IMU":
+            t = msg.time_usec * 1e-6
+            self._stamp_s = t
+            if self._fresh("imu", t):
+                acc = frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc]))
+                gyro = frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro]))
+                self._imu.append((t, *gyro, *acc))
+        elif name == "SYS_STATUS" and msg.voltage_battery not in (0, 65535):
+            if not self._bat or self._stamp_s > self._bat[-1][0]:
+                self._bat.append((self._stamp_s, msg.voltage_battery * 1e-3))
+
+    def _on_setpoint(self, t_s: float, body_rate_B_radps: np.ndarray, thrust: float) -> None:
+        if self.recording and np.isfinite(t_s):
+            self._sp.append((t_s, *body_rate_B_radps, thrust))
+
+    def streams(self) -> VehicleStreams:
+        """The recorded streams (the IMU's attitude is the odometry attitude at the same stamp)."""
+        odom = np.array(self._odom, dtype=float).reshape(-1, 14)
+        odometry = OdometryStream(odom[:, 0], odom[:, 1:4], odom[:, 4:8], odom[:, 8:11], odom[:, 11:14])
+        esc = imu = sp = bat = None
+        if self._esc:
+            e = np.array(self._esc, dtype=float)
+            esc = EscStream(e[:, 0], e[:, 1:5].astype(np.int64))
+        if self._imu and len(odom):
+            m = np.array(self._imu, dtype=float)
+            k = np.clip(np.searchsorted(odom[:, 0], m[:, 0]), 0, len(odom) - 1)
+            imu = ImuStream(m[:, 0], odom[k, 4:8], m[:, 1:4], m[:, 4:7])
+        if self._sp:
+            a = np.array(self._sp, dtype=float)
+            sp = AttitudeSetpointStream(a[:, 0], a[:, 1:4], a[:, 4])
+        if self._bat:
+            b = np.array(self._bat, dtype=float)
+            bat = BatteryStream(b[:, 0], b[:, 1])
+        return VehicleStreams(self.ns, odometry, esc, imu, sp, bat)
