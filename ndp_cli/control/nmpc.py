@@ -66,6 +66,11 @@ class NmpcOptions:
             raise InputDataError(f"expected horizon >= 1, got {self.horizon}", field="horizon")
         if not self.dt_pred_s > 0 or not self.control_period_s > 0:
             raise InputDataError("expected dt_pred_s > 0 and control_period_s > 0", field="dt_pred_s")
+        if self.control_period_s > self.dt_pred_s:
+            raise InputDataError(
+                f"expected control_period_s <= dt_pred_s ({self.dt_pred_s}), got {self.control_period_s}",
+                field="control_period_s",
+            )
         if self.mode not in ("rti", "sqp"):
             raise InputDataError(f"expected mode 'rti' or 'sqp', got {self.mode!r}", field="mode")
         if self.rate_max_radps <= 0:
@@ -128,17 +133,27 @@ class Nmpc:
         self.u_max = np.array([t_max, opt.rate_max_radps, opt.rate_max_radps, opt.rate_max_radps])
         self.hover_input = np.array([vehicle.weight_n, 0.0, 0.0, 0.0])
         self._ric.inputs["r"][0] = R
-        # Linearization point (the iterate) lives in the lin function's buffers.
-        self._X = self._lin.inputs["X"]
-        self._U = self._lin.inputs["U"]
-        self._Xr = self._lin.inputs["Xr"]
-        self._Ur = self._lin.inputs["Ur"]
-        self._Fd = self._lin.inputs["Fd"]
-        self._dx0 = self._ric.inputs["dx0"][0]
-        self._lo = np.empty((N, NU))
-        self._hi = np.empty((N, NU))
-        for name in ("A", "B", "D", "Hxx", "HxxN", "gx", "gu"):
-            self._ric.bind_input(name, self._lin.outputs[name])
+        lin, ric = self._lin, self._ric
+        lin.inputs["umin"][0] = self.u_min
+        lin.inputs["umax"][0] = self.u_max
+        # The plan flows in a loop without copies: lin reads the previous plan where riccati wrote the
+        # new one, riccati reads lin's linearization point and derivatives.
+        lin.bind_input("Xprev", ric.outputs["Xn"])
+        lin.bind_input("Uprev", ric.outputs["Un"])
+        for name in ("A", "B", "D", "Hxx", "HxxN", "gx", "gu", "X", "U", "lo", "hi"):
+            ric.bind_input(name, lin.outputs[name])
+        self._plan_X = ric.outputs["Xn"]
+        self._plan_U = ric.outputs["Un"]
+        self._lin_X = lin.outputs["X"]
+        self._lin_U = lin.outputs["U"]
+        self._shift = lin.inputs["shift"]
+        self._Xr = lin.inputs["Xr"]
+        self._Ur = lin.inputs["Ur"]
+        self._Fd = lin.inputs["Fd"]
+        self._x = ric.inputs["x"][0]
+        self._lo = lin.outputs["lo"]
+        self._hi = lin.outputs["hi"]
+        self._cost = lin.outputs["cost"]
         self._has_solution = False
         self._solution_age_s = 0.0
         self.fallback_count = 0
@@ -159,7 +174,10 @@ class Nmpc:
         """One control step from the measured state (10,) to the command.
 
         ``reference``: an object with ``states`` (>= N+1, 10) and ``inputs`` (>= N, 4), or a tuple
-        ``(states, inputs)``, node k at t + k dt_pred; ``f_d_seq``: (>= N+1, 3) world ENU, N (None: zero).
+        ``(states, inputs)``, node k at t + k dt_pred; ``f_d_seq``: (>= N+1, 3) world ENU, N (None:
+        zero), row k acting over prediction interval k. A reference from
+        :class:`~ndp_cli.control.reference.TrajectoryServer` given the same sequence carries the
+        matching feed-forward thrust.
         """
         t0 = time.perf_counter()
         N = self.horizon
@@ -177,35 +195,36 @@ class Nmpc:
         else:
             np.copyto(self._Fd, _as_block("f_d_seq", f_d_seq, N + 1, 3))
 
+        sqp = self.options.mode == "sqp"
         if self._has_solution:
-            self._shift_warm_start()
+            self._shift[...] = self.shift_fraction
             self._qp.shift_active_set()
-            max_iter = 1 if self.options.mode == "rti" else self.options.sqp_max_iter
+            max_iter = self.options.sqp_max_iter if sqp else 1
         else:
             self._initialize(x)
-            max_iter = max(self.options.init_sqp_iter, 1 if self.options.mode == "rti" else self.options.sqp_max_iter)
-        X_prev = self._X.copy()
-        U_prev = self._U.copy()
-
-        if np.dot(x[6:10], self._X[0, 6:10]) < 0:
-            x = x.copy()
-            x[6:10] *= -1.0
-        outcome, iterations, converged = self._iterate(x, max_iter)
-        cost = float(self._lin.outputs["cost"][0, 0])
+            max_iter = max(self.options.init_sqp_iter, self.options.sqp_max_iter if sqp else 1)
+        q = x[6:10]
+        q_plan = self._plan_X[0, 6:10]
+        flip = q[0] * q_plan[0] + q[1] * q_plan[1] + q[2] * q_plan[2] + q[3] * q_plan[3] < 0
+        np.copyto(self._x, x)
+        if flip:  # q and -q are the same attitude: take the one next to the plan
+            self._x[6:10] *= -1.0
+        outcome, iterations, converged = self._iterate(max_iter)
+        cost = float(self._cost[0, 0])
         if outcome.ok:
             self._has_solution = True
             self._solution_age_s = 0.0
             fallback = False
             status = STATUS_OK if (converged or max_iter == 1) else STATUS_NOT_CONVERGED
-            u = np.clip(self._U[0], self.u_min, self.u_max)
+            u = np.clip(self._plan_U[0], self.u_min, self.u_max)
         else:
             self.fallback_count += 1
             fallback = True
-            u, status = self._fallback(x, X_prev, U_prev)
+            u, status = self._fallback(x)
         return NmpcResult(
             u=u,
-            predicted_states=self._X.copy(),
-            predicted_inputs=self._U.copy(),
+            predicted_states=self._plan_X.copy(),
+            predicted_inputs=self._plan_U.copy(),
             status=status,
             qp_status=outcome.status,
             qp_iterations=outcome.iterations,
@@ -219,67 +238,41 @@ class Nmpc:
 
     # --- internals ---------------------------------------------------------------------------
     def _solve_qp(self) -> QpOutcome:
-        np.subtract(self.u_min, self._U, out=self._lo)
-        np.subtract(self.u_max, self._U, out=self._hi)
         return self._qp.solve(self._lo, self._hi)
 
-    def _iterate(self, x: np.ndarray, max_iter: int) -> tuple[QpOutcome, int, bool]:
+    def _iterate(self, max_iter: int) -> tuple[QpOutcome, int, bool]:
         outcome = QpOutcome(QP_OK, 0, 0)
         for it in range(1, max_iter + 1):
             self._lin()
-            np.subtract(x, self._X[0], out=self._dx0)
             t_qp = time.perf_counter()
             outcome = self._solve_qp()
             self.last_qp_time_s = time.perf_counter() - t_qp
             if not outcome.ok:
                 return outcome, it, False
-            dX, dU = self._qp.dX, self._qp.dU
-            self._X += dX
-            self._U += dU
             if max_iter > 1:
-                step = max(float(np.abs(dX).max()), float(np.abs(dU).max()))
+                self._shift[...] = 0.0  # the next iteration linearizes at the new plan itself
+                step = max(float(np.abs(self._qp.dX).max()), float(np.abs(self._qp.dU).max()))
                 if step < self.options.sqp_tol:
-                    self._lin()
                     return outcome, it, True
         return outcome, max_iter, False
 
     def _initialize(self, x: np.ndarray) -> None:
         self._qp.reset()
-        np.copyto(self._X, self._Xr)
-        self._X[0] = x
-        np.copyto(self._U, self._Ur)
-        np.clip(self._U, self.u_min, self.u_max, out=self._U)
+        self._shift[...] = 0.0
+        np.copyto(self._plan_X, self._Xr)
+        self._plan_X[0] = x
+        np.clip(self._Ur, self.u_min, self.u_max, out=self._plan_U)
 
-    def _shift_warm_start(self) -> None:
-        """Advance the iterate by one control period, interpolating between the prediction nodes."""
-        s = self.shift_fraction
-        X, U = self._X, self._U
-        whole = int(s)
-        frac = s - whole
-        if whole:
-            X[:-whole] = X[whole:]
-            X[-whole:] = X[-1]
-            U[:-whole] = U[whole:]
-            U[-whole:] = U[-1]
-        if frac:
-            X_end = 2.0 * X[-1] - X[-2]
-            X[:-1] += frac * (X[1:] - X[:-1])
-            X[-1] += frac * (X_end - X[-1])
-            U[:-1] += frac * (U[1:] - U[:-1])
-        q = X[:, 6:10]
-        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-        self._solution_age_s += self.options.control_period_s
-
-    def _fallback(self, x: np.ndarray, X_prev: np.ndarray, U_prev: np.ndarray) -> tuple[np.ndarray, str]:
+    def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
         """The shifted previous solution while it covers the next period, then hover."""
         horizon_s = self.horizon * self.options.dt_pred_s
-        if self._has_solution and self._solution_age_s + self.options.control_period_s < horizon_s:
-            np.copyto(self._X, X_prev)
-            np.copyto(self._U, U_prev)
-            self._qp.reset()
-            return np.clip(U_prev[0], self.u_min, self.u_max), STATUS_FALLBACK_SHIFTED
-        self._has_solution = False
+        self._solution_age_s += self.options.control_period_s
         self._qp.reset()
-        self._X[...] = x
-        self._U[...] = self.hover_input
+        if self._has_solution and self._solution_age_s + self.options.control_period_s < horizon_s:
+            np.copyto(self._plan_X, self._lin_X)  # lin holds the previous plan, shifted
+            np.copyto(self._plan_U, self._lin_U)
+            return np.clip(self._plan_U[0], self.u_min, self.u_max), STATUS_FALLBACK_SHIFTED
+        self._has_solution = False
+        self._plan_X[...] = x
+        self._plan_U[...] = self.hover_input
         return self.hover_input.copy(), STATUS_FALLBACK_HOVER

@@ -8,14 +8,17 @@ per stage and the state part, scaled, at the end.
 
 Two functions are built, both over whole horizons so that one call does one job:
 
-- ``lin(X, U, Xr, Ur, Fd)`` -> dynamics Jacobians ``A_k, B_k``, shooting gaps
-  ``d_k = F(x_k, u_k) - x_{k+1}``, Gauss-Newton Hessian and gradient of the cost
-  and the cost itself.
-- ``riccati(A, B, D, Hxx, gx, gu, r, dx0, free, bval)`` -> the solution ``dX, dU``
-  of the stagewise QP in which the input components with ``free = 0`` are fixed
-  at ``bval`` (the box constraints an active-set method holds active), plus the
-  full gradient of the QP cost with respect to every input component (the
-  multipliers of the fixed ones).
+- ``lin(Xprev, Uprev, shift, Xr, Ur, Fd, umin, umax)`` -> the linearization point
+  ``X, U`` (the previous plan advanced by ``shift`` intervals), the dynamics
+  Jacobians ``A_k, B_k``, shooting gaps ``d_k = F(x_k, u_k) - x_{k+1}``,
+  Gauss-Newton Hessian and gradient of the cost, the cost, and the input box
+  ``lo <= du <= hi``.
+- ``riccati(A, B, D, Hxx, HxxN, gx, gu, r, x, X, U, free, bval)`` -> the solution
+  ``dX, dU`` of the stagewise QP with ``dx_0 = x - X_0`` in which the input
+  components with ``free = 0`` are fixed at ``bval`` (the box constraints an
+  active-set method holds active), the full gradient of the QP cost with respect
+  to every input component (the multipliers of the fixed ones) and the new plan
+  ``X + dX, U + dU``.
 
 Matrices are laid out column-major, stage after stage, so that a C-ordered
 numpy array of shape ``(N, n)`` is a CasADi ``n x N`` matrix.
@@ -164,19 +167,29 @@ def build_functions(
     )
     terminal_lin = ca.Function("ndp_terminal_lin", [x, xr], [HN_nz, gt, ct], {"cse": True})
 
-    X = ca.MX.sym("X", NX, N + 1)
-    U = ca.MX.sym("U", NU, N)
+    Xp = ca.MX.sym("Xprev", NX, N + 1)
+    Up = ca.MX.sym("Uprev", NU, N)
+    shift = ca.MX.sym("shift")
     Xr = ca.MX.sym("Xr", NX, N + 1)
     Ur = ca.MX.sym("Ur", NU, N)
     Fd = ca.MX.sym("Fd", 3, N + 1)
+    umin = ca.MX.sym("umin", NU)
+    umax = ca.MX.sym("umax", NU)
+    # Warm start: the previous plan advanced by ``shift`` prediction intervals (0 <= shift <= 1),
+    # linear between nodes, extrapolated past the last state node, the last input held.
+    X_ahead = ca.horzcat(Xp[:, 1:], 2 * Xp[:, N] - Xp[:, N - 1]) if N > 1 else ca.horzcat(Xp[:, 1:], Xp[:, N])
+    U_ahead = ca.horzcat(Up[:, 1:], Up[:, N - 1])
+    X = Xp + shift * (X_ahead - Xp)
+    U = Up + shift * (U_ahead - Up)
     A, B, Xn, Hxx, gx, gu, c = stage_lin.map(N, "serial")(X[:, :N], U, Xr[:, :N], Ur, Fd[:, :N])
     HN, gN, cN = terminal_lin(X[:, N], Xr[:, N])
+    lin_out = (X, U, A, B, Xn - X[:, 1:], Hxx, HN, ca.horzcat(gx, gN), gu, ca.sum2(c) + cN)
     lin = ca.Function(
         "ndp_lin",
-        [X, U, Xr, Ur, Fd],
-        [ca.densify(o) for o in (A, B, Xn - X[:, 1:], Hxx, HN, ca.horzcat(gx, gN), gu, ca.sum2(c) + cN)],
-        ["X", "U", "Xr", "Ur", "Fd"],
-        ["A", "B", "D", "Hxx", "HxxN", "gx", "gu", "cost"],
+        [Xp, Up, shift, Xr, Ur, Fd, umin, umax],
+        [ca.densify(o) for o in lin_out] + [ca.densify(umin - U), ca.densify(umax - U)],
+        ["Xprev", "Uprev", "shift", "Xr", "Ur", "Fd", "umin", "umax"],
+        ["X", "U", "A", "B", "D", "Hxx", "HxxN", "gx", "gu", "cost", "lo", "hi"],
     )
 
     # Masked Riccati recursion, one stage backward and one stage forward.
@@ -234,7 +247,10 @@ def build_functions(
     gxm = ca.MX.sym("gx", NX, N + 1)
     gum = ca.MX.sym("gu", NU, N)
     rm = ca.MX.sym("r", NU)
-    dx0 = ca.MX.sym("dx0", NX)
+    x_meas = ca.MX.sym("x", NX)
+    Xm = ca.MX.sym("X", NX, N + 1)
+    Um = ca.MX.sym("U", NU, N)
+    dx0 = x_meas - Xm[:, 0]
     freem = ca.MX.sym("free", NU, N)
     bvalm = ca.MX.sym("bval", NU, N)
     As = ca.horzsplit(Am, 1)
@@ -258,12 +274,17 @@ def build_functions(
         dus.append(du_k)
         dxs.append(dxn_k)
         grads.append(g_k)
+    dX = ca.horzcat(*dxs)
+    dU = ca.horzcat(*dus)
+    lom = ca.MX.sym("lo", NU, N)
+    him = ca.MX.sym("hi", NU, N)
+    violation = ca.fmax(ca.mmax(lom - dU), ca.mmax(dU - him))  # > 0: some input leaves its box
     riccati = ca.Function(
         "ndp_riccati",
-        [Am, Bm, Dm, Hm, HNm, gxm, gum, rm, dx0, freem, bvalm],
-        [ca.densify(ca.horzcat(*dxs)), ca.densify(ca.horzcat(*dus)), ca.densify(ca.horzcat(*grads))],
-        ["A", "B", "D", "Hxx", "HxxN", "gx", "gu", "r", "dx0", "free", "bval"],
-        ["dX", "dU", "grad"],
+        [Am, Bm, Dm, Hm, HNm, gxm, gum, rm, x_meas, Xm, Um, freem, bvalm, lom, him],
+        [ca.densify(o) for o in (dX, dU, ca.horzcat(*grads), Xm + dX, Um + dU, violation)],
+        ["A", "B", "D", "Hxx", "HxxN", "gx", "gu", "r", "x", "X", "U", "free", "bval", "lo", "hi"],
+        ["dX", "dU", "grad", "Xn", "Un", "violation"],
     )
     functions = {"lin": lin, "riccati": riccati, "stage_lin": stage_lin, "back": back, "fwd": fwd}
     patterns = {"A": pat_A, "B": pat_B, "Hxx": pat_H, "HxxN": pat_HN}

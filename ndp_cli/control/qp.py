@@ -13,6 +13,7 @@ is kept between calls, so a receding horizon usually needs one recursion.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -35,6 +36,9 @@ class QpOutcome:
         return self.status == QP_OK
 
 
+_OK_FIRST = QpOutcome(QP_OK, 1, 0)
+
+
 class BoxRiccatiQp:
     """Active-set driver around a bound ``riccati`` function; owns the active set between calls."""
 
@@ -47,7 +51,10 @@ class BoxRiccatiQp:
         self.dU = riccati.outputs["dU"]
         self.dX = riccati.outputs["dX"]
         self.grad = riccati.outputs["grad"]
+        self.violation = riccati.outputs["violation"]
         self.active = np.zeros(self.free.shape, dtype=np.int8)  # -1 lower, 0 free, +1 upper
+        self.free[...] = 1.0
+        self._free_all = True
 
     def reset(self) -> None:
         self.active[...] = 0
@@ -61,34 +68,36 @@ class BoxRiccatiQp:
         active = self.active
         tol = self.tol
         for it in range(1, self.max_iter + 1):
-            any_active = bool(active.any())
-            if any_active:
+            n_active = int(np.count_nonzero(active))
+            if n_active:
                 is_free = active == 0
                 np.copyto(self.free, is_free)
                 self.bval[...] = 0.0
                 np.copyto(self.bval, lo, where=active < 0)
                 np.copyto(self.bval, hi, where=active > 0)
-            else:
+                self._free_all = False
+            elif not self._free_all:
                 self.free[...] = 1.0
+                self._free_all = True
             if self.riccati() != 0:
-                return QpOutcome(QP_SOLVER_ERROR, it, int(np.count_nonzero(active)))
-            dU, g = self.dU, self.grad
-            if not np.isfinite(dU.sum() + self.dX.sum()):
+                return QpOutcome(QP_SOLVER_ERROR, it, n_active)
+            violation = float(self.violation[0, 0])
+            if not (math.isfinite(violation) and math.isfinite(float(self.dX[-1].sum()))):
                 self.reset()
                 return QpOutcome(QP_NOT_FINITE, it, 0)
-            below = dU < lo - tol
-            above = dU > hi + tol
-            if not any_active:
-                if not (below.any() or above.any()):
-                    return QpOutcome(QP_OK, it, 0)
-                active[below] = -1
-                active[above] = 1
+            if not n_active:
+                if violation <= tol:
+                    return _OK_FIRST if it == 1 else QpOutcome(QP_OK, it, 0)
+                dU = self.dU
+                active[dU < lo - tol] = -1
+                active[dU > hi + tol] = 1
                 continue
-            below &= is_free
-            above &= is_free
+            dU, g = self.dU, self.grad
+            below = is_free & (dU < lo - tol)
+            above = is_free & (dU > hi + tol)
             release = ((active < 0) & (g < -tol)) | ((active > 0) & (g > tol))
             if not (below.any() or above.any() or release.any()):
-                return QpOutcome(QP_OK, it, int(np.count_nonzero(active)))
+                return QpOutcome(QP_OK, it, n_active)
             active[below] = -1
             active[above] = 1
             active[release] = 0
@@ -133,7 +142,7 @@ class QpSnapshot:
             gx=i["gx"].copy(),
             gu=i["gu"].copy(),
             r=i["r"][0].copy(),
-            dx0=i["dx0"][0].copy(),
+            dx0=(i["x"][0] - i["X"][0]).copy(),
             lo=lo.copy(),
             hi=hi.copy(),
             dU=riccati.outputs["dU"].copy(),
