@@ -133,7 +133,7 @@ def fly_round(
                     last_t[i], last_rx[i] = s.t_s, now
                 failed_before = ctl.fail_next > 0
                 x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
-                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, False)
+                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, None)
                 if verdict.action == sf.LINK_LOST:
                     active[i] = False
                     _event(events, t, name, sf.LINK_LOST, verdict.reason)

@@ -38,8 +38,11 @@ class SafetyMonitor:
         self.tripped: Verdict | None = None
 
     def check(self, now_s: float, last_telemetry_s: float, position_W_m: np.ndarray, q_WB: np.ndarray,
-              nmpc_failed: bool) -> Verdict:
-        """Verdict for this control step (``now_s`` and ``last_telemetry_s`` on the controller's clock)."""
+              nmpc_failed: bool | None) -> Verdict:
+        """Verdict for this control step (``now_s`` and ``last_telemetry_s`` on the controller's clock).
+
+        ``nmpc_failed`` None checks the telemetry only (before the solve), leaving the failure count alone.
+        """
         if self.tripped is not None:
             return self.tripped
         if not math.isfinite(last_telemetry_s) or now_s - last_telemetry_s > self.limits.link_timeout_s:
@@ -50,6 +53,8 @@ class SafetyMonitor:
         tilt_deg = math.degrees(math.acos(float(np.clip(thrust_axis_world(np.asarray(q_WB, float))[2], -1, 1))))
         if tilt_deg > self.limits.max_tilt_deg:
             return self._trip(FAILSAFE, f"tilt {tilt_deg:.1f} deg beyond {self.limits.max_tilt_deg:g} deg")
+        if nmpc_failed is None:
+            return Verdict(OK)
         if nmpc_failed:
             self.consecutive_failures += 1
             if self.consecutive_failures >= self.limits.max_nmpc_failures:

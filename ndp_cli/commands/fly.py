@@ -1,0 +1,101 @@
+"""``ndp fly``: the plan's two-vehicle experiment with NMPC or NDP-NMPC, in the SITL or on PX4 over MAVLink."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+
+from ndp_cli.commands._common import console, stage_errors
+
+
+def _fmt(x: float, scale: float = 100.0, digits: int = 2) -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x * scale:.{digits}f}"
+
+
+def print_run_table(summary: dict) -> None:
+    """Per vehicle: z, 3-D RMSE and jump (cm), mean and range over rounds."""
+    console.print(f"{summary['controller']}: {summary['rounds']} round(s) of {summary['plan']}")
+    console.print(f"{'vehicle':10} {'z RMSE cm (min-max)':>24} {'z in zone cm':>13} {'3-D RMSE cm':>12} "
+                  f"{'jump cm':>8} {'missed':>7}")
+    for name, v in summary["vehicles"].items():
+        o = v["over_rounds"]
+        if "all.z_m" not in o:
+            continue
+        z = o["all.z_m"]
+        missed = o.get("solver.deadlines_missed", {}).get("mean", math.nan)
+        console.print(
+            f"{name:10} {_fmt(z['mean']):>9} ({_fmt(z['min'])}-{_fmt(z['max'])}) "
+            f"{_fmt(o['inside_zone.z_m']['mean']):>13} {_fmt(o['all.xyz_m']['mean']):>12} "
+            f"{_fmt(o['jump.jump_m']['mean']):>8} {missed:>7.1f}"
+        )
+
+
+def print_comparison(c: dict) -> None:
+    console.print(
+        f"{c['vehicle']} z RMSE: {c['controller']} {c['mean_m'] * 100:.2f} cm vs {c['baseline']} "
+        f"{c['baseline_mean_m'] * 100:.2f} cm -> reduction {c['reduction_pct']:.2f} % "
+        f"(rounds {c['reduction_min_pct']:.2f} to {c['reduction_max_pct']:.2f} %)"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("fly")
+    @stage_errors
+    def fly(
+        plan: Path = typer.Argument(..., help="Experiment plan (TOML), e.g. pipelines/paper_experiment.toml."),
+        controller: str = typer.Option("nmpc", "--controller", help="nmpc or ndp-nmpc."),
+        model: Path = typer.Option(None, "--model", help="Model bundle from 'ndp train' (ndp-nmpc)."),
+        rounds: int = typer.Option(None, "--rounds", help="Rounds to fly (default: the plan's)."),
+        out: Path = typer.Option(..., "--out", help="Run folder to write."),
+        sitl: bool = typer.Option(False, "--sitl", help="Start the built-in SITL world."),
+        lockstep: bool = typer.Option(False, "--lockstep", help="SITL in lockstep (in-process unless --udp)."),
+        udp: bool = typer.Option(False, "--udp", help="Reach the built-in SITL over MAVLink on free local ports."),
+        connect: list[str] = typer.Option(None, "--connect", help="MAVLink URL per plan vehicle, e.g. "
+                                          "udpin:0.0.0.0:14540 (repeat in plan order)."),
+        arm: bool = typer.Option(False, "--arm", help="Allow arming vehicles that are not the built-in SITL."),
+        rate_hz: float = typer.Option(None, "--rate-hz", help="Control rate (default: the plan's; 60 as in "
+                                      "the paper)."),
+        gating_m: float = typer.Option(None, "--gating-m", help="Horizontal gating radius of the prediction (m)."),
+        seed: int = typer.Option(1, "--seed", help="SITL seed of the first round."),
+        scenario: Path = typer.Option(None, "--scenario", help="SITL scenario file."),
+        vehicle_file: Path = typer.Option(None, "--vehicle", help="The controller's vehicle file."),
+        baseline: Path = typer.Option(None, "--baseline", help="An earlier nmpc run folder to compare with."),
+        bus_bind: str = typer.Option(None, "--bus-bind", help="Share plans over UDP: listen on host:port."),
+        bus_peer: list[str] = typer.Option(None, "--bus-peer", help="UDP bus peer host:port (repeat)."),
+    ) -> None:
+        """Fly the plan's rounds; write tracking tables, MAVROS logs, metrics and a summary."""
+        from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, read_summary
+        from ndp_cli.fly.stage import fly as run_fly
+
+        if connect and sitl:
+            raise typer.BadParameter("choose --sitl or --connect, not both")
+        options = FlyOptions(
+            controller=controller, model=model, rounds=rounds, sitl=sitl or not connect,
+            lockstep=lockstep if (sitl or not connect) else False,
+            transport="udp" if (udp or (sitl and not lockstep)) else "inprocess",
+            connect=tuple(connect or ()), arm=arm, seed=seed, scenario=scenario, vehicle_file=vehicle_file,
+            control_rate_hz=rate_hz, gating_radius_m=gating_m, bus_bind=bus_bind, bus_peers=tuple(bus_peer or ()),
+        )
+        if not (sitl or connect):
+            raise typer.BadParameter("choose --sitl [--lockstep] or --connect URL")
+
+        def on_round(r: int, rm: dict) -> None:
+            lower = rm.get("lower_vehicle")
+            z = rm["vehicles"].get(lower, {}).get("metrics", {}).get("all.z_m", math.nan) if lower else math.nan
+            console.print(f"round {r}: {lower} z RMSE {_fmt(z)} cm ({rm['wall_s']:.1f} s wall)")
+            for e in rm["events"]:
+                if e["event"] not in ("connected", "offboard", "land", "landed"):
+                    console.print(f"  t={e['t_s']:.2f} s {e['vehicle']}: {e['event']} {e['reason']}")
+
+        try:
+            result = run_fly(plan, out, options, on_round=on_round)
+        except FlyInterrupted as exc:
+            console.print(f"interrupted: vehicles landed; {exc.result.summary['rounds']} round(s) kept in "
+                          f"{exc.result.out}")
+            raise
+        print_run_table(result.summary)
+        if baseline is not None:
+            print_comparison(compare(read_summary(baseline), result.summary))
+        console.print(f"run: {result.out}")

@@ -1,0 +1,38 @@
+"""Sweep task: one lockstep SITL round of ``ndp fly`` (``ndp sweep`` stage ``fly``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ndp_cli.execution.sweep import register_stage
+
+
+def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = None, round: int = 1,  # noqa: A002
+              seed: int = 1, **options: Any) -> dict:
+    """Fly round ``round`` of ``plan`` (seed ``seed + round - 1``) into ``out_dir``; its metrics, flat.
+
+    Keys: ``<vehicle>.<metric>`` (``report.metrics.flatten`` names), ``lower.<metric>`` for the lower vehicle,
+    ``wall_s``. Extra keyword options are :class:`~ndp_cli.fly.stage.FlyOptions` fields.
+    """
+    from ndp_cli.fly.stage import FlyOptions, fly
+
+    opts = FlyOptions(controller=controller, model=Path(model) if model else None, rounds=1, sitl=True,
+                      lockstep=True, transport="inprocess", seed=int(seed), first_round=int(round), **options)
+    result = fly(plan, out_dir, opts)
+    out: dict[str, float] = {}
+    for name, v in result.summary["vehicles"].items():
+        for key, value in (v["per_round"][0] if v["per_round"] else {}).items():
+            out[f"{name}.{key}"] = value
+    lower = result.summary.get("lower_vehicle")
+    if lower:
+        for key, value in (result.summary["vehicles"][lower]["per_round"] or [{}])[0].items():
+            out[f"lower.{key}"] = value
+    import json
+
+    rm = json.loads(next((Path(out_dir) / "rounds").glob("round_*/metrics.json")).read_text())
+    out["wall_s"] = float(rm["wall_s"])
+    return out
+
+
+register_stage("fly", "ndp_cli.fly.tasks:fly_round")

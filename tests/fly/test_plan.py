@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from ndp_cli.fly.path import FlightPath
+from ndp_cli.fly.plan import PlanError, load_plan
+from tests.fly.conftest import SHORT_PLAN, write_plan
+
+
+def test_paper_plan_loads_and_fits_the_room():
+    plan = load_plan("pipelines/paper_experiment.toml")
+    assert plan.rounds == 3 and plan.control_rate_hz == 50.0 and plan.gating.horizontal_radius_m == 1.0
+    lower, upper = plan.vehicles
+    assert np.all(np.asarray(upper.waypoints_m)[:, 2] - np.asarray(lower.waypoints_m)[:, 2] == pytest.approx(0.6))
+    assert np.asarray(plan.room.max_m) - np.asarray(plan.room.min_m) == pytest.approx([7.0, 4.0, 3.0])
+    # the whole path (take-off to landing) stays inside the fence, overshoot included
+    for v in plan.vehicles:
+        path = FlightPath(plan, v)
+        t = np.linspace(0, plan.flight_s, 4000)
+        p = path.derivative(t, 0)
+        assert all(plan.room.inside(x) for x in p)
+
+
+def test_path_phases_join_at_rest_and_hit_the_waypoints(short_plan):
+    plan = load_plan(short_plan)
+    v = plan.vehicles[0]
+    path = FlightPath(plan, v)
+    t_pattern, t_end = plan.pattern_window_s
+    assert path.derivative(0.0, 0)[0] == pytest.approx(v.start_m)
+    assert path.derivative(plan.takeoff_s, 0)[0] == pytest.approx(v.waypoints_m[0])
+    for k, wp in enumerate(v.waypoints_m):
+        assert path.derivative(t_pattern + k * plan.leg_s, 0)[0] == pytest.approx(wp, abs=1e-9)
+    # phases are continuous in position and velocity (rest at every phase boundary)
+    for tb in (plan.takeoff_s, t_pattern, t_end, t_end + plan.settle_s):
+        for k in (0, 1, 2):
+            a, b = path.derivative([tb - 1e-7, tb + 1e-7], k)
+            assert a == pytest.approx(b, abs=1e-4)
+        assert path.derivative(tb, 1)[0] == pytest.approx([0, 0, 0], abs=1e-9)
+    assert path.derivative(plan.flight_s, 0)[0][2] == pytest.approx(plan.landing_height_m)
+
+
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ("rounds = 1", "rounds = 0", "rounds"),
+        ("rounds = 1", "rounds = 1\nbogus = 2", "bogus"),
+        ("margin_m = 0.1", "margin_m = 0.1\nheight = 3", "room.height"),
+        ("[-0.8, 0.0, 1.0], [0.8, 0.0, 1.0], [-0.8, 0.0, 1.0]]", "[-0.8, 0.0, 1.0], [3.6, 0.0, 1.0], [-0.8, 0.0, 1.0]]",
+         "vehicles[0].waypoints_m[1]"),
+        ("[-1.6, 0.0, 1.6], [1.6, 0.0, 1.6], [-1.6, 0.0, 1.6]]", "[-1.6, 0.0, 1.6], [1.6, 0.0, 1.6]]", "vehicles"),
+        ("control_rate_hz = 50.0", "control_rate_hz = 5000.0", "control_rate_hz"),
+        ("leg_s = 3.0", "leg_s = -1.0", "leg_s"),
+        ('name = "uav1"', 'name = "uav0"', "vehicles"),
+        ("start_m = [-1.6, 0.0, 0.0]", "start_m = [-1.6, 0.0]", "vehicles[1].start_m"),
+    ],
+)
+def test_bad_plans_name_file_and_field(tmp_path, old, new, field):
+    assert old in SHORT_PLAN
+    path = write_plan(tmp_path, SHORT_PLAN.replace(old, new, 1))
+    with pytest.raises(PlanError) as exc:
+        load_plan(path)
+    msg = str(exc.value)
+    assert str(path) in msg and f"field '{field}'" in msg
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(PlanError, match="no such file"):
+        load_plan(tmp_path / "nope.toml")
+    with pytest.raises(PlanError, match="not valid TOML"):
+        load_plan(write_plan(tmp_path, "rounds = = 3"))
