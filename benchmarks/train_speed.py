@@ -56,6 +56,8 @@ def _run(labels: str, gamma: float, schedule_name: str, epochs: int | None, eval
         if eval_every and (epoch + 1) % eval_every == 0:
             mse = mse_report(data.y_test, mlp_forward(weights_numpy(model), data.x_test))["mse"]
             curve.append((epoch + 1, wall_s, mse))
+            if len(curve) % 5 == 0:
+                print(f"    γ={gamma:g} paper epoch {epoch + 1}: test MSE {mse:.5f} N² at {wall_s:.0f} s", flush=True)
 
     result = train_network(data, gamma, schedule, seed=0, on_epoch=monitor if schedule_name == "paper" else None)
     test = mse_report(data.y_test, mlp_forward(result.weights, data.x_test))

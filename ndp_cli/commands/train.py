@@ -55,7 +55,9 @@ def register(app: typer.Typer) -> None:
         ),
         out: Path = typer.Option(..., "--out", help="Output folder: a bundle per γ, metrics.json, fz_maps.png."),
         paper: bool = typer.Option(False, "--paper", help="The paper's schedule: full batch, 20,000 epochs, lr 1e-4."),
-        epochs: int | None = typer.Option(None, "--epochs", help="Override the schedule's epoch count."),
+        epochs: int | None = typer.Option(
+            None, "--epochs", help="Run exactly this many epochs (overrides the schedule's count and minimum steps)."
+        ),
         hidden: str = typer.Option("128,64,128", "--hidden", help="Hidden layer sizes, comma separated."),
         seed: int = typer.Option(0, "--seed", help="Seed of the initial weights and the minibatch order."),
         workers: int | None = typer.Option(None, "--workers", help="Training processes (default: cores allow)."),
@@ -79,7 +81,7 @@ def register(app: typer.Typer) -> None:
         if epochs is not None:
             if epochs < 1:
                 raise NdpError(f"--epochs {epochs}: expected at least 1")
-            schedule = schedule.replace(epochs=epochs)
+            schedule = schedule.with_epochs(epochs)
         if max_wall_s is not None:
             schedule = schedule.replace(max_wall_s=max_wall_s)
         options = TrainOptions(

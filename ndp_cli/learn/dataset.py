@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ndp_cli.artifacts import sha256_file
+from ndp_cli.artifacts import MANIFEST_NAME, read_manifest, sha256_file
 from ndp_cli.errors import InputDataError
-from ndp_cli.tables import LABEL_COLUMNS, LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.tables import LABEL_COLUMNS, LABEL_FEATURES, LABEL_TABLE_SCHEMA_VERSION, LABEL_TARGETS
 
 LABEL_TABLE_NAMES = ("labels.parquet",)  # preferred names inside a label folder
 MIN_TRAIN_ROWS = 100
@@ -49,7 +49,11 @@ class LabelData:
 
 
 def resolve_label_table(path: str | Path) -> Path:
-    """The parquet file of a label folder (``labels.parquet``, or the only ``*.parquet``), or ``path`` itself."""
+    """The parquet file of a label folder, or ``path`` itself.
+
+    In a folder: the table its ``manifest.json`` names (checked to be the label
+    stage's, of a known schema version), else ``labels.parquet``, else the only ``*.parquet``.
+    """
     path = Path(path)
     if not path.exists():
         raise InputDataError("no such label table or folder", path=path)
@@ -57,6 +61,13 @@ def resolve_label_table(path: str | Path) -> Path:
         if path.suffix != ".parquet":
             raise InputDataError("expected a parquet label table or the output folder of 'ndp label'", path=path)
         return path
+    if (path / MANIFEST_NAME).is_file():
+        manifest = read_manifest(path, "label", (LABEL_TABLE_SCHEMA_VERSION,))
+        name = manifest.get("table")
+        if isinstance(name, str):
+            if not (path / name).is_file():
+                raise InputDataError(f"the manifest names table '{name}', which is missing", path=path, field="table")
+            return path / name
     for name in LABEL_TABLE_NAMES:
         if (path / name).is_file():
             return path / name

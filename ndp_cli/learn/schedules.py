@@ -3,12 +3,14 @@
 ``PAPER``: full batch, 20,000 epochs, Adam at a constant lr 1e-4, MSE, all train rows.
 
 ``FAST`` (the default): minibatches of 256, Adam with a linear warm-up over the first
-5 % of progress to lr 3e-3 then cosine decay to 1e-5, MSE. Every 10th block of 256 train
-rows (table order, so time-contiguous) is held out as a validation block; the weights
-with the lowest validation MSE are kept, and training stops after ``patience_epochs``
-epochs without improvement once half of the schedule has passed. Progress is the
-larger of the epoch fraction and the wall-time fraction of ``max_wall_s``, so the
-learning rate always completes its decay within the wall budget on a loaded machine.
+5 % of progress to lr 3e-3 then cosine decay to 1e-5, MSE, for 300 epochs or at least
+12,000 optimizer steps, whichever is longer (small tables get more epochs). Every 10th
+block of 256 train rows (table order, so time-contiguous) is held out as a validation
+block; the weights with the lowest validation MSE are kept, and training stops after
+``patience_fraction`` of the epochs without improvement once half of the schedule has
+passed. Progress is the larger of the epoch fraction and the wall-time fraction of
+``max_wall_s``, so the learning rate always completes its decay within the wall budget
+on a loaded machine.
 """
 
 from __future__ import annotations
@@ -27,8 +29,15 @@ class Schedule:
     warmup_fraction: float = 0.0
     val_block_rows: int = 0  # 0: no validation block
     val_every: int = 10  # every val_every-th block of train rows is validation
-    patience_epochs: int | None = None
+    patience_fraction: float | None = None  # of the epochs, without validation improvement
+    min_steps: int = 0  # more epochs if ``epochs`` would give fewer optimizer steps
     max_wall_s: float | None = None  # wall budget for the training loop
+
+    def total_epochs(self, n_rows: int) -> int:
+        """Epochs for ``n_rows`` fitted rows: ``epochs``, or more to reach ``min_steps`` steps."""
+        batch = n_rows if self.batch_size is None else min(self.batch_size, n_rows)
+        steps_per_epoch = math.ceil(n_rows / max(batch, 1))
+        return max(self.epochs, math.ceil(self.min_steps / max(steps_per_epoch, 1)))
 
     def lr_at(self, progress: float) -> float:
         """Learning rate at ``progress`` ∈ [0, 1]."""
@@ -43,6 +52,10 @@ class Schedule:
     def replace(self, **changes) -> Schedule:
         return dataclasses.replace(self, **changes)
 
+    def with_epochs(self, epochs: int) -> Schedule:
+        """Exactly ``epochs`` epochs (no ``min_steps`` extension)."""
+        return dataclasses.replace(self, epochs=epochs, min_steps=0)
+
 
 PAPER = Schedule(name="paper", epochs=20_000, batch_size=None, lr=1e-4, lr_final=1e-4)
 
@@ -55,7 +68,8 @@ FAST = Schedule(
     warmup_fraction=0.05,
     val_block_rows=256,
     val_every=10,
-    patience_epochs=40,
+    patience_fraction=0.15,
+    min_steps=12_000,
     max_wall_s=50.0,
 )
 

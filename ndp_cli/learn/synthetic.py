@@ -118,6 +118,7 @@ def write_synthetic_labels(folder: str | Path, options: SyntheticOptions = Synth
         "label",
         LABEL_TABLE_SCHEMA_VERSION,
         parameters={"synthetic": dataclasses.asdict(options)},
+        table="labels.parquet",
         rows=len(table),
     )
     write_json_atomic(folder / "manifest.json", manifest)

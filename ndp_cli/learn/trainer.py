@@ -77,14 +77,15 @@ def train_network(
     best_val, best_epoch, best_state = np.inf, -1, None
     history: list[dict[str, float]] = []
     stopped_by = "epochs"
+    n_epochs = schedule.total_epochs(n_fit)
+    patience = None if schedule.patience_fraction is None else max(1, int(schedule.patience_fraction * n_epochs))
     t0 = time.perf_counter()
-    epoch = 0
-    for epoch in range(schedule.epochs):
+    for epoch in range(n_epochs):
         elapsed = time.perf_counter() - t0
         if schedule.max_wall_s is not None and elapsed >= schedule.max_wall_s:
             stopped_by = "wall"
             break
-        progress = epoch / schedule.epochs
+        progress = epoch / n_epochs
         if schedule.max_wall_s is not None:
             progress = max(progress, elapsed / schedule.max_wall_s)
         lr = schedule.lr_at(progress)
@@ -113,11 +114,7 @@ def train_network(
             if val_mse < best_val:
                 best_val, best_epoch = val_mse, epoch
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            elif (
-                schedule.patience_epochs is not None
-                and progress >= 0.5
-                and epoch - best_epoch >= schedule.patience_epochs
-            ):
+            elif patience is not None and progress >= 0.5 and epoch - best_epoch >= patience:
                 history.append(row)
                 stopped_by = "patience"
                 break

@@ -19,7 +19,7 @@ META = {"sizes": [6, 128, 64, 128, 3], "activation": "relu", "gamma": 4.0}
 @pytest.fixture(scope="module")
 def trained(small_labels, tmp_path_factory):
     data = load_labels(small_labels)
-    result = train_network(data, 4.0, FAST.replace(epochs=3), seed=0, device="cpu")
+    result = train_network(data, 4.0, FAST.with_epochs(3), seed=0, device="cpu")
     path = write_bundle(tmp_path_factory.mktemp("b") / "gamma_4", result.weights, dict(META), result.state_dict)
     return data, path
 

@@ -68,3 +68,19 @@ def test_not_a_table(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     _error(empty)
+
+
+def test_manifest_names_the_table_and_must_be_the_label_stage(small_labels, tmp_path):
+    import json
+    import shutil
+
+    folder = tmp_path / "lab"
+    shutil.copytree(small_labels, folder)
+    (folder / "labels.parquet").rename(folder / "pairs.parquet")
+    (folder / "other.parquet").write_bytes(b"")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    (folder / "manifest.json").write_text(json.dumps(dict(manifest, table="pairs.parquet")))
+    assert load_labels(folder).path.name == "pairs.parquet"
+    (folder / "manifest.json").write_text(json.dumps(dict(manifest, stage="ingest")))
+    with pytest.raises(Exception, match="expected 'label'"):
+        load_labels(folder)

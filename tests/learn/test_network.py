@@ -26,7 +26,7 @@ def test_spectral_normalization_caps_sigma_and_leaves_biases():
         for lin in linear_layers(model):
             lin.bias.normal_()
         linear_layers(model)[3].weight.mul_(0.01)  # already below γ
-    before = [(lin.weight.clone(), lin.bias.clone()) for lin in linear_layers(model)]
+    before = [(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linear_layers(model)]
     sig_before = [float(torch.linalg.matrix_norm(w, ord=2)) for w, _ in before]
     spectral_normalize_(model, 2.0)
     for (w0, b0), lin, s0 in zip(before, linear_layers(model), sig_before, strict=True):
@@ -42,7 +42,7 @@ def test_spectral_normalization_caps_sigma_and_leaves_biases():
 
 def test_gamma_zero_is_off_and_negative_is_refused():
     model = build_mlp(NetworkSpec(), seed=2)
-    before = [lin.weight.clone() for lin in linear_layers(model)]
+    before = [lin.weight.detach().clone() for lin in linear_layers(model)]
     spectral_normalize_(model, 0.0)
     assert all(torch.equal(a, lin.weight) for a, lin in zip(before, linear_layers(model), strict=True))
     with pytest.raises(NdpError, match="γ"):
@@ -64,7 +64,7 @@ def test_schedules():
 def test_trained_network_obeys_the_bound(small_labels, gamma):
     data = load_labels(small_labels)
     spec = NetworkSpec(hidden=(32, 16, 32))
-    result = train_network(data, gamma, FAST.replace(epochs=4, lr=1e-2), spec, seed=0, device="cpu")
+    result = train_network(data, gamma, FAST.with_epochs(4).replace(lr=1e-2), spec, seed=0, device="cpu")
     sig = layer_sigmas(result.weights)
     bound = lipschitz_bound(result.weights)
     n_layers = spec.n_weight_layers
@@ -78,7 +78,7 @@ def test_trained_network_obeys_the_bound(small_labels, gamma):
 
 def test_unconstrained_network_also_below_its_own_bound(small_labels):
     data = load_labels(small_labels)
-    result = train_network(data, 0.0, FAST.replace(epochs=2), NetworkSpec(hidden=(32, 32)), device="cpu")
+    result = train_network(data, 0.0, FAST.with_epochs(2), NetworkSpec(hidden=(32, 32)), device="cpu")
     bound = lipschitz_bound(result.weights)
     ratio = empirical_lipschitz(lambda x: mlp_forward(result.weights, x), data.x_train)
     assert ratio <= bound
@@ -86,8 +86,15 @@ def test_unconstrained_network_also_below_its_own_bound(small_labels):
 
 def test_same_seed_same_weights(small_labels):
     data = load_labels(small_labels)
-    sched = FAST.replace(epochs=2, max_wall_s=None)
+    sched = FAST.with_epochs(2).replace(max_wall_s=None)
     spec = NetworkSpec(hidden=(16, 16))
     a = train_network(data, 4.0, sched, spec, seed=3, device="cpu")
     b = train_network(data, 4.0, sched, spec, seed=3, device="cpu")
     assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a.weights, b.weights, strict=True))
+
+
+def test_fast_schedule_gives_small_tables_more_epochs():
+    assert FAST.total_epochs(20_000) == 300  # 79 steps an epoch: 300 epochs exceed 12,000 steps
+    assert FAST.total_epochs(2_560) == 1200  # 10 steps an epoch
+    assert FAST.with_epochs(3).total_epochs(2_560) == 3
+    assert PAPER.total_epochs(3_000) == 20_000

@@ -17,8 +17,21 @@ def test_cli_end_to_end(small_labels, tmp_path):
     out = tmp_path / "models"
     res = runner.invoke(
         app,
-        ["train", str(small_labels), "--gamma", "0", "2", "--out", str(out), "--epochs", "4",
-         "--hidden", "32,16,32", "--workers", "1"],
+        [
+            "train",
+            str(small_labels),
+            "--gamma",
+            "0",
+            "2",
+            "--out",
+            str(out),
+            "--epochs",
+            "4",
+            "--hidden",
+            "32,16,32",
+            "--workers",
+            "1",
+        ],
     )
     assert res.exit_code == 0, res.output
     assert "suggestion:" in res.output and "test MSE" in res.output
@@ -73,7 +86,7 @@ def test_finished_gamma_survives_a_later_failure(small_labels, tmp_path):
             raise RuntimeError("simulated crash while training γ = 4")
         return train_gamma(data, gamma, options, out, threads)
 
-    opts = TrainOptions(gammas=(2.0, 4.0), schedule=FAST.replace(epochs=2), hidden=(16, 16), workers=1)
+    opts = TrainOptions(gammas=(2.0, 4.0), schedule=FAST.with_epochs(2), hidden=(16, 16), workers=1)
     result = run_sweep(small_labels, tmp_path, opts, trainer=flaky)
     assert calls == [2.0, 4.0]
     assert [r["gamma"] for r in result.rows] == [2.0]
@@ -97,8 +110,22 @@ def test_cli_reports_failure_with_exit_2(small_labels, tmp_path, monkeypatch):
 
     monkeypatch.setattr(sweep, "train_gamma", flaky)
     res = runner.invoke(
-        app, ["train", str(small_labels), "--gamma", "2", "8", "--out", str(tmp_path), "--epochs", "2",
-              "--hidden", "16", "--workers", "1"],
+        app,
+        [
+            "train",
+            str(small_labels),
+            "--gamma",
+            "2",
+            "8",
+            "--out",
+            str(tmp_path),
+            "--epochs",
+            "2",
+            "--hidden",
+            "16",
+            "--workers",
+            "1",
+        ],
     )
     assert res.exit_code == 2
     assert "γ = 8: out of memory" in res.output and (tmp_path / "gamma_2" / "model.npz").is_file()
@@ -129,7 +156,7 @@ def test_repeated_or_empty_gammas(small_labels, tmp_path):
 
 @pytest.mark.slow
 def test_parallel_sweep_matches_serial(small_labels, tmp_path):
-    sched = FAST.replace(epochs=3, max_wall_s=None)
+    sched = FAST.with_epochs(3).replace(max_wall_s=None)
     base = dict(gammas=(0.0, 4.0), schedule=sched, hidden=(16, 16))
     par = run_sweep(small_labels, tmp_path / "p", TrainOptions(**base, workers=2))
     ser = run_sweep(small_labels, tmp_path / "s", TrainOptions(**base, workers=1))
