@@ -22,6 +22,7 @@ A plan is a TOML file, world ENU, SI units::
 
     [gating]
     horizontal_radius_m = 1.0       # the authors' gating of the predicted downwash
+    above_only = true               # and only from a neighbour above the ego
 
     [[vehicles]]
     name = "uav0"
@@ -91,6 +92,7 @@ class SafetyLimits:
 @dataclasses.dataclass(frozen=True)
 class Gating:
     horizontal_radius_m: float = 1.0
+    above_only: bool = True  # a neighbour counts only while it is higher than the ego (downwash falls)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,8 +209,11 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
                           failures)
 
     gating_d = _table(data, "gating", p)
-    _check_keys(gating_d, {"horizontal_radius_m"}, p, "gating.")
-    gating = Gating(_number(gating_d, "horizontal_radius_m", Gating.horizontal_radius_m, p, "gating."))
+    _check_keys(gating_d, {"horizontal_radius_m", "above_only"}, p, "gating.")
+    above = gating_d.get("above_only", Gating.above_only)
+    if not isinstance(above, bool):
+        raise _fail(p, "gating.above_only", "true or false", above)
+    gating = Gating(_number(gating_d, "horizontal_radius_m", Gating.horizontal_radius_m, p, "gating."), above)
 
     vehicles_d = data.get("vehicles")
     if not isinstance(vehicles_d, list) or not vehicles_d:

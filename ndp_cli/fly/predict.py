@@ -5,7 +5,8 @@ At node k (time ``t + k dt_pred``) the input of the network is
 shared predicted states and the ego's own predicted states; the output is the
 force on the ego (N, world ENU). A neighbour counts at a node only where its
 horizontal distance is within the gating radius (the authors' gating, 1 m);
-the forces of several neighbours add up.
+with ``above_only`` (default) also only where it is higher than the ego, since
+a downwash falls; the forces of several neighbours add up.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
 
 
 class DownwashPredictor:
-    def __init__(self, bundle_path: str | Path, gating_radius_m: float = 1.0):
+    def __init__(self, bundle_path: str | Path, gating_radius_m: float = 1.0, above_only: bool = True):
         from ndp_cli.learn.bundle import load_bundle
 
         self.bundle = load_bundle(bundle_path)
@@ -31,6 +32,7 @@ class DownwashPredictor:
             raise ArtifactError(f"inputs {inputs} and outputs {outputs}; expected {list(LABEL_FEATURES)} -> "
                                 f"{list(LABEL_TARGETS)}", path=bundle_path, field="inputs")
         self.gating_radius_m = float(gating_radius_m)
+        self.above_only = bool(above_only)
 
     def sequence(self, t_nodes_s: np.ndarray, own_states: np.ndarray, neighbours: list[SharedPlan]) -> np.ndarray:
         """Force (N+1, 3) at ``t_nodes_s`` given the ego's states (N+1, 10) there and the neighbours' plans."""
@@ -41,6 +43,8 @@ class DownwashPredictor:
             d[:, 0:3] = other[:, 0:3] - own_states[:, 0:3]
             d[:, 3:6] = other[:, 3:6] - own_states[:, 3:6]
             gate = np.hypot(d[:, 0], d[:, 1]) <= self.gating_radius_m
+            if self.above_only:
+                gate &= d[:, 2] > 0.0
             if np.any(gate):
                 out[gate] += self.bundle.predict(d[gate])
         return out

@@ -282,7 +282,7 @@ def fly(
     predictor = None
     model_entry = None
     if options.controller == "ndp-nmpc":
-        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m)
+        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only)
         model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
                        "gamma": predictor.bundle.gamma}
     out = Path(out)
@@ -322,7 +322,8 @@ def fly(
             parameters={k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
             controller=options.controller, plan=plan.name, plan_path=plan.source, rounds=len(round_metrics),
             model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
-            gating_radius_m=plan.gating.horizontal_radius_m, interrupted=interrupted,
+            gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
+            interrupted=interrupted,
             vehicles=[v.name for v in plan.vehicles],
         )
         summary = summarize(plan, options.controller, round_metrics)

@@ -1,0 +1,136 @@
+"""``ndp demo``: the whole chain on the built-in defaults, every stage's artifacts in one folder.
+
+SITL campaign (``campaign/``) -> ingest (``flight/``) -> label (``labels/``) ->
+train γ = 4 and γ = 0 (``train/``) -> fly NMPC and NDP-NMPC with the flown γ
+in the lockstep SITL (``fly_nmpc/``, ``fly_ndp-nmpc/``) -> the RMSE table ->
+``ndp report`` (``report/``). Each stage is called as a Python function and
+reads only the previous stage's artifact. The model is trained on the
+campaign's logs only; nothing reads the SITL's truth file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ndp_cli.artifacts import write_json_atomic
+from ndp_cli.errors import InputDataError
+from ndp_cli.model.tomlio import read_toml
+
+PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
+DEFAULT_PLAN = PIPELINES / "paper_experiment.toml"
+STAGES = ("campaign", "ingest", "label", "train", "fly nmpc", "fly ndp-nmpc", "report")
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoOptions:
+    out: Path = Path("runs/demo")
+    campaign_s: float = 120.0
+    gammas: tuple[float, ...] = (4.0, 0.0)
+    fly_gamma: float = 4.0
+    rounds: int = 3
+    plan: Path = DEFAULT_PLAN
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.fly_gamma not in self.gammas:
+            raise InputDataError(f"the flown γ {self.fly_gamma} is not among the trained {list(self.gammas)}",
+                                 field="fly_gamma")
+        if self.campaign_s < 30:
+            raise InputDataError(f"expected a campaign of at least 30 s, got {self.campaign_s}", field="campaign_s")
+
+
+def load_demo_options(path: str | Path, **overrides: Any) -> DemoOptions:
+    """Read ``[demo]`` from a pipeline TOML (e.g. ``pipelines/demo.toml``); keyword overrides on top."""
+    data = read_toml(path, InputDataError).get("demo", {})
+    fields = {f.name for f in dataclasses.fields(DemoOptions)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise InputDataError(f"unknown key (allowed: {sorted(fields)})", path=path, field=f"demo.{unknown[0]}")
+    values: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in ("out", "plan"):
+            p = Path(v)
+            values[k] = p if (p.is_absolute() or k == "out") else (Path(path).parent / p)
+        elif k == "gammas":
+            values[k] = tuple(float(g) for g in v)
+        else:
+            values[k] = v
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return DemoOptions(**values)
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoResult:
+    out: Path
+    comparison: dict[str, Any]
+    report_html: Path
+    stage_wall_s: dict[str, float]
+    summaries: dict[str, dict[str, Any]]
+
+
+def run_demo(options: DemoOptions = DemoOptions(),
+             progress: Callable[[str, str], None] | None = None) -> DemoResult:
+    """Run every stage; ``progress(stage, message)`` is called as each starts and ends."""
+    from ndp_cli.fly.stage import FlyOptions, compare, free_port_base
+    from ndp_cli.fly.stage import fly as fly_stage
+    from ndp_cli.labels.label import LabelOptions, label
+    from ndp_cli.learn.sweep import TrainOptions, bundle_name, run_sweep
+    from ndp_cli.logs.ingest import ingest
+    from ndp_cli.report.stage import ReportOptions, build_report
+    from ndp_cli.sim.campaign import CampaignOptions, run_campaign
+
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda stage, msg: None)
+    walls: dict[str, float] = {}
+
+    def timed(stage: str, fn: Callable[[], Any]) -> Any:
+        say(stage, "start")
+        t0 = time.perf_counter()
+        value = fn()
+        walls[stage] = time.perf_counter() - t0
+        say(stage, f"done in {walls[stage]:.1f} s")
+        return value
+
+    campaign = timed("campaign", lambda: run_campaign(
+        out / "campaign", CampaignOptions(duration_s=options.campaign_s, seed=options.seed, formats=("mcap",)),
+        port_bases=(free_port_base(2), free_port_base(2)),
+        progress=lambda t, total: say("campaign", f"{t:.0f} / {total:.0f} s simulated")))
+    timed("ingest", lambda: ingest([campaign.logs["mcap"]], out / "flight"))
+    timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(plots=False)))
+    sweep = timed("train", lambda: run_sweep(
+        out / "labels", out / "train", TrainOptions(gammas=tuple(options.gammas)),
+        on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
+    model = out / "train" / bundle_name(options.fly_gamma)
+    if not (model / "model.npz").is_file():
+        reasons = "; ".join(f"γ={f['gamma']}: {f['error']}" for f in sweep.failures) or "no bundle written"
+        raise InputDataError(f"training γ = {options.fly_gamma} failed ({reasons})", path=out / "train")
+
+    def fly(controller: str):
+        opts = FlyOptions(controller=controller, model=model if controller == "ndp-nmpc" else None,
+                          rounds=options.rounds, seed=options.seed)
+
+        def on_round(r: int, rm: dict) -> None:
+            low = rm.get("lower_vehicle")
+            z = rm["vehicles"].get(low, {}).get("metrics", {}).get("all.z_m", float("nan"))
+            say(f"fly {controller}", f"round {r}: {low} z RMSE {100 * z:.2f} cm")
+
+        return fly_stage(options.plan, out / f"fly_{controller}", opts, on_round=on_round)
+
+    base = timed("fly nmpc", lambda: fly("nmpc"))
+    ndp = timed("fly ndp-nmpc", lambda: fly("ndp-nmpc"))
+    comparison = compare(base.summary, ndp.summary)
+    comparison["gamma"] = options.fly_gamma
+    report = timed("report", lambda: build_report(
+        [out / "fly_nmpc", out / "fly_ndp-nmpc", out / "train"],
+        ReportOptions(out=out / "report", baseline="nmpc", title="ndp demo: NMPC against NDP-NMPC")))
+    write_json_atomic(out / "demo.json", {
+        "comparison": comparison, "stage_wall_s": walls, "campaign_s": options.campaign_s,
+        "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
+        "plan": str(options.plan), "report": str(report.html),
+    })
+    return DemoResult(out, comparison, report.html, walls, {"nmpc": base.summary, "ndp-nmpc": ndp.summary})
