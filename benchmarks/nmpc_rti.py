@@ -110,7 +110,7 @@ def main() -> None:
     args = parser.parse_args()
     core = _pin_one_core()
 
-    from ndp_cli.control.closed_loop import z_pulse
+    from ndp_cli.control.closed_loop import simulate, z_pulse
     from ndp_cli.control.nmpc import Nmpc, NmpcOptions
     from ndp_cli.control.reference import TrajectoryServer
     from ndp_cli.control.trajectory import FigureEight
@@ -144,6 +144,13 @@ def main() -> None:
     print(f"  statuses {statuses}, steps with active input bounds {int(np.count_nonzero(active))}")
     print(f"  position RMSE after 1 s (x, y, z) = {np.round(rmse * 1e3, 2)} mm")
 
+    unprepared = simulate(Nmpc(vehicle), server, args.steps, pulse, predict_disturbance=False)
+    rmse_zero = unprepared.position_rmse_m(start_s=1.0)
+    print(
+        f"  same loop, zero disturbance sequence: RMSE (x, y, z) = {np.round(rmse_zero * 1e3, 2)} mm "
+        f"(z {rmse_zero[2] / rmse[2]:.0f}x the predicted sequence's)"
+    )
+
     vm = Nmpc(vehicle, NmpcOptions(compile_c=False))
     vwall, vcpu, *_ = _timed_loop(vm, server, args.vm_steps, pulse)
     vmed, vp99 = _stats_us(vwall)
@@ -168,7 +175,8 @@ def main() -> None:
         f"nmpc_rti median_us={med:.1f} p99_us={p99:.1f} cpu_median_us={cmed:.1f} cpu_p99_us={cp99:.1f} "
         f"busy_median_us={bmed:.1f} busy_p99_us={bp99:.1f} "
         f"vm_median_us={vmed:.1f} speedup_vs_vm={vmed / med:.1f} qp_us={own:.1f} hpipm_qp_us={hp_med:.1f} "
-        f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f}"
+        f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f} "
+        f"rmse_z_zero_sequence_mm={rmse_zero[2] * 1e3:.2f}"
     )
 
 
