@@ -1,10 +1,11 @@
 """CasADi functions compiled to a shared library and called through ctypes with fixed buffers.
 
 ``compile_functions`` writes the C code of a set of CasADi functions, compiles
-it with ``gcc -O3`` into a shared library kept in a user cache folder
-(``$NDP_CACHE_DIR`` or ``$XDG_CACHE_HOME/ndp`` or ``~/.cache/ndp``) under the
-hash of the C source, and returns one :class:`BoundFunction` per function. A
-bound function owns numpy buffers for every input and output (C-ordered
+it with ``gcc -O3 -march=native`` (plain ``-O3`` where that fails) into a
+shared library kept in a user cache folder (``$NDP_CACHE_DIR`` or
+``$XDG_CACHE_HOME/ndp`` or ``~/.cache/ndp``) under the hash of the C source,
+the compiler and the host CPU, and returns one :class:`BoundFunction` per
+function. A bound function owns numpy buffers for every input and output (C-ordered
 ``(cols, rows)``, which is CasADi's column-major ``rows x cols``): fill the
 inputs in place, call it, read the outputs; no allocation or conversion on the
 way. Without a C compiler, :class:`BoundFunction` evaluates the CasADi function
@@ -16,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -104,6 +106,24 @@ def _compiler() -> str | None:
     return None
 
 
+def _host_signature() -> str:
+    """What the machine code is built for: ``-march=native`` output only runs on the same kind of CPU."""
+    text = platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith(("model name", "flags")):
+                    text += line
+                if line.strip() == "":
+                    break
+    except OSError:
+        text += platform.processor()
+    return text
+
+
+_FLAG_SETS = (["-O3", "-march=native"], ["-O3"])
+
+
 def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = True) -> dict[str, BoundFunction]:
     """Bound functions for ``functions``, compiled once per distinct C source and cached on disk."""
     cc = _compiler() if use_c else None
@@ -115,16 +135,19 @@ def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = T
             gen.add(f)
         src_path = Path(gen.generate(tmp + os.sep))
         source = src_path.read_bytes()
-        key = hashlib.sha256(source + cc.encode() + ca.__version__.encode()).hexdigest()[:20]
-        target = cache_dir() / f"{prefix}_{key}.so"
+        key = hashlib.sha256(source + cc.encode() + ca.__version__.encode() + _host_signature().encode())
+        target = cache_dir() / f"{prefix}_{key.hexdigest()[:20]}.so"
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             partial = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-            cmd = [cc, "-O3", "-fPIC", "-shared", "-fno-math-errno", str(src_path), "-o", str(partial), "-lm"]
-            try:
-                subprocess.run(cmd, check=True, capture_output=True)
-            except (OSError, subprocess.CalledProcessError):
-                partial.unlink(missing_ok=True)
+            for flags in _FLAG_SETS:
+                cmd = [cc, *flags, "-fPIC", "-shared", "-fno-math-errno", str(src_path), "-o", str(partial), "-lm"]
+                try:
+                    subprocess.run(cmd, check=True, capture_output=True)
+                    break
+                except (OSError, subprocess.CalledProcessError):
+                    partial.unlink(missing_ok=True)
+            else:
                 return {f.name(): BoundFunction(f) for f in functions}
             os.replace(partial, target)
     library = ctypes.CDLL(str(target))
