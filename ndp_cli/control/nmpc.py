@@ -216,7 +216,7 @@ class Nmpc:
             self._solution_age_s = 0.0
             fallback = False
             status = STATUS_OK if (converged or max_iter == 1) else STATUS_NOT_CONVERGED
-            u = np.clip(self._plan_U[0], self.u_min, self.u_max)
+            u = np.minimum(np.maximum(self._plan_U[0], self.u_min), self.u_max)
         else:
             self.fallback_count += 1
             fallback = True
