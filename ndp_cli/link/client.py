@@ -12,11 +12,14 @@ MAV_CMD_NAV_LAND (NaN parameters), disarms with param1 = 0, param2 = NaN, and
 retries commands that get no COMMAND_ACK.
 
 Everything it returns is in ENU / FLU; conversions happen at this boundary.
-Lockstep (ndp's SITL only): :meth:`Px4Client.grant` and :func:`lockstep_advance`.
+Lockstep (ndp's SITL only): send the frame's setpoint and :meth:`Px4Client.grant`
+(in one datagram with :meth:`Px4Client.batch`), then :func:`lockstep_wait`; or
+:func:`lockstep_advance` to grant and wait.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import select
@@ -89,6 +92,7 @@ class Px4Client:
         self.lockstep_frame: int | None = None
         self.counters = {"received": 0, "ignored": 0}
         self._last_heartbeat_sent = -math.inf
+        self._batch: list[bytes] | None = None
 
     def close(self) -> None:
         self.conn.close()
@@ -100,6 +104,20 @@ class Px4Client:
         fd = self.conn.port.fileno() if hasattr(self.conn, "port") else None
         if timeout_s > 0 and fd is not None:
             select.select([fd], [], [], timeout_s)
+        if isinstance(self.conn, mavutil.mavudp):
+            # UDP: parse whole datagrams (PX4 batches several packets into one)
+            while True:
+                data = self.conn.recv()
+                if not data:
+                    return count
+                try:
+                    msgs = self.conn.mav.parse_buffer(data) or []
+                except mavlink.MAVError:
+                    self.counters["ignored"] += 1
+                    continue
+                for msg in msgs:
+                    count += 1
+                    self._handle(msg)
         while True:
             msg = self.conn.recv_msg()
             if msg is None:
@@ -162,7 +180,21 @@ class Px4Client:
 
     # --- sending --------------------------------------------------------------------------------
     def _send(self, msg) -> None:
-        self.conn.mav.send(msg)
+        if self._batch is not None:
+            self._batch.append(msg.pack(self.conn.mav))
+        else:
+            self.conn.mav.send(msg)
+
+    @contextlib.contextmanager
+    def batch(self):
+        """Send everything sent inside the block as one UDP datagram (whole packets, in order)."""
+        self._batch = []
+        try:
+            yield self
+        finally:
+            data, self._batch = b"".join(self._batch), None
+            if data:
+                self.conn.write(data)
 
     def send_heartbeat(self) -> None:
         self._send(self.conn.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
@@ -283,6 +315,11 @@ def lockstep_advance(clients: list[Px4Client], frame: int, timeout_s: float = 10
     """Grant ``frame`` on every client, then wait until the world has reached it for each."""
     for c in clients:
         c.grant(frame)
+    lockstep_wait(clients, frame, timeout_s)
+
+
+def lockstep_wait(clients: list[Px4Client], frame: int, timeout_s: float = 10.0) -> None:
+    """Wait until the world has reached ``frame`` (granted before) for every client."""
     for c in clients:
         c.wait_frame(frame, timeout_s)
         c.poll(0.0)

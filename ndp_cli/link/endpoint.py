@@ -200,6 +200,11 @@ class VehicleEndpoint:
                 self._pending_advance_ack = True
                 return  # acknowledged by the world once it has reached the granted frame
         self._ack(command, result)
+        if self._requested:  # answered at once, after the ACK, as PX4 does
+            tel = self.world.current_telemetry(self.index)
+            for name in self._requested:
+                self._send(self._encode(name, tel))
+            self._requested.clear()
 
     def ack_advance_if_reached(self, frame: int) -> None:
         if self._pending_advance_ack and self.lockstep_grant is not None and frame >= self.lockstep_grant:

@@ -2,7 +2,7 @@
 
 Cascaded: position/velocity PID in world ENU -> desired thrust vector ->
 attitude (thrust direction + yaw) -> body-rate setpoint by P control on the
-quaternion error, plus a normalized thrust. It knows nothing of the
+attitude error on SO(3), plus a normalized thrust. It knows nothing of the
 throttle -> thrust mapping: it starts from a guess of the hover throttle and
 lets the vertical integrator find the rest. Used by ``ndp sitl collect`` (the
 paper's pilots, in effect) and usable for take-off and positioning elsewhere.
@@ -15,8 +15,7 @@ import math
 
 import numpy as np
 
-from ndp_cli.model.dynamics import thrust_axis_world
-from ndp_cli.model.frames import GRAVITY_MPS2, quat_conjugate, quat_from_rotmat, quat_multiply
+from ndp_cli.model.frames import GRAVITY_MPS2, quat_to_rotmat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,14 +64,21 @@ class PositionPilot:
             a[:2] *= a_max_h / h
         a[2] = max(a[2], -0.6 * GRAVITY_MPS2)
         f = a + np.array([0.0, 0.0, GRAVITY_MPS2])
-        z_b = f / np.linalg.norm(f)
+        z_b = f / math.sqrt(float(f @ f))
         x_c = np.array([math.cos(ref.yaw_rad), math.sin(ref.yaw_rad), 0.0])
-        y_b = np.cross(z_b, x_c)
-        y_b /= np.linalg.norm(y_b)
-        x_b = np.cross(y_b, z_b)
-        q_des = quat_from_rotmat(np.column_stack([x_b, y_b, z_b]))
-        q_e = quat_multiply(quat_conjugate(state.q_WB), q_des)
-        rates = 2.0 * (1.0 if q_e[0] >= 0 else -1.0) * np.asarray(o.attitude_gain_radps_per_rad) * q_e[1:4]
-        rates = np.clip(rates, -o.max_rate_radps, o.max_rate_radps)
-        thrust = o.hover_throttle_guess * float(np.dot(f, thrust_axis_world(state.q_WB))) / GRAVITY_MPS2
+        y_b = _cross(z_b, x_c)
+        y_b /= math.sqrt(float(y_b @ y_b))
+        R_des = np.column_stack([_cross(y_b, z_b), y_b, z_b])
+        R = quat_to_rotmat(state.q_WB)
+        # attitude error on SO(3): e = 1/2 vee(R_des^T R - R^T R_des), body frame; rates = -K e
+        E = R_des.T @ R
+        e = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+        if float(np.trace(E)) < -0.5:  # far from the target: saturate towards it
+            e = e / max(float(np.linalg.norm(e)), 1e-9)
+        rates = np.clip(-np.asarray(o.attitude_gain_radps_per_rad) * e, -o.max_rate_radps, o.max_rate_radps)
+        thrust = o.hover_throttle_guess * float(f @ R[:, 2]) / GRAVITY_MPS2
         return rates, float(np.clip(thrust, o.min_throttle, o.max_throttle))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -137,7 +137,7 @@ def run_campaign(
     progress: Callable[[float, float], None] | None = None,
 ) -> CampaignResult:
     """Fly the campaign against a lockstep SITL over UDP and write logs, truth and a manifest into ``out_dir``."""
-    from ndp_cli.link.client import Px4Client, lockstep_advance
+    from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
     from ndp_cli.link.dialect import mavlink
     from ndp_cli.link.recorder import StreamRecorder
     from ndp_cli.logs.mavros_writer import write_mavros_log
@@ -178,11 +178,13 @@ def run_campaign(
         for k in range(n_frames):
             t = k * dt
             refs = [_reference_at(lower_segs, t), _reference_at(segs, t)]
+            frame += 1
             for c, p, r in zip(clients, pilots, refs, strict=True):
                 rates, thrust = p.command(c.state, r, dt)
-                c.set_body_rates(rates, thrust)
-            frame += 1
-            lockstep_advance(clients, frame)
+                with c.batch():
+                    c.set_body_rates(rates, thrust)
+                    c.grant(frame)
+            lockstep_wait(clients, frame)
             min_sep = min(min_sep, float(np.linalg.norm(clients[0].state.position_W_m - clients[1].state.position_W_m)))
             if progress is not None and k % 100 == 0:
                 progress(t, t_end)

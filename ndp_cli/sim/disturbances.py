@@ -29,7 +29,6 @@ import dataclasses
 
 import numpy as np
 
-from ndp_cli.model.dynamics import thrust_axis_world
 from ndp_cli.model.frames import quat_to_rotmat
 from ndp_cli.model.vehicle import Vehicle
 from ndp_cli.sim.scenario import DisturbanceOptions, DownwashOptions
@@ -40,7 +39,7 @@ COMPONENTS = ("downwash", "rotor_drag", "ground_effect", "wind")
 
 def _smooth_cutoff(x: np.ndarray, start: float, stop: float) -> np.ndarray:
     """1 below ``start``, 0 above ``stop``, C1-smooth in between."""
-    s = np.clip((x - start) / max(stop - start, 1e-9), 0.0, 1.0)
+    s = np.minimum(np.maximum((x - start) / max(stop - start, 1e-9), 0.0), 1.0)
     return 1.0 - s * s * (3.0 - 2.0 * s)
 
 
@@ -178,11 +177,14 @@ class DisturbanceField:
         return p, float(s)
 
     def evaluate(
-        self, p_W_m: np.ndarray, v_W_mps: np.ndarray, q_WB: np.ndarray, rotor_speed_krpm: np.ndarray
+        self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R_WB: np.ndarray, rotor_speed_krpm: np.ndarray
     ) -> DisturbanceSample:
-        """Disturbances for the current frame given each vehicle's true state, shape (n, ...)."""
+        """Disturbances for the current frame given each vehicle's true state, shape (n, ...).
+
+        ``R_WB`` (n, 3, 3): attitudes as rotation matrices body -> world (or quaternions, shape (n, 4)).
+        """
         o, veh, n = self.options, self.vehicle, self.n
-        R = quat_to_rotmat(q_WB)  # (n, 3, 3)
+        R = R_WB if R_WB.shape[-1] == 3 else quat_to_rotmat(R_WB)
         thrust_n = veh.k_t_n_per_krpm2 * np.sum(rotor_speed_krpm**2, axis=-1)
         thrust_ratio = thrust_n / veh.weight_n
         self._push_history(p_W_m, thrust_ratio)
@@ -213,7 +215,7 @@ class DisturbanceField:
             h = np.maximum(p_W_m[:, 2] + ge.rotor_height_m, ge.rotor_radius_m)
             ratio = 1.0 / (1.0 - (ge.rotor_radius_m / (4.0 * h)) ** 2)
             excess = (ratio - 1.0) * _smooth_cutoff(h, 0.8 * ge.max_height_m, ge.max_height_m)
-            forces["ground_effect"] = (excess * thrust_n)[:, None] * thrust_axis_world(q_WB)
+            forces["ground_effect"] = (excess * thrust_n)[:, None] * R[:, :, 2]
 
         if o.wind.enabled:
             speed = np.linalg.norm(v_rel, axis=-1, keepdims=True)

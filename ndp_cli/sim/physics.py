@@ -58,7 +58,10 @@ def build_frame_function(
     substeps: int,
     n_vehicles: int,
 ):
-    """CasADi function ``(state (23, n), inputs (13, n)) -> (state, specific force B, contact, impact, throttles)``."""
+    """CasADi function ``(state (23, n), inputs (13, n)) -> (state, specific force B, contact, impact, throttles, R)``.
+
+    ``R`` is the rotation matrix body -> world at the end of the frame (shared :func:`quat_to_rotmat`).
+    """
     import casadi as ca
 
     h = 1.0 / physics_hz
@@ -157,7 +160,8 @@ def build_frame_function(
     R = quat_to_rotmat(z[6:10])
     sf_B = R.T @ sf_W
     s_new = ca.vertcat(z, integ, prev_rate)
-    one = ca.Function("sitl_frame", [s, u], [s_new, sf_B, contact, impact, throttles])
+    # R^T in CasADi's column-major layout reads as R in a C-ordered (n, 3, 3) numpy buffer
+    one = ca.Function("sitl_frame", [s, u], [s_new, sf_B, contact, impact, throttles, R.T])
     return one.map(n_vehicles, "serial") if n_vehicles > 1 else one
 
 

@@ -49,7 +49,7 @@ class SensorModel:
                battery_v: np.ndarray) -> Reading:
         """Record the true state ``x`` (n, 13) at ``t_s``; return the reading now due (latency applied)."""
         o, n, rng = self.o, self.n, self._rng
-        noise = rng.standard_normal((n, 19))
+        noise = rng.standard_normal((n, 23))
         dq = np.empty((n, 4))  # small rotation of sigma_att per axis
         dq[:, 0] = 1.0
         dq[:, 1:4] = 0.5 * o.attitude_sigma_rad * noise[:, 0:3]
@@ -60,7 +60,7 @@ class SensorModel:
             q_WB=quat_normalize(quat_multiply(x[:, 6:10], dq)),
             omega_B_radps=x[:, 10:13] + o.gyro_sigma_radps * noise[:, 12:15],
             specific_force_B_mps2=specific_force_B + o.accel_sigma_mps2 * noise[:, 15:18],
-            rpm=np.maximum(np.rint(rotor_krpm * 1000.0 + o.rpm_sigma * rng.standard_normal((n, 4))), 0).astype(int),
+            rpm=np.maximum(np.rint(rotor_krpm * 1000.0 + o.rpm_sigma * noise[:, 19:23]), 0).astype(int),
             battery_v=battery_v + o.voltage_sigma_v * noise[:, 18],
         )
         self._queue.append(reading)

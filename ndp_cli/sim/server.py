@@ -81,6 +81,12 @@ class WorldPort:
     def set_attitude_target(self, i, mask, q, rates, thrust):
         self.w.set_attitude_target(i, mask, q, rates, thrust)
 
+    def current_telemetry(self, i: int) -> Telemetry:
+        r = self.w.reading
+        q_wire = quat_enu_flu_to_ned_frd(r.q_WB)
+        q_wire *= np.where(q_wire[:, :1] < 0, -1.0, 1.0)
+        return self.telemetry(i, r.velocity_B_mps, q_wire, quat_to_euler(q_wire))
+
     def telemetry(self, i: int, vb: np.ndarray, q_wire: np.ndarray, rpy: np.ndarray) -> Telemetry:
         r, c, ap = self.w.reading, self.w.commanders[i], self.w.scenario.autopilot
         return Telemetry(r.t_s, r.position_W_m[i], r.velocity_W_mps[i], vb[i], r.q_WB[i], r.omega_B_radps[i],
@@ -234,7 +240,11 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
         if truth_path is not None:
             world.write_truth(truth_path)
         if report_path is not None:
+            periods = np.diff(np.asarray(server.frame_wall_s)) if len(server.frame_wall_s) > 2 else np.zeros(0)
+            jitter = np.abs(periods - world.dt_s) * 1e3
             report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
+                      "frame_jitter_ms": {"p50": float(np.median(jitter)) if len(jitter) else None,
+                                          "p99": float(np.percentile(jitter, 99)) if len(jitter) else None},
                       "hard_landings": [c.hard_landings for c in world.commanders],
                       "max_impact_mps": [c.max_impact_mps for c in world.commanders]}
             with open(report_path, "w") as fh:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ndp_cli.model.frames import quat_to_rotmat
 from ndp_cli.model.vehicle import Vehicle, load_vehicle
 from ndp_cli.sim import physics
 from ndp_cli.sim.autopilot import Commander, Estimate, Result
@@ -62,11 +63,13 @@ class World:
         self._contact = np.zeros(n)
         self._impact = np.zeros(n)
         self._throttle = np.zeros((n, 4))
+        self._R = np.ascontiguousarray(quat_to_rotmat(self.state[:, 6:10]))
         buf, self._trigger = self._fn.buffer()
         buf.set_arg(0, memoryview(self.state))
         buf.set_arg(1, memoryview(self._inputs))
         self._next = np.zeros_like(self.state)
-        for k, arr in enumerate((self._next, self._sf, self._contact, self._impact, self._throttle)):
+        self._R_next = np.zeros((n, 3, 3))
+        for k, arr in enumerate((self._next, self._sf, self._contact, self._impact, self._throttle, self._R_next)):
             buf.set_res(k, memoryview(arr))
         self._buffer = buf
         self.commanders = [Commander(s.autopilot, self.nominal) for _ in range(n)]
@@ -98,7 +101,7 @@ class World:
     def _step_once(self) -> None:
         t = self.t_s
         x = self.state.copy()
-        sample = self.field.evaluate(x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 13:17])
+        sample = self.field.evaluate(x[:, 0:3], x[:, 3:6], self._R, x[:, 13:17])
         self.last_disturbance = sample
         u = self._inputs
         for i, c in enumerate(self.commanders):
@@ -112,6 +115,7 @@ class World:
         u[:, 9:12] = sample.total_torque_B_nm
         self._trigger()
         self.state[:] = self._next
+        self._R[:] = self._R_next
         self.frame += 1
         t_new = self.t_s
         for i, c in enumerate(self.commanders):

@@ -56,13 +56,16 @@ def test_message_interval_and_request_message(sitl):
     got = []
     c.listeners.append(lambda m: got.append(m.get_type()))
     assert c.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
+    c.poll(0.2)
+    assert "AUTOPILOT_VERSION" in got
     assert c.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION) == ACCEPTED
     assert c.set_message_interval(mavlink.MAVLINK_MSG_ID_ESC_STATUS, 10.0) == ACCEPTED
     assert c.set_message_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, None) == ACCEPTED
     assert c.request_message(424242) == DENIED
+    c.poll(0.2)
+    assert "HOME_POSITION" in got
     got.clear()
     _fly(server, [c], 100)
-    assert "AUTOPILOT_VERSION" in got or "AUTOPILOT_VERSION" in str(c.conn.messages)
     assert got.count("ESC_STATUS") in (10, 11)
     assert got.count("ODOMETRY") == 100
     assert got.count("ATTITUDE") == 0

@@ -1,0 +1,160 @@
+"""SITL speed: in-process lockstep, lockstep over UDP, real-time telemetry jitter.
+
+    .venv/bin/python benchmarks/sitl_speed.py [--seconds 10] [--reps 3]
+
+1. In-process lockstep, 2 vehicles, physics 500 Hz, sensors/frames 100 Hz, both
+   in OFFBOARD: the world alone, and the world with a position pilot per
+   vehicle reading the sensors (in-process). Baseline in the same process: the
+   same world with its frame function interpreted by CasADi instead of
+   compiled (NDP_SITL_NO_JIT).
+2. Lockstep over UDP: the SITL in its own process, two Px4Clients with
+   position pilots, one datagram per vehicle and frame each way.
+3. Real time over UDP: ODOMETRY inter-arrival period at a client (target
+   10 ms) and the SITL's own frame period, jitter = |period - 10 ms|.
+
+Figures are medians over repetitions; the machine is shared, so they are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+
+def _world(jit: bool):
+    if jit:
+        os.environ.pop("NDP_SITL_NO_JIT", None)
+    else:
+        os.environ["NDP_SITL_NO_JIT"] = "1"
+    from ndp_cli.link import px4
+    from ndp_cli.sim.scenario import Scenario
+    from ndp_cli.sim.world import World
+
+    w = World(Scenario(vehicles=2, initial_positions_m=((0.0, 0.0, 1.0), (0.2, 0.0, 1.8))))
+    os.environ.pop("NDP_SITL_NO_JIT", None)
+    w.state[:, 13:17] = w.vehicle.hover_rotor_speed_krpm
+    for i in range(2):
+        w.set_attitude_target(i, px4.TYPE_MASK_BODY_RATES, [0, 0, 0, 0], [0, 0, 0], 0.3)
+        w.set_mode(i, px4.MAIN_OFFBOARD)
+        w.arm(i)
+    return w
+
+
+def in_process(seconds: float, jit: bool, pilot: bool) -> float:
+    from ndp_cli.link.client import VehicleState
+    from ndp_cli.link.pilot import PositionPilot, Reference
+
+    w = _world(jit)
+    frames = int(seconds / w.dt_s)
+    pilots = [PositionPilot(), PositionPilot()]
+    refs = [Reference(np.array([0.0, 0.0, 1.0])), Reference(np.array([0.2, 0.0, 1.8]))]
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        r = w.reading
+        for i in range(2):
+            if pilot:
+                st = VehicleState(r.t_s, r.position_W_m[i], r.velocity_W_mps[i], None, r.q_WB[i], r.omega_B_radps[i])
+                rates, thrust = pilots[i].command(st, refs[i], w.dt_s)
+            else:
+                rates, thrust = np.zeros(3), 0.3
+            w.set_attitude_target(i, 128, [0, 0, 0, 0], rates, thrust)
+        w.step()
+    return frames * w.dt_s / (time.perf_counter() - t0)
+
+
+def lockstep_udp(seconds: float) -> float:
+    from ndp_cli.link.client import Px4Client, lockstep_wait
+    from ndp_cli.link.pilot import PositionPilot, Reference
+    from ndp_cli.link.ports import free_port_bases
+    from ndp_cli.sim.scenario import Scenario
+    from ndp_cli.sim.server import Ports, SitlProcess
+
+    v, c = free_port_bases(2)
+    scen = Scenario(vehicles=2, initial_positions_m=((0.0, 0.0, 0.0), (1.5, 0.0, 0.0)))
+    with SitlProcess(scen, lockstep=True, ports=Ports(v, c)):
+        clients = [Px4Client(f"udpin:127.0.0.1:{c + i}", target_system=i + 1) for i in range(2)]
+        from ndp_cli.link.dialect import mavlink
+
+        for cl in clients:
+            cl.connect(20.0)
+            for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                cl.set_message_interval(mid, None)
+            cl.set_body_rates([0, 0, 0], 0.0)
+            cl.start_offboard()
+            cl.arm()
+        pilots = [PositionPilot(), PositionPilot()]
+        refs = [Reference(np.array([0.0, 0.0, 1.0])), Reference(np.array([1.5, 0.0, 2.0]))]
+        frames = int(seconds * 100)
+        t0 = time.perf_counter()
+        for k in range(1, frames + 1):
+            for cl, p, r in zip(clients, pilots, refs, strict=True):
+                rates, thrust = p.command(cl.state, r, 0.01)
+                with cl.batch():
+                    cl.set_body_rates(rates, thrust)
+                    cl.grant(k)
+            lockstep_wait(clients, k)
+        ratio = frames * 0.01 / (time.perf_counter() - t0)
+        for cl in clients:
+            cl.close()
+    return ratio
+
+
+def realtime_jitter(seconds: float) -> tuple[float, float, float, float]:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from ndp_cli.link.client import Px4Client
+    from ndp_cli.link.ports import free_port_bases
+    from ndp_cli.sim.scenario import Scenario
+    from ndp_cli.sim.server import Ports, SitlProcess
+
+    v, c = free_port_bases(2)
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "report.json"
+        proc = SitlProcess(Scenario(vehicles=2), lockstep=False, ports=Ports(v, c), report_path=report).start()
+        try:
+            cl = Px4Client(f"udpin:127.0.0.1:{c}", target_system=1)
+            cl.connect(20.0)
+            arrivals = []
+            cl.listeners.append(lambda m: arrivals.append(time.perf_counter()) if m.get_type() == "ODOMETRY" else None)
+            t_end = time.perf_counter() + seconds
+            while time.perf_counter() < t_end:
+                cl.poll(0.05)
+            cl.close()
+        finally:
+            proc.stop()
+        sitl = json.loads(report.read_text())["frame_jitter_ms"]
+    jitter = np.abs(np.diff(arrivals) - 0.01) * 1e3
+    return float(np.median(jitter)), float(np.percentile(jitter, 99)), sitl["p50"], sitl["p99"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
+    ap.add_argument("--reps", type=int, default=3)
+    args = ap.parse_args()
+    med = statistics.median
+    base = med(in_process(args.seconds / 2, jit=False, pilot=False) for _ in range(args.reps))
+    world = med(in_process(args.seconds, jit=True, pilot=False) for _ in range(args.reps))
+    with_pilot = med(in_process(args.seconds, jit=True, pilot=True) for _ in range(args.reps))
+    print(f"in-process lockstep, 2 vehicles, 500 Hz physics, 100 Hz sensors: {world:.1f}x real time "
+          f"(interpreted baseline {base:.1f}x, compiled/interpreted {world / base:.2f}); with pilots {with_pilot:.1f}x")
+    udp = med(lockstep_udp(args.seconds) for _ in range(args.reps))
+    print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time")
+    jit = [realtime_jitter(args.seconds) for _ in range(args.reps)]
+    c50, c99, s50, s99 = (med(j[k] for j in jit) for k in range(4))
+    print(f"real time over UDP: ODOMETRY period jitter at the client p50 {c50:.3f} ms p99 {c99:.3f} ms; "
+          f"SITL frame period jitter p50 {s50:.3f} ms p99 {s99:.3f} ms")
+    print(f"sitl_speed inprocess_x={world:.1f} inprocess_pilots_x={with_pilot:.1f} interpreted_x={base:.1f} "
+          f"udp_lockstep_x={udp:.1f} rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
+          f"rt_sitl_jitter_p99_ms={s99:.3f} load1={os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
