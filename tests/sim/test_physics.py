@@ -162,3 +162,41 @@ def test_true_vehicle_and_gyroscopic_torque():
     # -omega x h_r with omega = x, h_r = +z: torque along +y, so pitch rate grows positive
     assert w.true_state(0)[11] > 0
     assert quat_rotate(w.true_state(0)[6:10], [0, 0, 1])[2] > 0.99
+
+
+def test_attitude_setpoint_mode_tracks_attitude():
+    w = World(quiet())
+    w.state[0, 13:17] = w.vehicle.hover_rotor_speed_krpm
+    q_sp = quat_from_euler(0.2, 0.0, 0.5)
+    w.set_attitude_target(0, px4.TYPE_MASK_ATTITUDE, q_sp, [0, 0, 0], 0.3)
+    assert w.set_mode(0, px4.MAIN_OFFBOARD) == Result.ACCEPTED
+    assert w.arm(0) == Result.ACCEPTED
+    for _ in range(150):
+        w.set_attitude_target(0, px4.TYPE_MASK_ATTITUDE, q_sp, [0, 0, 0], 0.3)
+        w.step()
+    from ndp_cli.model.frames import quat_to_euler
+
+    assert quat_to_euler(w.true_state(0)[6:10]) == pytest.approx([0.2, 0.0, 0.5], abs=0.02)
+
+
+def test_sensor_latency_in_whole_frames():
+    from ndp_cli.sim.scenario import SensorOptions
+
+    w = World(quiet(sensors=SensorOptions(0, 0, 0, 0, 0, 0, 0, latency_s=0.05)))
+    w.step(20)
+    # the reading is the state of 5 frames ago: free fall from 10 m
+    g = w.vehicle.gravity_mps2
+    assert w.reading.t_s == pytest.approx(0.15)
+    assert w.reading.position_W_m[0, 2] == pytest.approx(10.0 - 0.5 * g * 0.15**2, abs=1e-9)
+
+
+def test_wind_pushes_downwind():
+    import dataclasses
+
+    from ndp_cli.sim.scenario import WindOptions
+
+    dist = dataclasses.replace(DisturbanceOptions().all_off(), wind=WindOptions(enabled=True, mean_mps=(3.0, 0, 0)))
+    w = World(quiet(disturbances=dist))
+    w.step(1)
+    f = w.last_disturbance.force_W_n["wind"][0]
+    assert f[0] == pytest.approx(0.5 * 1.225 * 0.02 * 9.0) and abs(f[1]) < 1e-12

@@ -97,3 +97,13 @@ def test_campaign_collects_downwash_passes(tmp_path):
     assert result.passes >= 3 and result.min_separation_m > 0.3
     assert lower.downwash_fz_n.min() < -0.15 * 1.5344 * 9.81  # strong downwash events were flown
     assert (truth.impact_mps < 1.0).all()
+
+
+def test_serve_prints_endpoints_and_stops(tmp_path):
+    v, c = _ports()
+    res = CliRunner().invoke(app, ["sitl", "serve", "--vehicles", "2", "--duration", "0.5", "--vehicle-port-base",
+                                   str(v), "--client-port-base", str(c), "--truth", str(tmp_path / "t.parquet")])
+    assert res.exit_code == 0, res.output
+    assert f"system id 1, UDP 127.0.0.1:{v} -> 127.0.0.1:{c}" in res.output
+    assert f"system id 2, UDP 127.0.0.1:{v + 1} -> 127.0.0.1:{c + 1}" in res.output
+    assert "served" in res.output and (tmp_path / "t.parquet").is_file()
