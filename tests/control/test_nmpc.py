@@ -205,3 +205,16 @@ def test_bad_inputs_are_refused(vehicle, hover_ref):
         c.step(hover_ref.states[0], hover_ref, np.zeros((21, 2)))
     with pytest.raises(InputDataError, match="mode"):
         NmpcOptions(mode="fast")
+
+
+def test_aggressive_trajectory_with_bounds_active_for_many_steps(vehicle):
+    from ndp_cli.control.trajectory import MinSnapTrajectory, TrajectoryOptions
+
+    wp = np.array([[0.0, 0.0, 1.0], [1.5, 0.8, 1.8], [2.5, -0.8, 1.0], [1.0, -1.5, 1.5], [0.0, 0.0, 1.0]])
+    traj = MinSnapTrajectory(wp, yaw_rad=[2.5, -2.8, 2.0, 0.0, 0.0], options=TrajectoryOptions(2.2))
+    c = Nmpc(vehicle)
+    result = simulate(c, TrajectoryServer(traj, vehicle), int(traj.duration_s * 60) + 60)
+    assert set(result.status[1:]) == {STATUS_OK}
+    assert np.count_nonzero(result.active_constraints) > 60  # rate limits active through the turns
+    assert np.all(result.inputs >= c.u_min - 1e-9) and np.all(result.inputs <= c.u_max + 1e-9)
+    assert np.all(result.position_rmse_m(start_s=0.5) < 0.1)
