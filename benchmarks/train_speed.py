@@ -15,13 +15,19 @@ marked ``extrapolated``).
 Each (γ, schedule) run is one process with one torch thread, two at a time on a
 two-core machine. The machine is shared: wall times are noisy.
 
-    .venv/bin/python benchmarks/train_speed.py [--passes 120] [--gamma 0 2 4 8] [--paper-epochs 20000]
+Paper runs are slow (minutes to hours); their results are kept in
+``--paper-cache`` (default ``runs/train_speed_paper_cache.json``, keyed by the
+label table's hash, γ, epochs and seed) and reused on a later run, which says so.
+
+    .venv/bin/python benchmarks/train_speed.py [--passes 24] [--gamma 0 2 4 8] [--paper-epochs 20000]
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import datetime as dt
+import json
 import multiprocessing
 import sys
 import tempfile
@@ -74,11 +80,14 @@ def _run(labels: str, gamma: float, schedule_name: str, epochs: int | None, eval
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--passes", type=int, default=120, help="synthetic crossing passes (120: ~16k train rows)")
+    ap.add_argument("--passes", type=int, default=24, help="synthetic crossing passes (24: ~3.5k train rows)")
     ap.add_argument("--gamma", type=float, nargs="+", default=[0.0, 2.0, 4.0, 8.0])
     ap.add_argument("--paper-epochs", type=int, default=20_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--labels", type=Path, default=None, help="use this label table instead of synthetic labels")
+    root = Path(__file__).resolve().parents[1]
+    ap.add_argument("--paper-cache", type=Path, default=root / "runs" / "train_speed_paper_cache.json")
+    ap.add_argument("--no-cache", action="store_true", help="re-run the paper settings even if cached")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
     labels = args.labels or write_synthetic_labels(Path(tmp.name) / "labels", SyntheticOptions(n_passes=args.passes))
@@ -89,11 +98,20 @@ def main() -> None:
     full = args.paper_epochs >= 20_000
     if not full:
         print(f"NOTE: paper settings shortened to {args.paper_epochs} of 20000 epochs; paper figures are after those")
+    cache = json.loads(args.paper_cache.read_text()) if args.paper_cache.is_file() and not args.no_cache else {}
+
+    def key(g: float) -> str:
+        return f"{data.sha256}|gamma={g:g}|epochs={args.paper_epochs}|seed=0"
+
+    results: dict[tuple[float, str], dict] = {}
     jobs = []
     for g in args.gamma:
-        jobs.append((str(labels), g, "paper", args.paper_epochs, max(1, args.paper_epochs // 20)))
+        if key(g) in cache:
+            results[(g, "paper")] = cache[key(g)]
+            print(f"  γ={g:g} paper: from cache {args.paper_cache} (measured {cache[key(g)]['measured_utc']})")
+        else:
+            jobs.append((str(labels), g, "paper", args.paper_epochs, max(1, args.paper_epochs // 20)))
         jobs.append((str(labels), g, "fast", None, 0))
-    results: dict[tuple[float, str], dict] = {}
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
@@ -101,6 +119,11 @@ def main() -> None:
         for fut in cf.as_completed(futs):
             r = fut.result()
             results[(r["gamma"], r["schedule"])] = r
+            if r["schedule"] == "paper":
+                r["measured_utc"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+                cache[key(r["gamma"])] = r
+                args.paper_cache.parent.mkdir(parents=True, exist_ok=True)
+                args.paper_cache.write_text(json.dumps(cache, indent=1))
             print(
                 f"  done γ={r['gamma']:g} {r['schedule']:<5} test MSE {r['test_mse']:.5f} N² "
                 f"in {r['wall_s']:.1f} s ({r['epochs']} epochs, {r['stopped_by']})",
@@ -108,8 +131,7 @@ def main() -> None:
             )
     print(f"total wall {time.perf_counter() - t0:.0f} s")
     print(
-        f"{'γ':>4} {'paper MSE':>10} {'paper s':>9} {'fast MSE':>10} {'fast s':>7} {'fast/paper':>10} "
-        f"{'within 5%':>9}"
+        f"{'γ':>4} {'paper MSE':>10} {'paper s':>9} {'fast MSE':>10} {'fast s':>7} {'fast/paper':>10} {'within 5%':>9}"
     )
     figures = []
     ratios = []

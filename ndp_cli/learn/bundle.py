@@ -76,11 +76,17 @@ class Bundle:
                 h = ca.fmax(h, 0)
         return h
 
-    def casadi_function(self, name: str = "ndp_force", n_points: int = 1) -> Any:
-        """A ``casadi.Function`` from features (6, n_points) to force (3, n_points)."""
+    def casadi_function(self, name: str = "ndp_force", n_points: int = 1, symbolic: str = "SX") -> Any:
+        """A ``casadi.Function`` from features (6, n_points) to force (3, n_points).
+
+        ``symbolic="SX"`` expands every multiply (fast to evaluate, large for many
+        points: map a one-point function instead); ``"MX"`` keeps matrix products.
+        """
         import casadi as ca
 
-        x = ca.SX.sym("x", self.sizes[0], n_points)
+        if symbolic not in ("SX", "MX"):
+            raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}")
+        x = getattr(ca, symbolic).sym("x", self.sizes[0], n_points)
         return ca.Function(name, [x], [self.casadi(x)], ["features"], ["force_n"])
 
 

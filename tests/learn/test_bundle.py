@@ -19,7 +19,7 @@ META = {"sizes": [6, 128, 64, 128, 3], "activation": "relu", "gamma": 4.0}
 @pytest.fixture(scope="module")
 def trained(small_labels, tmp_path_factory):
     data = load_labels(small_labels)
-    result = train_network(data, 4.0, FAST.with_epochs(3), seed=0, device="cpu")
+    result = train_network(data, 4.0, FAST.with_epochs(1), seed=0, device="cpu")
     path = write_bundle(tmp_path_factory.mktemp("b") / "gamma_4", result.weights, dict(META), result.state_dict)
     return data, path
 
@@ -36,11 +36,14 @@ def test_torch_numpy_casadi_agree(trained):
     with torch.no_grad():
         f_torch = model(torch.as_tensor(x)).numpy()
     f_np = b.predict(x)
-    fn = b.casadi_function(n_points=len(x))
-    f_ca = np.asarray(fn(x.T)).T
+    f_ca = np.asarray(b.casadi_function().map(len(x))(x.T)).T  # SX, one point, mapped
+    f_mx = np.asarray(b.casadi_function(n_points=21, symbolic="MX")(x[:21].T)).T
+    f_dm = np.asarray(b.casadi(ca.DM(x.T))).T
     sx = ca.SX.sym("x", 6, 1)
     f_sx = ca.Function("f", [sx], [b.casadi(sx)])
     f_ca1 = np.asarray(f_sx(x[7])).ravel()
+    assert np.max(np.abs(f_mx - f_np[:21])) < 1e-6
+    assert np.max(np.abs(f_dm - f_np)) < 1e-6
     assert np.abs(f_np).max() > 0.1  # a non-trivial network
     assert np.max(np.abs(f_torch - f_np)) < 1e-6
     assert np.max(np.abs(f_ca - f_np)) < 1e-6

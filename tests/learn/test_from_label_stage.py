@@ -2,11 +2,13 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from ndp_cli.cli import app
 
 
+@pytest.mark.slow
 def test_train_reads_label_stage_output(tmp_path):
     from ndp_cli.labels.label import LabelOptions, label
     from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
