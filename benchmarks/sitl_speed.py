@@ -66,7 +66,10 @@ def in_process(seconds: float, jit: bool, pilot: bool) -> float:
     return frames * w.dt_s / (time.perf_counter() - t0)
 
 
-def lockstep_udp(seconds: float) -> float:
+def lockstep_udp(seconds: float) -> tuple[float, float, float]:
+    """(x real time, client CPU s per simulated s, SITL process CPU s per simulated s)."""
+    import resource
+
     from ndp_cli.link.client import Px4Client, lockstep_wait
     from ndp_cli.link.pilot import PositionPilot, Reference
     from ndp_cli.link.ports import free_port_bases
@@ -90,6 +93,8 @@ def lockstep_udp(seconds: float) -> float:
         pilots = [PositionPilot(), PositionPilot()]
         refs = [Reference(np.array([0.0, 0.0, 1.0])), Reference(np.array([1.5, 0.0, 2.0]))]
         frames = int(seconds * 100)
+        cpu0 = time.process_time()
+        child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         for k in range(1, frames + 1):
             for cl, p, r in zip(clients, pilots, refs, strict=True):
@@ -99,9 +104,13 @@ def lockstep_udp(seconds: float) -> float:
                     cl.grant(k)
             lockstep_wait(clients, k)
         ratio = frames * 0.01 / (time.perf_counter() - t0)
+        client_cpu = (time.process_time() - cpu0) / (frames * 0.01)
         for cl in clients:
             cl.close()
-    return ratio
+    child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the child's CPU includes its start-up (imports, compile cache load): an upper bound
+    sitl_cpu = (child1.ru_utime + child1.ru_stime - child0.ru_utime - child0.ru_stime) / (frames * 0.01)
+    return ratio, client_cpu, sitl_cpu
 
 
 def realtime_jitter(seconds: float) -> tuple[float, float, float, float]:
@@ -145,14 +154,18 @@ def main() -> None:
     with_pilot = med(in_process(args.seconds, jit=True, pilot=True) for _ in range(args.reps))
     print(f"in-process lockstep, 2 vehicles, 500 Hz physics, 100 Hz sensors: {world:.1f}x real time "
           f"(interpreted baseline {base:.1f}x, compiled/interpreted {world / base:.2f}); with pilots {with_pilot:.1f}x")
-    udp = med(lockstep_udp(args.seconds) for _ in range(args.reps))
-    print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time")
+    runs = [lockstep_udp(args.seconds) for _ in range(args.reps)]
+    udp, ccpu, scpu = (med(r[k] for r in runs) for k in range(3))
+    print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time; CPU per simulated s: "
+          f"clients {ccpu:.3f} s, SITL process {scpu:.3f} s (incl. its start-up) -> "
+          f"{1 / max(ccpu, scpu):.1f}x bound on two idle cores")
     jit = [realtime_jitter(args.seconds) for _ in range(args.reps)]
     c50, c99, s50, s99 = (med(j[k] for j in jit) for k in range(4))
     print(f"real time over UDP: ODOMETRY period jitter at the client p50 {c50:.3f} ms p99 {c99:.3f} ms; "
           f"SITL frame period jitter p50 {s50:.3f} ms p99 {s99:.3f} ms")
     print(f"sitl_speed inprocess_x={world:.1f} inprocess_pilots_x={with_pilot:.1f} interpreted_x={base:.1f} "
-          f"udp_lockstep_x={udp:.1f} rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
+          f"udp_lockstep_x={udp:.1f} udp_client_cpu_s_per_s={ccpu:.3f} udp_sitl_cpu_s_per_s={scpu:.3f} "
+          f"rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
           f"rt_sitl_jitter_p99_ms={s99:.3f} load1={os.getloadavg()[0]:.1f}")
 
 

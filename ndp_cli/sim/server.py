@@ -23,6 +23,7 @@ Two schedules, the same world and physics:
 from __future__ import annotations
 
 import dataclasses
+import os
 import select
 import threading
 import time
@@ -104,7 +105,7 @@ class Ports:
 
 
 class SitlServer:
-    def __init__(self, world: World, *, lockstep: bool | None = None, ports: Ports = Ports()):
+    def __init__(self, world: World, *, lockstep: bool | None = None, ports: Ports = Ports(), spin_s: float = 0.0):
         self.world = world
         self.lockstep = world.scenario.timing.lockstep if lockstep is None else lockstep
         self.port = WorldPort(world, self.lockstep)
@@ -118,6 +119,7 @@ class SitlServer:
         self._thread: threading.Thread | None = None
         self.frame_wall_s: list[float] = []  # wall time of each frame's telemetry (real time)
         self.error: BaseException | None = None
+        self.spin_s = spin_s
 
     # --- lifecycle ------------------------------------------------------------------------------
     def start(self) -> SitlServer:
@@ -211,7 +213,10 @@ class SitlServer:
                 remaining = next_t - time.monotonic()
                 if remaining <= 0:
                     break
-                self._wait(remaining)
+                if remaining > self.spin_s:
+                    self._wait(remaining - self.spin_s)
+                else:  # the last stretch: yield instead of sleeping, the wake-up latency is what jitters
+                    os.sched_yield()
             self.world.step()
             self._send_all()
             for e in self.endpoints:
