@@ -74,6 +74,11 @@ class VehicleController:
         self.last_fd_z_n = 0.0
         self.fail_next = 0  # test hook: make the next n solves report a failure
 
+    def spinup_throttle(self, fraction: float) -> float:
+        """The ground spin-up ramp: from 0.1 to 45 % of the prior hover throttle (never lifts off)."""
+        top = 0.45 * self.options.initial_hover_throttle
+        return 0.1 + (top - 0.1) * min(max(fraction, 0.0), 1.0)
+
     def throttle(self, thrust_n: float) -> float:
         if self.rotor_map is not None and self.rotor_map.ready:
             return self.rotor_map.throttle(thrust_n)
@@ -82,7 +87,7 @@ class VehicleController:
     def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool, rpm=None) -> None:
         """Feed the estimator (and the rotor map) the throttle applied over the last period (only in the air)."""
         if self.rotor_map is not None and rpm is not None:
-            self.rotor_map.update(self.last_throttle, rpm, in_air)
+            self.rotor_map.update(self.last_throttle, rpm, True)
         if not in_air or self.last_throttle <= 0:
             return
         cos_tilt = float(thrust_axis_world(q_WB)[2])

@@ -22,7 +22,8 @@ A plan is a TOML file, world ENU, SI units::
 
     [gating]
     horizontal_radius_m = 1.0       # the authors' gating of the predicted downwash
-    above_only = true               # and only from a neighbour above the ego
+    above_only = true               # and only from a neighbour higher than the ego by min_height_m
+    min_height_m = 0.1
 
     [[vehicles]]
     name = "uav0"
@@ -92,7 +93,8 @@ class SafetyLimits:
 @dataclasses.dataclass(frozen=True)
 class Gating:
     horizontal_radius_m: float = 1.0
-    above_only: bool = True  # a neighbour counts only while it is higher than the ego (downwash falls)
+    above_only: bool = True  # a neighbour counts only while higher than the ego by min_height_m (downwash falls)
+    min_height_m: float = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,11 +211,12 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
                           failures)
 
     gating_d = _table(data, "gating", p)
-    _check_keys(gating_d, {"horizontal_radius_m", "above_only"}, p, "gating.")
+    _check_keys(gating_d, {"horizontal_radius_m", "above_only", "min_height_m"}, p, "gating.")
     above = gating_d.get("above_only", Gating.above_only)
     if not isinstance(above, bool):
         raise _fail(p, "gating.above_only", "true or false", above)
-    gating = Gating(_number(gating_d, "horizontal_radius_m", Gating.horizontal_radius_m, p, "gating."), above)
+    gating = Gating(_number(gating_d, "horizontal_radius_m", Gating.horizontal_radius_m, p, "gating."), above,
+                    _number(gating_d, "min_height_m", Gating.min_height_m, p, "gating.", positive=False))
 
     vehicles_d = data.get("vehicles")
     if not isinstance(vehicles_d, list) or not vehicles_d:

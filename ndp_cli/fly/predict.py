@@ -5,8 +5,8 @@ At node k (time ``t + k dt_pred``) the input of the network is
 shared predicted states and the ego's own predicted states; the output is the
 force on the ego (N, world ENU). A neighbour counts at a node only where its
 horizontal distance is within the gating radius (the authors' gating, 1 m);
-with ``above_only`` (default) also only where it is higher than the ego, since
-a downwash falls; the forces of several neighbours add up.
+with ``above_only`` (default) also only where it is higher than the ego by
+more than ``min_height_m``, since a downwash falls; the forces of several neighbours add up.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
 
 
 class DownwashPredictor:
-    def __init__(self, bundle_path: str | Path, gating_radius_m: float = 1.0, above_only: bool = True):
+    def __init__(self, bundle_path: str | Path, gating_radius_m: float = 1.0, above_only: bool = True,
+                 min_height_m: float = 0.1):
         from ndp_cli.learn.bundle import load_bundle
 
         self.bundle = load_bundle(bundle_path)
@@ -33,6 +34,7 @@ class DownwashPredictor:
                                 f"{list(LABEL_TARGETS)}", path=bundle_path, field="inputs")
         self.gating_radius_m = float(gating_radius_m)
         self.above_only = bool(above_only)
+        self.min_height_m = float(min_height_m)
 
     def sequence(self, t_nodes_s: np.ndarray, own_states: np.ndarray, neighbours: list[SharedPlan]) -> np.ndarray:
         """Force (N+1, 3) at ``t_nodes_s`` given the ego's states (N+1, 10) there and the neighbours' plans."""
@@ -44,7 +46,7 @@ class DownwashPredictor:
             d[:, 3:6] = other[:, 3:6] - own_states[:, 3:6]
             gate = np.hypot(d[:, 0], d[:, 1]) <= self.gating_radius_m
             if self.above_only:
-                gate &= d[:, 2] > 0.0
+                gate &= d[:, 2] > self.min_height_m
             if np.any(gate):
                 out[gate] += self.bundle.predict(d[gate])
         return out

@@ -30,6 +30,7 @@ from ndp_cli.fly.safety import SafetyMonitor
 from ndp_cli.link.client import LinkError
 
 PREFLIGHT_S = 0.3  # setpoints streamed before arming and the OFFBOARD switch
+SPINUP_S = 1.5  # on the ground after the switch: a throttle ramp that fits the rotor map before take-off
 LANDING_TIMEOUT_S = 15.0
 
 
@@ -109,6 +110,19 @@ def fly_round(
         link.set_body_rates(np.zeros(3), 0.0)
         link.start_offboard()
         _event(events, driver.now_s(), name, "offboard")
+    # Spin-up on the ground: a throttle ramp well below the take-off throttle fits throttle -> rotor speed.
+    steps = max(1, int(round(SPINUP_S / period)))
+    for k in range(steps):
+        for link, ctl in zip(links, controllers, strict=True):
+            thr = ctl.spinup_throttle(k / steps)
+            link.set_body_rates(np.zeros(3), thr)
+            ctl.last_throttle = thr
+        driver.advance(links)
+        for link, ctl in zip(links, controllers, strict=True):
+            ctl.update_estimator(float(link.state.velocity_W_mps[2]), link.state.q_WB, False, link.state.rpm)
+    for name, ctl in zip(names, controllers, strict=True):
+        ready = ctl.rotor_map is None or ctl.rotor_map.ready
+        _event(events, driver.now_s(), name, "spun_up", "rotor map fitted" if ready else "rotor map not fitted")
     monitors = [SafetyMonitor(plan.room, plan.safety) for _ in names]
     active = [True] * len(names)
     last_rx = [driver.now_s()] * len(names)

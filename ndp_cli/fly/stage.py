@@ -282,7 +282,8 @@ def fly(
     predictor = None
     model_entry = None
     if options.controller == "ndp-nmpc":
-        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only)
+        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
+                                      plan.gating.min_height_m)
         model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
                        "gamma": predictor.bundle.gamma}
     out = Path(out)

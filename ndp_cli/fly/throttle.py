@@ -23,6 +23,7 @@ class RotorThrottleMap:
     def __init__(self, vehicle: Vehicle, sample_period_s: float, forgetting_s: float = 30.0, min_samples: int = 50,
                  throttle_range: tuple[float, float] = (0.05, 0.95)):
         self.k_t = vehicle.k_t_n_per_krpm2
+        self.min_omega2 = 4 * (1.2 * vehicle.rotor_speed_min_krpm) ** 2  # below: rotors at their idle speed
         tau = vehicle.motor_time_constant_s or 0.05
         self._a = sample_period_s / (tau + sample_period_s)
         self._lam = math.exp(-sample_period_s / forgetting_s)
@@ -37,13 +38,13 @@ class RotorThrottleMap:
     def ready(self) -> bool:
         return self.samples >= self.min_samples and self.theta[0] > 0
 
-    def update(self, throttle_applied: float, rpm: np.ndarray, in_air: bool) -> bool:
-        """One sample: the throttle applied over the last period and the rotors' rpm now."""
+    def update(self, throttle_applied: float, rpm: np.ndarray, armed: bool) -> bool:
+        """One sample: the throttle applied over the last period and the rotors' rpm now (on the ground too)."""
         thr = float(throttle_applied)
         self._thr_f = thr if self._thr_f is None else self._thr_f + self._a * (thr - self._thr_f)
         omega2 = float(np.sum((np.asarray(rpm, dtype=float) * 1e-3) ** 2))
         lo, hi = self.range
-        if not (in_air and lo <= self._thr_f <= hi and omega2 > 0):
+        if not (armed and lo <= self._thr_f <= hi and omega2 > self.min_omega2):
             return False
         x = np.array([self._thr_f, 1.0])
         Px = self.P @ x

@@ -6,11 +6,11 @@ SHORT_PLAN = """
 name = "short"
 rounds = 1
 control_rate_hz = 50.0
-takeoff_s = 2.0
-settle_s = 1.0
-leg_s = 3.0
+takeoff_s = 1.5
+settle_s = 0.5
+leg_s = 2.5
 landing_height_m = 0.3
-descent_s = 1.5
+descent_s = 1.0
 
 [room]
 min_m = [-3.5, -2.0, 0.0]

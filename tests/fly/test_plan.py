@@ -48,7 +48,7 @@ def test_path_phases_join_at_rest_and_hit_the_waypoints(short_plan):
          "vehicles[0].waypoints_m[1]"),
         ("[-1.6, 0.0, 1.6], [1.6, 0.0, 1.6], [-1.6, 0.0, 1.6]]", "[-1.6, 0.0, 1.6], [1.6, 0.0, 1.6]]", "vehicles"),
         ("control_rate_hz = 50.0", "control_rate_hz = 5000.0", "control_rate_hz"),
-        ("leg_s = 3.0", "leg_s = -1.0", "leg_s"),
+        ("leg_s = 2.5", "leg_s = -1.0", "leg_s"),
         ('name = "uav1"', 'name = "uav0"', "vehicles"),
         ("start_m = [-1.6, 0.0, 0.0]", "start_m = [-1.6, 0.0]", "vehicles[1].start_m"),
     ],

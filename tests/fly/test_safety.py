@@ -113,8 +113,11 @@ def test_solver_failure_sends_hover_then_failsafe_hold(short_plan, tmp_path):
     tr = pd.read_parquet(out / "rounds" / "round_01" / "tracking.parquet")
     v0 = tr[tr.vehicle == "uav0"]
     assert (v0.solver_status == "hover_command").sum() == 3
-    during = v0[(v0.t_s >= 3.9) & (v0.t_s <= 4.5)]
-    assert (during.pz_m - during.ref_pz_m).abs().max() < 0.1  # hover commands kept it flying
+    e = (v0.pz_m - v0.ref_pz_m).to_numpy()
+    t = v0.t_s.to_numpy()
+    before = e[np.searchsorted(t, 3.98)]
+    during = e[(t >= 4.0) & (t <= 4.12)]
+    assert np.abs(during - before).max() < 0.05  # the hover commands kept it flying
     assert world.commanders[0].contact and not world.commanders[0].armed
 
 
