@@ -67,8 +67,10 @@ def in_process(seconds: float, jit: bool, pilot: bool) -> float:
 
 
 def lockstep_udp(seconds: float) -> tuple[float, float, float]:
-    """(x real time, client CPU s per simulated s, SITL process CPU s per simulated s)."""
-    import resource
+    """(x real time, client CPU s per simulated s, SITL process CPU s per simulated s while serving)."""
+    import json
+    import tempfile
+    from pathlib import Path
 
     from ndp_cli.link.client import Px4Client, lockstep_wait
     from ndp_cli.link.pilot import PositionPilot, Reference
@@ -78,7 +80,9 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
 
     v, c = free_port_bases(2)
     scen = Scenario(vehicles=2, initial_positions_m=((0.0, 0.0, 0.0), (1.5, 0.0, 0.0)))
-    with SitlProcess(scen, lockstep=True, ports=Ports(v, c)):
+    tmp = tempfile.TemporaryDirectory()
+    report = Path(tmp.name) / "report.json"
+    with SitlProcess(scen, lockstep=True, ports=Ports(v, c), report_path=report):
         clients = [Px4Client(f"udpin:127.0.0.1:{c + i}", target_system=i + 1) for i in range(2)]
         from ndp_cli.link.dialect import mavlink
 
@@ -94,7 +98,6 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
         refs = [Reference(np.array([0.0, 0.0, 1.0])), Reference(np.array([1.5, 0.0, 2.0]))]
         frames = int(seconds * 100)
         cpu0 = time.process_time()
-        child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         for k in range(1, frames + 1):
             for cl, p, r in zip(clients, pilots, refs, strict=True):
@@ -107,9 +110,9 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
         client_cpu = (time.process_time() - cpu0) / (frames * 0.01)
         for cl in clients:
             cl.close()
-    child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    # the child's CPU includes its start-up (imports, compile cache load): an upper bound
-    sitl_cpu = (child1.ru_utime + child1.ru_stime - child0.ru_utime - child0.ru_stime) / (frames * 0.01)
+    rep = json.loads(report.read_text())
+    tmp.cleanup()
+    sitl_cpu = rep["cpu_s_serving"] / rep["sim_time_s"]  # includes the connection and arming phase
     return ratio, client_cpu, sitl_cpu
 
 
@@ -157,7 +160,7 @@ def main() -> None:
     runs = [lockstep_udp(args.seconds) for _ in range(args.reps)]
     udp, ccpu, scpu = (med(r[k] for r in runs) for k in range(3))
     print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time; CPU per simulated s: "
-          f"clients {ccpu:.3f} s, SITL process {scpu:.3f} s (incl. its start-up) -> "
+          f"clients {ccpu:.3f} s, SITL process {scpu:.3f} s -> "
           f"{1 / max(ccpu, scpu):.1f}x bound on two idle cores")
     jit = [realtime_jitter(args.seconds) for _ in range(args.reps)]
     c50, c99, s50, s99 = (med(j[k] for j in jit) for k in range(4))

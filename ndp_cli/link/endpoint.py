@@ -42,6 +42,30 @@ STREAM_ORDER = ("HEARTBEAT", "ESC_STATUS", "SYS_STATUS", "EXTENDED_SYS_STATE", "
                 "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY")
 ON_REQUEST = ("AUTOPILOT_VERSION", "HOME_POSITION")
 MAX_DATAGRAM_BYTES = 1400
+_POSE_COV = [1e-6 if k in (0, 6, 11) else 1e-5 if k in (15, 18, 20) else 0.0 for k in range(21)]
+_VEL_COV = [2.25e-4 if k in (0, 6, 11) else 0.0 for k in range(21)]
+
+
+class WireState:
+    """One vehicle's telemetry already in NED/FRD (computed once per frame for all vehicles)."""
+
+    __slots__ = ("position_ned_m", "velocity_ned_mps", "velocity_frd_mps", "omega_frd_radps",
+                 "specific_force_frd_mps2")
+
+    def __init__(self, position_ned_m, velocity_ned_mps, velocity_frd_mps, omega_frd_radps, specific_force_frd_mps2):
+        self.position_ned_m = position_ned_m
+        self.velocity_ned_mps = velocity_ned_mps
+        self.velocity_frd_mps = velocity_frd_mps
+        self.omega_frd_radps = omega_frd_radps
+        self.specific_force_frd_mps2 = specific_force_frd_mps2
+
+
+def wire_states(position_W_m, velocity_W_mps, velocity_B_mps, omega_B_radps, specific_force_B_mps2) -> list[WireState]:
+    """ENU/FLU arrays of shape (n, 3) -> a :class:`WireState` per vehicle (the MAVROS conversions)."""
+    cols = [enu_to_ned(position_W_m), enu_to_ned(velocity_W_mps), flu_to_frd(velocity_B_mps),
+            flu_to_frd(omega_B_radps), flu_to_frd(specific_force_B_mps2)]
+    rows = [c.tolist() for c in cols]
+    return [WireState(*(r[i] for r in rows)) for i in range(len(rows[0]))]
 
 
 class VehicleLink(Protocol):
@@ -283,28 +307,23 @@ class VehicleEndpoint:
             return m.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, tel.custom_mode,
                                       state)
         if name == "ODOMETRY":
-            cov = [0.0] * 21
-            cov[0] = cov[6] = cov[11] = 1e-6
-            cov[15] = cov[18] = cov[20] = 1e-5
-            vcov = [0.0] * 21
-            vcov[0] = vcov[6] = vcov[11] = 2.25e-4
             return m.odometry_encode(
-                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *enu_to_ned(tel.position_W_m),
-                tel.q_wire, *flu_to_frd(tel.velocity_B_mps), *flu_to_frd(tel.omega_B_radps), cov,
-                vcov, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
+                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *tel.wire.position_ned_m,
+                tel.q_wire, *tel.wire.velocity_frd_mps, *tel.wire.omega_frd_radps, _POSE_COV,
+                _VEL_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
         if name == "LOCAL_POSITION_NED":
-            return m.local_position_ned_encode(t_ms, *enu_to_ned(tel.position_W_m), *enu_to_ned(tel.velocity_W_mps))
+            return m.local_position_ned_encode(t_ms, *tel.wire.position_ned_m, *tel.wire.velocity_ned_mps)
         if name == "ATTITUDE_QUATERNION":
-            return m.attitude_quaternion_encode(t_ms, *tel.q_wire, *flu_to_frd(tel.omega_B_radps),
+            return m.attitude_quaternion_encode(t_ms, *tel.q_wire, *tel.wire.omega_frd_radps,
                                                 [0.0, 0.0, 0.0, 0.0])
         if name == "ATTITUDE":
-            return m.attitude_encode(t_ms, *tel.rpy_wire_rad, *flu_to_frd(tel.omega_B_radps))
+            return m.attitude_encode(t_ms, *tel.rpy_wire_rad, *tel.wire.omega_frd_radps)
         if name == "ESC_STATUS":
             v = float(tel.battery_v)
             return m.esc_status_encode(0, t_us, [int(r) for r in tel.rpm], [v] * 4, [0.0] * 4)
         if name == "HIGHRES_IMU":
-            acc = flu_to_frd(tel.specific_force_B_mps2)  # at rest (0, 0, -g) in FRD, as PX4 reports
-            gyro = flu_to_frd(tel.omega_B_radps)
+            acc = tel.wire.specific_force_frd_mps2  # at rest (0, 0, -g) in FRD, as PX4 reports
+            gyro = tel.wire.omega_frd_radps
             return m.highres_imu_encode(t_us, *acc, *gyro, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0, 20.0, 0x1FFF, 0)
         if name == "SYS_STATUS":
             sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL

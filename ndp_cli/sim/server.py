@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from ndp_cli.link.endpoint import VehicleEndpoint
+from ndp_cli.link.endpoint import VehicleEndpoint, WireState, wire_states
 from ndp_cli.model.frames import quat_enu_flu_to_ned_frd, quat_to_euler
 from ndp_cli.sim.autopilot import LandedState
 from ndp_cli.sim.world import World
@@ -60,6 +60,7 @@ class Telemetry:
     home_W_m: np.ndarray
     q_wire: list[float]  # FRD -> NED, [w, x, y, z]
     rpy_wire_rad: tuple[float, float, float]  # roll, pitch, yaw of q_wire
+    wire: WireState  # the vectors above in NED / FRD
 
 
 class WorldPort:
@@ -82,18 +83,25 @@ class WorldPort:
     def set_attitude_target(self, i, mask, q, rates, thrust):
         self.w.set_attitude_target(i, mask, q, rates, thrust)
 
-    def current_telemetry(self, i: int) -> Telemetry:
+    def all_telemetry(self) -> list[Telemetry]:
+        """Every vehicle's telemetry for the current frame (conversions done once, vectorized)."""
         r = self.w.reading
+        vb = r.velocity_B_mps
         q_wire = quat_enu_flu_to_ned_frd(r.q_WB)
         q_wire *= np.where(q_wire[:, :1] < 0, -1.0, 1.0)
-        return self.telemetry(i, r.velocity_B_mps, q_wire, quat_to_euler(q_wire))
+        rpy = quat_to_euler(q_wire)
+        wire = wire_states(r.position_W_m, r.velocity_W_mps, vb, r.omega_B_radps, r.specific_force_B_mps2)
+        return [self.telemetry(i, vb, q_wire, rpy, wire[i]) for i in range(self.w.n)]
 
-    def telemetry(self, i: int, vb: np.ndarray, q_wire: np.ndarray, rpy: np.ndarray) -> Telemetry:
+    def current_telemetry(self, i: int) -> Telemetry:
+        return self.all_telemetry()[i]
+
+    def telemetry(self, i: int, vb: np.ndarray, q_wire: np.ndarray, rpy: np.ndarray, wire: WireState) -> Telemetry:
         r, c, ap = self.w.reading, self.w.commanders[i], self.w.scenario.autopilot
         return Telemetry(r.t_s, r.position_W_m[i], r.velocity_W_mps[i], vb[i], r.q_WB[i], r.omega_B_radps[i],
                          r.specific_force_B_mps2[i], r.rpm[i], float(r.battery_v[i]), ap.battery_full_v,
                          ap.battery_empty_v, c.armed, c.custom_mode, c.landed_state, self.home[i],
-                         [float(v) for v in q_wire[i]], tuple(float(v) for v in rpy[i]))
+                         q_wire[i].tolist(), tuple(rpy[i].tolist()), wire)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,13 +180,7 @@ class SitlServer:
             select.select([e.sock for e in self.endpoints], [], [], timeout_s)
 
     def _send_all(self, force: bool = False, only: tuple[str, ...] | None = None) -> None:
-        r = self.world.reading
-        vb = r.velocity_B_mps
-        q_wire = quat_enu_flu_to_ned_frd(r.q_WB)
-        q_wire *= np.where(q_wire[:, :1] < 0, -1.0, 1.0)
-        rpy = quat_to_euler(q_wire)
-        for i, e in enumerate(self.endpoints):
-            tel = self.port.telemetry(i, vb, q_wire, rpy)
+        for e, tel in zip(self.endpoints, self.port.all_telemetry(), strict=True):
             if force:
                 e.resend(tel, only or IDLE_STREAMS)
             else:
@@ -237,6 +239,7 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
     server = SitlServer(world, lockstep=lockstep, ports=ports)
     server._stop = stop
     ready.set()
+    cpu0 = time.process_time()
     try:
         server.run()
     finally:
@@ -248,6 +251,7 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
             periods = np.diff(np.asarray(server.frame_wall_s)) if len(server.frame_wall_s) > 2 else np.zeros(0)
             jitter = np.abs(periods - world.dt_s) * 1e3
             report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
+                      "cpu_s_serving": time.process_time() - cpu0,
                       "frame_jitter_ms": {"p50": float(np.median(jitter)) if len(jitter) else None,
                                           "p99": float(np.percentile(jitter, 99)) if len(jitter) else None},
                       "hard_landings": [c.hard_landings for c in world.commanders],

@@ -28,6 +28,8 @@ def test_offboard_handshake_arm_and_thrust_step(sitl):
     ned_z = []
     c.listeners.append(lambda m: ned_z.append(m.z) if m.get_type() == "LOCAL_POSITION_NED" else None)
     assert c.state.mode_name == "AUTO.LOITER" and c.state.on_ground
+    _fly(server, [c], 2)
+    assert np.allclose(c.state.specific_force_B_mps2, [0.0, 0.0, 9.81], atol=0.3)  # IMU at rest, FLU
     assert c.command_long(mavlink.MAV_CMD_DO_SET_MODE, c._mode_params(px4.MAIN_OFFBOARD)) == DENIED
     c.set_body_rates([0.0, 0.0, 0.0], 0.0)
     c.start_offboard()
@@ -40,6 +42,10 @@ def test_offboard_handshake_arm_and_thrust_step(sitl):
     assert ned_z[-1] < z0 - 0.5  # NED z falls ...
     assert c.state.position_W_m[2] > 0.5  # ... the ENU altitude rises
     assert not c.state.on_ground
+    truth = server.world.true_state(0)
+    assert np.allclose(c.state.position_W_m, truth[0:3], atol=0.01)  # ENU at the boundary, 1 mm noise
+    assert np.allclose(c.state.velocity_W_mps, truth[3:6], atol=0.1)
+    assert np.allclose(c.state.q_WB, truth[6:10], atol=0.02)
     # offboard-loss failsafe: no setpoints for 0.5 s -> Hold, 2 s later -> Land
     _fly(server, [c], 45)
     assert c.state.in_offboard
