@@ -72,7 +72,11 @@ class StreamRecorder:
 
     def _on_setpoint(self, t_s: float, body_rate_B_radps: np.ndarray, thrust: float) -> None:
         if self.recording and np.isfinite(t_s):
-            self._sp.append((t_s, *body_rate_B_radps, thrust))
+            row = (t_s, *body_rate_B_radps, thrust)
+            if self._sp and self._sp[-1][0] >= t_s:
+                self._sp[-1] = row  # the last command for an instant is the one that counts
+            else:
+                self._sp.append(row)
 
     def streams(self) -> VehicleStreams:
         """The recorded streams (the IMU's attitude is the odometry attitude at the same stamp)."""
