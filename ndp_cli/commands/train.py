@@ -63,7 +63,7 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(None, "--workers", help="Training processes (default: cores allow)."),
         device: str = typer.Option("auto", "--device", help="auto (GPU when present), cpu or cuda."),
         max_wall_s: float | None = typer.Option(
-            None, "--max-wall-s", help="Wall budget per γ of the training loop (fast schedule default 50 s)."
+            None, "--max-wall-s", help="Wall budget per γ of the training loop (fast schedule default 45 s)."
         ),
     ) -> None:
         """Train the downwash network for every γ and compare them (table, Fig. 6 maps, out-of-support check)."""

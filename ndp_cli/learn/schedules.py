@@ -70,7 +70,7 @@ FAST = Schedule(
     val_every=10,
     patience_fraction=0.15,
     min_steps=12_000,
-    max_wall_s=50.0,
+    max_wall_s=45.0,
 )
 
 SCHEDULES = {"paper": PAPER, "fast": FAST}

@@ -98,3 +98,17 @@ def test_fast_schedule_gives_small_tables_more_epochs():
     assert FAST.total_epochs(2_560) == 1200  # 10 steps an epoch
     assert FAST.with_epochs(3).total_epochs(2_560) == 3
     assert PAPER.total_epochs(3_000) == 20_000
+
+
+@pytest.mark.slow
+def test_fast_schedule_recovers_the_known_field(tmp_path):
+    from ndp_cli.learn.synthetic import SyntheticOptions, downwash_force_n, write_synthetic_labels
+
+    data = load_labels(write_synthetic_labels(tmp_path / "l", SyntheticOptions(n_passes=120, noise_n=0.1)))
+    result = train_network(data, 4.0, FAST.replace(max_wall_s=40.0), seed=0, device="cpu")
+    pred = mlp_forward(result.weights, data.x_test)
+    mse = float(np.mean((pred - data.y_test) ** 2))
+    assert mse < 3 * 0.1**2  # noise variance 0.01 N²
+    probe = np.array([[0.0, 0.0, 0.8, 0, 0, 0], [0.2, -0.1, 0.6, 0, 0, 0], [0.0, 0.0, -0.8, 0, 0, 0]])
+    truth = downwash_force_n(probe[:, :3])
+    assert np.max(np.abs(mlp_forward(result.weights, probe)[:, 2] - truth[:, 2])) < 0.4
