@@ -34,6 +34,9 @@ class DemoOptions:
     rounds: int = 3
     plan: Path = DEFAULT_PLAN
     seed: int = 1
+    # Offline labels: zero-phase differentiation (no filter lag between the force and the relative position).
+    label_zero_phase: bool = True
+    label_tau_s: float | None = None  # None: the label stage's default
 
     def __post_init__(self) -> None:
         if self.fly_gamma not in self.gammas:
@@ -101,7 +104,8 @@ def run_demo(options: DemoOptions = DemoOptions(),
         port_bases=(free_port_base(2), free_port_base(2)),
         progress=lambda t, total: say("campaign", f"{t:.0f} / {total:.0f} s simulated")))
     timed("ingest", lambda: ingest([campaign.logs["mcap"]], out / "flight"))
-    timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(plots=False)))
+    timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
+        plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s)))
     sweep = timed("train", lambda: run_sweep(
         out / "labels", out / "train", TrainOptions(gammas=tuple(options.gammas)),
         on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
@@ -131,6 +135,7 @@ def run_demo(options: DemoOptions = DemoOptions(),
     write_json_atomic(out / "demo.json", {
         "comparison": comparison, "stage_wall_s": walls, "campaign_s": options.campaign_s,
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
-        "plan": str(options.plan), "report": str(report.html),
+        "plan": str(options.plan), "report": str(report.html), "label_zero_phase": options.label_zero_phase,
+        "label_tau_s": options.label_tau_s,
     })
     return DemoResult(out, comparison, report.html, walls, {"nmpc": base.summary, "ndp-nmpc": ndp.summary})

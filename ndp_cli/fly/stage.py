@@ -101,9 +101,8 @@ def sitl_timing(control_rate_hz: float) -> tuple[float, float, int]:
     return frame_hz, frame_hz * substeps, frames
 
 
-def _sitl_world(plan: FlightPlan, options: FlyOptions, round_index: int):
+def _sitl_scenario(plan: FlightPlan, options: FlyOptions, round_index: int):
     from ndp_cli.sim.scenario import TimingOptions, load_scenario
-    from ndp_cli.sim.world import World
 
     frame_hz, physics_hz, frames = sitl_timing(plan.control_rate_hz)
     base = load_scenario(options.scenario)
@@ -114,7 +113,7 @@ def _sitl_world(plan: FlightPlan, options: FlyOptions, round_index: int):
         initial_yaw_rad=plan.vehicles[0].yaw_rad,
         timing=TimingOptions(physics_hz=physics_hz, frame_hz=frame_hz, lockstep=options.lockstep),
     )
-    return World(scenario, record_truth=False), frames
+    return scenario, frames
 
 
 def free_port_base(count: int, attempts: int = 50) -> int:
@@ -154,27 +153,30 @@ class _Session:
             self.clients = self.links
             self.driver = RealtimeDriver(period)
             return
-        self.world, frames = _sitl_world(plan, options, round_index)
+        from ndp_cli.sim.world import World
+
+        scenario, frames = _sitl_scenario(plan, options, round_index)
         if options.transport == "inprocess":
             if not options.lockstep:
                 raise InputDataError("the in-process SITL runs in lockstep; use transport 'udp' for real time",
                                      field="transport")
+            self.world = World(scenario, record_truth=False)
             self.links = [InProcessLink(self.world, i) for i in range(n)]
             self.driver = InProcessDriver(self.world, frames)
             return
         from ndp_cli.link.client import Px4Client
-        from ndp_cli.sim.server import Ports, SitlServer
+        from ndp_cli.sim.server import Ports, SitlProcess, SitlServer
 
-        vehicle_base = free_port_base(n)
-        client_base = free_port_base(n)
-        self.server = SitlServer(self.world, lockstep=options.lockstep,
-                                 ports=Ports(vehicle_port_base=vehicle_base, client_port_base=client_base))
-        self.links = [Px4Client(f"udpin:127.0.0.1:{client_base + i}", target_system=i + 1) for i in range(n)]
+        ports = Ports(vehicle_port_base=free_port_base(n), client_port_base=free_port_base(n))
+        self.links = [Px4Client(f"udpin:127.0.0.1:{ports.client_port_base + i}", target_system=i + 1)
+                      for i in range(n)]
         self.clients = self.links
-        self.server.start()
-        if options.lockstep:
+        if options.lockstep:  # the world in a thread of this process (its counters stay readable)
+            self.world = World(scenario, record_truth=False)
+            self.server = SitlServer(self.world, lockstep=True, ports=ports).start()
             self.driver = UdpLockstepDriver(self.links, self.world.dt_s, frames)
-        else:
+        else:  # real time: the world in its own process, as a separate autopilot would be
+            self.server = SitlProcess(scenario, lockstep=False, ports=ports).start()
             self.driver = RealtimeDriver(period)
 
     def close(self) -> None:
