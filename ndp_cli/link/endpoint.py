@@ -98,6 +98,7 @@ class VehicleEndpoint:
         self._pending_advance_ack = False
         self.client_seen = False
         self._out: list[bytes] = []
+        self._out_bytes = 0
 
     def close(self) -> None:
         self.sock.close()
@@ -261,9 +262,11 @@ class VehicleEndpoint:
     # --- sending --------------------------------------------------------------------------------
     def _send(self, msg) -> None:
         """Queue a packet; :meth:`flush` sends the queue as one datagram (whole packets, as PX4 batches them)."""
-        self._out.append(msg.pack(self.mav))
+        packet = msg.pack(self.mav)
+        self._out.append(packet)
+        self._out_bytes += len(packet)
         self.counters["sent"] += 1
-        if sum(len(b) for b in self._out) > MAX_DATAGRAM_BYTES - 300:
+        if self._out_bytes > MAX_DATAGRAM_BYTES - 300:
             self.flush()
 
     def flush(self) -> None:
@@ -274,6 +277,7 @@ class VehicleEndpoint:
         except OSError:
             self.counters["send_errors"] += 1
         self._out.clear()
+        self._out_bytes = 0
 
     def send_due(self, t_s: float, tel, only: tuple[str, ...] | None = None) -> None:
         """Send the streams due at ``t_s`` (and any requested message), in :data:`STREAM_ORDER`."""

@@ -240,9 +240,19 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
     server._stop = stop
     ready.set()
     cpu0 = time.process_time()
+    profile_path = os.environ.get("NDP_PROFILE_SITL")
+    profiler = None
+    if profile_path:
+        import cProfile
+
+        profiler = cProfile.Profile()
+        profiler.enable()
     try:
         server.run()
     finally:
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(profile_path)
         for e in server.endpoints:
             e.close()
         if truth_path is not None:
