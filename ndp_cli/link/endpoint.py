@@ -69,14 +69,24 @@ def wire_states(position_W_m, velocity_W_mps, velocity_B_mps, omega_B_radps, spe
 
 
 class VehicleLink(Protocol):
-    """What an endpoint needs from its vehicle (the world's view of vehicle ``i``, ENU/FLU)."""
+    """What an endpoint needs from its vehicles (ENU/FLU; the SITL's ``WorldPort``)."""
 
-    def telemetry(self, i: int): ...  # -> ndp_cli.sim.server.Telemetry
+    lockstep: bool
+
+    def arm(self, i: int) -> int: ...
+
+    def disarm(self, i: int, force: bool = False) -> int: ...
+
+    def set_mode(self, i: int, main_mode: int, sub_mode: int) -> int: ...
+
+    def set_attitude_target(self, i: int, type_mask: int, q_WB, body_rate_B_radps, thrust: float) -> None: ...
+
+    def current_telemetry(self, i: int): ...
 
 
 class VehicleEndpoint:
-    def __init__(self, index: int, world_port, *, vehicle_port_base: int = 14580, client_port_base: int = 14540,
-                 client_host: str = "127.0.0.1", bind_host: str = "127.0.0.1"):
+    def __init__(self, index: int, world_port: VehicleLink, *, vehicle_port_base: int = 14580,
+                 client_port_base: int = 14540, client_host: str = "127.0.0.1", bind_host: str = "127.0.0.1"):
         self.index = index
         self.system_id = index + 1
         self.world = world_port
