@@ -119,6 +119,7 @@ def test_cli_reports_failure_with_exit_2(small_labels, tmp_path, monkeypatch):
             "8",
             "--out",
             str(tmp_path),
+            "--paper",
             "--epochs",
             "2",
             "--hidden",
@@ -129,6 +130,9 @@ def test_cli_reports_failure_with_exit_2(small_labels, tmp_path, monkeypatch):
     )
     assert res.exit_code == 2
     assert "γ = 8: out of memory" in res.output and (tmp_path / "gamma_2" / "model.npz").is_file()
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["schedule"]["name"] == "paper" and metrics["schedule"]["batch_size"] is None
+    assert metrics["schedule"]["lr"] == 1e-4 and metrics["results"][0]["epochs_run"] == 2
 
 
 def test_recommendation_rule():
