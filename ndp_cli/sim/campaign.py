@@ -41,6 +41,7 @@ class CampaignOptions:
     lateral_offset_max_m: float = 0.25
     pass_half_length_m: float = 2.0
     turn_s: float = 2.5
+    control_hz: float = 50.0  # the pilots' setpoint rate (the authors' code ran 50 Hz); telemetry stays 100 Hz
     takeoff_s: float = 6.0
     settle_s: float = 2.0
     land_timeout_s: float = 20.0
@@ -173,20 +174,21 @@ def run_campaign(
             c.arm()
         frame = 0
         t_end = segs[-1].t0_s + segs[-1].duration_s
+        step = max(1, int(round(1.0 / (opts.control_hz * dt))))  # frames per control period
         n_frames = int(math.ceil(t_end / dt))
         min_sep = math.inf
-        for k in range(n_frames):
+        for k in range(0, n_frames, step):
             t = k * dt
             refs = [_reference_at(lower_segs, t), _reference_at(segs, t)]
-            frame += 1
+            frame += step
             for c, p, r in zip(clients, pilots, refs, strict=True):
-                rates, thrust = p.command(c.state, r, dt)
+                rates, thrust = p.command(c.state, r, step * dt)
                 with c.batch():
                     c.set_body_rates(rates, thrust)
                     c.grant(frame)
             lockstep_wait(clients, frame)
             min_sep = min(min_sep, float(np.linalg.norm(clients[0].state.position_W_m - clients[1].state.position_W_m)))
-            if progress is not None and k % 100 == 0:
+            if progress is not None and k % (100 * step) == 0:
                 progress(t, t_end)
         for c in clients:
             c.land()
