@@ -38,6 +38,7 @@ class ControllerOptions:
     control_rate_hz: float = 50.0
     initial_hover_throttle: float = 0.5  # prior of the estimator (PX4's MPC_THR_HOVER default)
     compensate_estimator: bool = True  # subtract the predicted force from the estimator's measurement
+    prediction_lead_s: float = 0.0  # evaluate the predicted force this much ahead of each node (actuator lag)
     throttle_map: str = "rotor"  # "rotor": affine map fitted to ESC rpm (estimator until fitted); "estimator"
 
 
@@ -101,7 +102,7 @@ class VehicleController:
         self.estimator.update(vz_mps - self._fd_velocity, self.last_throttle, cos_tilt)
 
     def disturbance_sequence(self, t_s: float, neighbours: list[SharedPlan]) -> np.ndarray:
-        times = t_s + self.offsets_s
+        times = t_s + self.offsets_s + self.options.prediction_lead_s
         if self.predictor is None or not neighbours:
             return np.zeros((len(times), 3))
         own = self.plan.at(times) if self.plan is not None else self.server.reference(t_s).states

@@ -18,6 +18,7 @@ instant and returns the controller's time ``now_s``:
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -190,6 +191,49 @@ class RealtimeDriver:
             time.sleep(0.005)
         self.next_s = self.now_s() + self.period_s
         return self.now_s()
+
+
+# Telemetry a flight needs, as PX4 clients request it (MAV_CMD_SET_MESSAGE_INTERVAL): ODOMETRY carries the
+# state at the estimator's rate; the rest at what logging and the throttle map need; duplicates stopped.
+STREAM_RATES_HZ = {
+    "ODOMETRY": 100.0, "ESC_STATUS": 50.0, "HIGHRES_IMU": 50.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 2.0,
+    "LOCAL_POSITION_NED": None, "ATTITUDE_QUATERNION": None, "ATTITUDE": None,
+}
+
+
+def configure_streams(link) -> dict[str, int]:
+    """Ask a MAVLink vehicle for :data:`STREAM_RATES_HZ`; returns the MAV_RESULT per stream (none in-process)."""
+    setter = getattr(link, "set_message_interval", None)
+    if setter is None:
+        return {}
+    from ndp_cli.link.dialect import mavlink
+
+    results = {}
+    for name, rate in STREAM_RATES_HZ.items():
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+        if msg_id is None:
+            continue
+        try:
+            results[name] = setter(msg_id, rate)
+        except LinkError:
+            results[name] = -1
+    return results
+
+
+def set_realtime_priority(pid: int = 0, priority: int = 10) -> bool:
+    """SCHED_FIFO for a real-time control loop (or the SITL process); False where the system refuses."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, OSError, PermissionError):
+        return False
+
+
+def clear_realtime_priority(pid: int = 0) -> None:
+    try:
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError, PermissionError):
+        pass
 
 
 def telemetry_fresh(state: VehicleState) -> bool:

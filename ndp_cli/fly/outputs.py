@@ -123,6 +123,9 @@ def round_metrics(plan: FlightPlan, record: RoundRecord, table: pd.DataFrame) ->
             step = m.solver_stats(a["step_time_us"].astype(float), deadline_us=period_us)
             entry["controller_step_us"] = step.as_dict()
             entry["deadlines_missed_all_steps"] = int(np.sum(a["deadline_missed"]))
+            # tick (scheduled control instant) to command sent, and how late the tick woke up
+            entry["command_latency_us"] = m.solver_stats(a["latency_us"].astype(float), deadline_us=period_us).as_dict()
+            entry["wake_late_us"] = m.solver_stats(a["late_us"].astype(float)).as_dict()
             entry["fallbacks"] = int(np.sum(np.char.startswith(a["solver_status"].astype(str), "fallback")))
             entry["final_throttle_scale_n"] = float(a["throttle_scale_n"][-1])
             entry["max_predicted_fd_down_n"] = float(max(0.0, -np.min(a["fd_pred_W_n"][:, 2])))

@@ -25,6 +25,7 @@ import numpy as np
 
 from ndp_cli.fly import safety as sf
 from ndp_cli.fly.controller import VehicleController, state_vector
+from ndp_cli.fly.links import configure_streams
 from ndp_cli.fly.plan import FlightPlan
 from ndp_cli.fly.safety import SafetyMonitor
 from ndp_cli.link.client import LinkError
@@ -53,7 +54,7 @@ _ROW_KEYS = (
     "t_s", "vehicle_t_s", "position_W_m", "velocity_W_mps", "velocity_B_mps", "q_WB", "omega_B_radps",
     "specific_force_B_mps2", "rpm", "battery_v", "reference_m", "rate_cmd_B_radps", "thrust_normalized",
     "thrust_n", "fd_pred_W_n", "solve_time_us", "step_time_us", "deadline_missed", "solver_status",
-    "throttle_scale_n", "verdict",
+    "throttle_scale_n", "verdict", "latency_us", "late_us",
 )
 
 
@@ -100,6 +101,9 @@ def fly_round(
     for name, link in zip(names, links, strict=True):
         link.connect(connect_timeout_s)
         _event(events, driver.now_s(), name, "connected", getattr(link, "url", ""))
+        refused = [k for k, v in configure_streams(link).items() if v != 0]
+        if refused:
+            _event(events, driver.now_s(), name, "stream_rates_refused", ", ".join(refused))
     # PX4 accepts OFFBOARD once a setpoint has arrived: stream idle setpoints, arm, switch.
     for _ in range(max(1, int(math.ceil(PREFLIGHT_S / period)))):
         for link in links:
@@ -184,6 +188,7 @@ def fly_round(
                     rate_cmd_B_radps=np.asarray(rates, float), thrust_normalized=float(thrust),
                     thrust_n=cmd.thrust_n, fd_pred_W_n=cmd.f_d_W_n, solve_time_us=res.solve_time_s * 1e6,
                     step_time_us=cmd.step_time_s * 1e6, deadline_missed=bool(sent - tick + max(late_s, 0.0) > period),
+                    latency_us=(sent - tick + max(late_s, 0.0)) * 1e6, late_us=max(late_s, 0.0) * 1e6,
                     solver_status=res.status if verdict.action != sf.HOVER else "hover_command",
                     throttle_scale_n=ctl.estimator.scale_n, verdict=verdict.action,
                 )

@@ -27,6 +27,7 @@ from ndp_cli.errors import InputDataError, NdpError
 from ndp_cli.fly import outputs
 from ndp_cli.fly.bus import LocalBus, UdpBus
 from ndp_cli.fly.controller import CONTROLLERS, ControllerOptions, VehicleController
+from ndp_cli.fly.links import clear_realtime_priority, set_realtime_priority
 from ndp_cli.fly.path import FlightPath
 from ndp_cli.fly.plan import FlightPlan, load_plan
 from ndp_cli.fly.predict import DownwashPredictor
@@ -55,9 +56,11 @@ class FlyOptions:
     control_rate_hz: float | None = None  # None: the plan's
     gating_radius_m: float | None = None  # None: the plan's
     initial_hover_throttle: float = 0.5
+    prediction_lead_s: float = 0.0  # NDP-NMPC: predicted force taken this far ahead of each node
     bus_bind: str | None = None  # UDP bus: listen address host:port (None: the in-process bus)
     bus_peers: tuple[str, ...] = ()
     first_round: int = 1
+    realtime_priority: bool = True  # real time only: SCHED_FIFO for the control loop and the SITL process
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -139,11 +142,18 @@ class _Session:
     """Links, driver and clean-up for one round."""
 
     def __init__(self, plan: FlightPlan, options: FlyOptions, round_index: int):
-        from ndp_cli.fly.links import InProcessDriver, InProcessLink, RealtimeDriver, UdpLockstepDriver
+        from ndp_cli.fly.links import (
+            InProcessDriver,
+            InProcessLink,
+            RealtimeDriver,
+            UdpLockstepDriver,
+            set_realtime_priority,
+        )
 
         self.server = None
         self.world = None
         self.clients: list = []
+        self.priority = False
         n = len(plan.vehicles)
         period = 1.0 / plan.control_rate_hz
         if options.connect:
@@ -152,6 +162,7 @@ class _Session:
             self.links = [Px4Client(url, target_system=i + 1) for i, url in enumerate(options.connect)]
             self.clients = self.links
             self.driver = RealtimeDriver(period)
+            self._own_priority(options)
             return
         from ndp_cli.sim.world import World
 
@@ -178,8 +189,17 @@ class _Session:
         else:  # real time: the world in its own process, as a separate autopilot would be
             self.server = SitlProcess(scenario, lockstep=False, ports=ports).start()
             self.driver = RealtimeDriver(period)
+            if options.realtime_priority:
+                set_realtime_priority(self.server.process.pid, 20)
+            self._own_priority(options)
+
+    def _own_priority(self, options: FlyOptions) -> None:
+        if options.realtime_priority:
+            self.priority = set_realtime_priority(0, 10)
 
     def close(self) -> None:
+        if self.priority:
+            clear_realtime_priority(0)
         for c in self.clients:
             try:
                 c.close()
@@ -194,7 +214,8 @@ def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredi
 
     vehicle = load_vehicle(options.vehicle_file)
     copts = ControllerOptions(controller=options.controller, control_rate_hz=plan.control_rate_hz,
-                              initial_hover_throttle=options.initial_hover_throttle)
+                              initial_hover_throttle=options.initial_hover_throttle,
+                              prediction_lead_s=options.prediction_lead_s)
     return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor) for v in plan.vehicles]
 
 
