@@ -127,3 +127,18 @@ def test_fly_round_is_a_sweep_stage(short_plan, tmp_path):
     assert manifest["rounds"] == 1 and (tmp_path / "task" / "rounds" / "round_02").is_dir()
     assert res["lower.all.z_m"] == res["uav0.all.z_m"] > 0 and res["wall_s"] > 0
     assert all(isinstance(v, float) for v in res.values())
+
+
+def test_sixty_hertz_as_in_the_paper(short_plan, tmp_path):
+    from ndp_cli.fly.stage import sitl_timing
+
+    assert sitl_timing(50.0) == (100.0, 500.0, 2)
+    assert sitl_timing(60.0) == (120.0, 600.0, 2)  # 1/120 s frames, 5 physics steps each
+    out = tmp_path / "run"
+    fly(short_plan, out, FlyOptions(controller="nmpc", control_rate_hz=60.0))
+    manifest, table = _check_run(out)
+    assert manifest["control_rate_hz"] == 60.0
+    t = table[table.vehicle == "uav1"].t_s.to_numpy()
+    assert np.diff(t) == pytest.approx(1 / 60, abs=1e-6)
+    up = table[table.vehicle == "uav1"]
+    assert np.sqrt(np.mean((up.pz_m - up.ref_pz_m) ** 2)) < 0.02
