@@ -10,7 +10,8 @@
 2. Lockstep over UDP: the SITL in its own process, two Px4Clients with
    position pilots, one datagram per vehicle and frame each way.
 3. Real time over UDP: ODOMETRY inter-arrival period at a client (target
-   10 ms) and the SITL's own frame period, jitter = |period - 10 ms|.
+   10 ms) and the SITL's own frame period, jitter = |period - 10 ms|; again
+   with SCHED_FIFO for the SITL process and the client where the system allows.
 
 Figures are medians over repetitions; the machine is shared, so they are noisy.
 """
@@ -116,7 +117,16 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
     return ratio, client_cpu, sitl_cpu
 
 
-def realtime_jitter(seconds: float) -> tuple[float, float, float, float]:
+def _fifo(pid: int, priority: int) -> bool:
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
+def realtime_jitter(seconds: float, fifo: bool = False) -> tuple[float, float, float, float]:
+    """Jitter p50/p99 at the client and in the SITL; ``fifo``: SCHED_FIFO for both (as ``ndp fly`` asks)."""
     import json
     import tempfile
     from pathlib import Path
@@ -130,6 +140,9 @@ def realtime_jitter(seconds: float) -> tuple[float, float, float, float]:
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         proc = SitlProcess(Scenario(vehicles=2), lockstep=False, ports=Ports(v, c), report_path=report).start()
+        if fifo and not (_fifo(proc.process.pid, 20) and _fifo(0, 10)):
+            proc.stop()
+            raise PermissionError("SCHED_FIFO refused")
         try:
             cl = Px4Client(f"udpin:127.0.0.1:{c}", target_system=1)
             cl.connect(20.0)
@@ -140,6 +153,8 @@ def realtime_jitter(seconds: float) -> tuple[float, float, float, float]:
                 cl.poll(0.05)
             cl.close()
         finally:
+            if fifo:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             proc.stop()
         sitl = json.loads(report.read_text())["frame_jitter_ms"]
     jitter = np.abs(np.diff(arrivals) - 0.01) * 1e3
@@ -166,10 +181,20 @@ def main() -> None:
     c50, c99, s50, s99 = (med(j[k] for j in jit) for k in range(4))
     print(f"real time over UDP: ODOMETRY period jitter at the client p50 {c50:.3f} ms p99 {c99:.3f} ms; "
           f"SITL frame period jitter p50 {s50:.3f} ms p99 {s99:.3f} ms")
+    try:
+        jf = [realtime_jitter(args.seconds, fifo=True) for _ in range(args.reps)]
+        f50, f99, fs50, fs99 = (med(j[k] for j in jf) for k in range(4))
+        print(f"  with SCHED_FIFO (SITL 20, client 10): client p50 {f50:.3f} ms p99 {f99:.3f} ms; "
+              f"SITL p50 {fs50:.3f} ms p99 {fs99:.3f} ms")
+    except PermissionError:
+        f99 = fs99 = float("nan")
+        print("  SCHED_FIFO refused here: no figure with real-time priority")
     print(f"sitl_speed inprocess_x={world:.1f} inprocess_pilots_x={with_pilot:.1f} interpreted_x={base:.1f} "
           f"udp_lockstep_x={udp:.1f} udp_client_cpu_s_per_s={ccpu:.3f} udp_sitl_cpu_s_per_s={scpu:.3f} "
           f"rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
-          f"rt_sitl_jitter_p99_ms={s99:.3f} load1={os.getloadavg()[0]:.1f}")
+          f"rt_sitl_jitter_p99_ms={s99:.3f} rt_fifo_client_jitter_p99_ms={f99:.3f} "
+          f"rt_fifo_sitl_jitter_p99_ms={fs99:.3f} "
+          f"load1={os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

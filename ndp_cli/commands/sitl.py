@@ -23,6 +23,7 @@ def register(app: typer.Typer) -> None:
         client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
         truth: Path | None = typer.Option(None, "--truth", help="Write the truth file here on exit."),
         duration_s: float | None = typer.Option(None, "--duration", help="Stop after this many seconds of wall time."),
+        realtime_priority: bool = typer.Option(True, help="Real time: ask for SCHED_FIFO (less telemetry jitter)."),
     ) -> None:
         """Run the SITL until Ctrl-C, printing each vehicle's MAVLink endpoint."""
         import time
@@ -37,7 +38,8 @@ def register(app: typer.Typer) -> None:
         scen = scen.replace(vehicles=vehicles)
         world = World(scen, record_truth=truth is not None)
         server = SitlServer(world, lockstep=lockstep or scen.timing.lockstep,
-                            ports=Ports(vehicle_port_base, client_port_base))
+                            ports=Ports(vehicle_port_base, client_port_base),
+                            realtime_priority=20 if realtime_priority else None)
         mode = "lockstep" if server.lockstep else "real time"
         console.print(f"ndp SITL: {vehicles} vehicle(s), {mode}, physics {scen.timing.physics_hz:g} Hz, "
                       f"telemetry {scen.timing.frame_hz:g} Hz, seed {scen.seed}")
@@ -58,6 +60,8 @@ def register(app: typer.Typer) -> None:
         if server.error is not None:
             raise server.error
         console.print(f"served {world.frame} frames ({world.t_s:.2f} s simulated)")
+        if not server.lockstep and realtime_priority:
+            console.print(f"real-time priority (SCHED_FIFO): {'granted' if server.priority_granted else 'refused'}")
         for i, counters in enumerate(server.counters()):
             shown = {k: v for k, v in sorted(counters.items()) if not k.startswith("unsupported:")}
             console.print(f"  vehicle {i}: " + ", ".join(f"{k} {v}" for k, v in shown.items()))

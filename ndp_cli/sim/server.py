@@ -113,7 +113,8 @@ class Ports:
 
 
 class SitlServer:
-    def __init__(self, world: World, *, lockstep: bool | None = None, ports: Ports = Ports(), spin_s: float = 0.0):
+    def __init__(self, world: World, *, lockstep: bool | None = None, ports: Ports = Ports(), spin_s: float = 0.0,
+                 realtime_priority: int | None = None):
         self.world = world
         self.lockstep = world.scenario.timing.lockstep if lockstep is None else lockstep
         self.port = WorldPort(world, self.lockstep)
@@ -128,6 +129,8 @@ class SitlServer:
         self.frame_wall_s: list[float] = []  # wall time of each frame's telemetry (real time)
         self.error: BaseException | None = None
         self.spin_s = spin_s
+        self.realtime_priority = realtime_priority
+        self.priority_granted = False
 
     # --- lifecycle ------------------------------------------------------------------------------
     def start(self) -> SitlServer:
@@ -207,6 +210,12 @@ class SitlServer:
             self._wait(min(0.05, IDLE_REPEAT_S))
 
     def _run_realtime(self) -> None:
+        if self.realtime_priority is not None:  # SCHED_FIFO for the serving thread; it sleeps between frames
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+                self.priority_granted = True
+            except (AttributeError, OSError):
+                self.priority_granted = False
         dt = self.world.dt_s
         next_t = time.monotonic() + dt
         while not self._stop.is_set():
@@ -232,11 +241,11 @@ class SitlServer:
 # --- the server in its own process (no GIL shared with the clients) -----------------------------
 
 
-def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path) -> None:
+def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path, realtime_priority=None) -> None:
     import json
 
     world = World(scenario, record_truth=truth_path is not None)
-    server = SitlServer(world, lockstep=lockstep, ports=ports)
+    server = SitlServer(world, lockstep=lockstep, ports=ports, realtime_priority=realtime_priority)
     server._stop = stop
     ready.set()
     cpu0 = time.process_time()
@@ -261,6 +270,7 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
             periods = np.diff(np.asarray(server.frame_wall_s)) if len(server.frame_wall_s) > 2 else np.zeros(0)
             jitter = np.abs(periods - world.dt_s) * 1e3
             report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
+                      "realtime_priority_granted": server.priority_granted,
                       "cpu_s_serving": time.process_time() - cpu0,
                       "frame_jitter_ms": {"p50": float(np.median(jitter)) if len(jitter) else None,
                                           "p99": float(np.percentile(jitter, 99)) if len(jitter) else None},
@@ -273,7 +283,8 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
 class SitlProcess:
     """A :class:`SitlServer` in a child process; truth (and a JSON report) are written when it stops."""
 
-    def __init__(self, scenario, *, lockstep: bool, ports: Ports = Ports(), truth_path=None, report_path=None):
+    def __init__(self, scenario, *, lockstep: bool, ports: Ports = Ports(), truth_path=None, report_path=None,
+                 realtime_priority: int | None = None):
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
@@ -282,7 +293,7 @@ class SitlProcess:
         self.process = ctx.Process(
             target=_serve_child,
             args=(scenario, lockstep, ports, None if truth_path is None else str(truth_path), self._ready, self._stop,
-                  None if report_path is None else str(report_path)),
+                  None if report_path is None else str(report_path), realtime_priority),
             name="ndp-sitl",
             daemon=True,
         )
