@@ -131,21 +131,28 @@ def main() -> None:
             )
     print(f"total wall {time.perf_counter() - t0:.0f} s")
     print(
-        f"{'γ':>4} {'paper MSE':>10} {'paper s':>9} {'fast MSE':>10} {'fast s':>7} {'fast/paper':>10} {'within 5%':>9}"
+        f"{'γ':>4} {'paper MSE':>10} {'paper s':>9} {'fast MSE':>10} {'fast s':>7} {'fast/paper':>10} {'within 5%':>9} "
+        f"{'best paper ckpt':>15} {'fast/best':>9}"
     )
     figures = []
     ratios = []
+    best_ratios = []
+    max_fast_s = max(results[(g, "fast")]["wall_s"] for g in args.gamma)
     for g in args.gamma:
         p, f = results[(g, "paper")], results[(g, "fast")]
         per_epoch = p["wall_s"] / p["epochs"]
         paper_s = p["wall_s"] if full else per_epoch * 20_000
         ratio = f["test_mse"] / p["test_mse"]
         ratios.append(ratio)
+        # lowest test MSE on the paper curve (checkpoints every 5 %): optimistic for the paper, as picking it uses
+        # the test rows
+        best = min([m for _, _, m in p["curve"]] + [p["test_mse"]])
+        best_ratios.append(f["test_mse"] / best)
         ok = ratio <= 1.05 and f["wall_s"] <= 60.0
         tag = "" if full else " (extrapolated)"
         print(
             f"{g:>4g} {p['test_mse']:>10.5f} {paper_s:>9.0f}{tag} {f['test_mse']:>10.5f} {f['wall_s']:>7.1f} "
-            f"{ratio:>10.3f} {'yes' if ok else 'NO':>9}"
+            f"{ratio:>10.3f} {'yes' if ok else 'NO':>9} {best:>15.5f} {f['test_mse'] / best:>9.3f}"
         )
         curve = ", ".join(f"{e}:{m:.4f}" for e, _, m in p["curve"][:: max(1, len(p["curve"]) // 5)])
         print(f"      paper test-MSE curve (epoch:MSE) {curve}")
@@ -155,7 +162,8 @@ def main() -> None:
         )
     print(
         f"train_speed paper_epochs={args.paper_epochs} train_rows={data.n_train} "
-        f"max_mse_ratio={max(ratios):.3f} median_mse_ratio={float(np.median(ratios)):.3f} " + " ".join(figures)
+        f"max_mse_ratio={max(ratios):.3f} median_mse_ratio={float(np.median(ratios)):.3f} "
+        f"max_ratio_vs_best_paper_ckpt={max(best_ratios):.3f} max_fast_s={max_fast_s:.1f} " + " ".join(figures)
     )
 
 

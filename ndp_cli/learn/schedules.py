@@ -3,12 +3,11 @@
 ``PAPER``: full batch, 20,000 epochs, Adam at a constant lr 1e-4, MSE, all train rows.
 
 ``FAST`` (the default): minibatches of 256, Adam with a linear warm-up over the first
-5 % of progress to lr 3e-3 then cosine decay to 1e-5, MSE, for 300 epochs or at least
+5 % of progress to lr 1e-3 then cosine decay to 1e-5, MSE, for 300 epochs or at least
 12,000 optimizer steps, whichever is longer (small tables get more epochs). Every 10th
 block of 256 train rows (table order, so time-contiguous) is held out as a validation
-block; the weights with the lowest validation MSE are kept, and training stops after
-``patience_fraction`` of the epochs without improvement once half of the schedule has
-passed. Progress is the larger of the epoch fraction and the wall-time fraction of
+block; the weights with the lowest validation MSE are kept (no early stop: stopping on
+patience made the γ = 2 result vary by 10 % between runs). Progress is the larger of the epoch fraction and the wall-time fraction of
 ``max_wall_s``, so the learning rate always completes its decay within the wall budget
 on a loaded machine.
 """
@@ -63,12 +62,12 @@ FAST = Schedule(
     name="fast",
     epochs=300,
     batch_size=256,
-    lr=3e-3,
+    lr=1e-3,
     lr_final=1e-5,
     warmup_fraction=0.05,
     val_block_rows=256,
     val_every=10,
-    patience_fraction=0.15,
+    patience_fraction=None,
     min_steps=12_000,
     max_wall_s=45.0,
 )
