@@ -6,9 +6,9 @@
 5 % of progress to lr 1e-3 then cosine decay to 1e-5, MSE, for 300 epochs or at least
 12,000 optimizer steps, whichever is longer (small tables get more epochs). Every 10th
 block of 256 train rows (table order, so time-contiguous) is held out as a validation
-block; the weights with the lowest validation MSE are kept (no early stop: stopping on
-patience made the γ = 2 result vary by 10 % between runs). Progress is the larger of the epoch fraction and the wall-time fraction of
-``max_wall_s``, so the learning rate always completes its decay within the wall budget
+block; the weights with the lowest validation MSE are kept (no early stop by default;
+``patience_fraction`` turns it on). Progress is the larger of the epoch fraction and the
+wall-time fraction of ``max_wall_s``, so the learning rate always completes its decay within the wall budget
 on a loaded machine.
 """
 
