@@ -59,7 +59,13 @@ def register(app: typer.Typer) -> None:
             None, "--epochs", help="Run exactly this many epochs (overrides the schedule's count and minimum steps)."
         ),
         hidden: str = typer.Option("128,64,128", "--hidden", help="Hidden layer sizes, comma separated."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the initial weights and the minibatch order."),
+        seed: list[int] = typer.Option(
+            [0], "--seed", help="Seed of the initial weights and minibatch order; repeat for a γ x seed grid."
+        ),
+        executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+        ray_address: str | None = typer.Option(
+            None, "--ray-address", help="Ray cluster to attach to (with --executor ray; default: start one here)."
+        ),
         workers: int | None = typer.Option(None, "--workers", help="Training processes (default: cores allow)."),
         device: str = typer.Option("auto", "--device", help="auto (GPU when present), cpu or cuda."),
         max_wall_s: float | None = typer.Option(
@@ -85,7 +91,9 @@ def register(app: typer.Typer) -> None:
         if max_wall_s is not None:
             schedule = schedule.replace(max_wall_s=max_wall_s)
         options = TrainOptions(
-            gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed, workers=workers, device=device
+            gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed[0],
+            seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
+            executor=executor, ray_address=ray_address,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:

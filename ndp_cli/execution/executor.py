@@ -79,22 +79,9 @@ def finished_record(task: Task) -> Mapping[str, Any] | None:
     return data if data.get("inputs_hash") == task.inputs_hash else None
 
 
-def _count_attempt(task: Task) -> tuple[int, Path]:
-    """Count tries in a file beside the artifact, so retries are seen on any worker."""
-    counter = Path(task.artifact_dir).parent / f".{Path(task.artifact_dir).name}.attempts"
-    counter.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        n = int(counter.read_text()) + 1
-    except (OSError, ValueError):
-        n = 1
-    counter.write_text(str(n))
-    return n, counter
-
-
-def run_task(task: Task) -> dict[str, Any]:
+def run_task(task: Task, attempt: int = 1) -> dict[str, Any]:
     """Run one task in this process and write its artifact atomically; returns its record."""
     start = time.perf_counter()
-    attempt, counter = _count_attempt(task)
     with atomic_path(task.artifact_dir) as staging:
         staging.mkdir(parents=True)
         value = dict(_resolve(task.fn)(out_dir=staging, **task.kwargs) or {})
@@ -109,7 +96,6 @@ def run_task(task: Task) -> dict[str, Any]:
             "attempts": attempt,
         }
         (staging / TASK_RECORD).write_text(json.dumps(record, indent=2, sort_keys=True, default=str))
-    counter.unlink(missing_ok=True)
     return record
 
 
@@ -137,75 +123,92 @@ def _ordered(tasks: Sequence[Task], results: list[TaskResult]) -> list[TaskResul
 
 
 def _error_line(exc: BaseException) -> str:
-    text = str(exc).splitlines()[0] if str(exc) else ""
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    """The first line of the exception's message, or its type when it has none."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+class _Attempts:
+    """Retry bookkeeping shared by the executors: each task gets ``1 + retries`` tries."""
+
+    def __init__(self, tasks: Sequence[Task], retries: int, results: list[TaskResult],
+                 progress: ProgressCallback | None):
+        self.retries, self.results, self.progress = retries, results, progress
+        self.tries = {t.key: 0 for t in tasks}
+        self.started = {t.key: time.perf_counter() for t in tasks}
+
+    def next_try(self, task: Task) -> int:
+        self.tries[task.key] += 1
+        return self.tries[task.key]
+
+    def done(self, task: Task, record: Mapping[str, Any]) -> None:
+        self._emit(TaskResult(task.key, "done", record["value"], record["attempts"],
+                              time.perf_counter() - self.started[task.key], worker=record["worker"]))
+
+    def failed(self, task: Task, exc: BaseException) -> bool:
+        """Record a failed try; True when the task should be tried again."""
+        if self.tries[task.key] <= self.retries:
+            return True
+        self._emit(TaskResult(task.key, "failed", {}, self.tries[task.key],
+                              time.perf_counter() - self.started[task.key], error=_error_line(exc)))
+        return False
+
+    def _emit(self, result: TaskResult) -> None:
+        self.results.append(result)
+        if self.progress:
+            self.progress(result)
 
 
 @dataclasses.dataclass(frozen=True)
 class LocalExecutor:
-    """A process pool on this machine; a task that raises or whose worker dies is retried."""
+    """A process pool on this machine (one worker: in this process).
+
+    A task that raises, or whose worker process dies, is tried again up to
+    ``retries`` times; a dead worker takes the tasks running beside it down too,
+    and those are tried again as well.
+    """
 
     workers: int = max(1, os.cpu_count() or 1)
     retries: int = 2
 
     def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
         results, todo = _skip_finished(tasks, progress)
-        attempts = {t.key: 0 for t in todo}
-        started = {t.key: time.perf_counter() for t in todo}
+        book = _Attempts(todo, self.retries, results, progress)
+        if self.workers <= 1:
+            for task in todo:
+                while True:
+                    try:
+                        book.done(task, run_task(task, book.next_try(task)))
+                        break
+                    except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                        if not book.failed(task, exc):
+                            break
+            return _ordered(tasks, results)
+        import multiprocessing
+
+        # spawn: workers start clean (no inherited threads of torch or BLAS in a forked child).
+        context = multiprocessing.get_context("spawn")
         pending = list(todo)
         while pending:
             retry: list[Task] = []
-            with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(pending))) as pool:
-                futures = {pool.submit(run_task, t): t for t in pending}
+            with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(pending)), mp_context=context) as pool:
+                futures = {pool.submit(run_task, t, book.next_try(t)): t for t in pending}
                 for future in cf.as_completed(futures):
                     task = futures[future]
-                    attempts[task.key] += 1
                     try:
-                        record = future.result()
-                    except cf.process.BrokenProcessPool as exc:
-                        # A worker died; every task still in the pool is lost with it.
-                        self._retry_or_fail(task, exc, attempts, started, retry, results, progress)
-                        continue
+                        book.done(task, future.result())
                     except Exception as exc:  # noqa: BLE001 - recorded, not raised
-                        self._retry_or_fail(task, exc, attempts, started, retry, results, progress)
-                        continue
-                    result = TaskResult(
-                        task.key,
-                        "done",
-                        record["value"],
-                        record["attempts"],
-                        time.perf_counter() - started[task.key],
-                        worker=record["worker"],
-                    )
-                    results.append(result)
-                    if progress:
-                        progress(result)
+                        if book.failed(task, exc):
+                            retry.append(task)
             pending = retry
         return _ordered(tasks, results)
-
-    def _retry_or_fail(self, task, exc, attempts, started, retry, results, progress) -> None:
-        if attempts[task.key] <= self.retries:
-            retry.append(task)
-            return
-        result = TaskResult(
-            task.key,
-            "failed",
-            {},
-            attempts[task.key],
-            time.perf_counter() - started[task.key],
-            error=_error_line(exc),
-        )
-        results.append(result)
-        if progress:
-            progress(result)
 
 
 @dataclasses.dataclass(frozen=True)
 class RayExecutor:
     """Tasks as Ray remote functions: attach to ``address`` or start a local Ray instance.
 
-    Ray retries tasks whose worker process dies (``max_retries``) and, with
-    ``retry_exceptions``, tasks that raise.
+    A task that raises, or whose worker dies, is submitted again up to ``retries`` times.
     """
 
     address: str | None = None
@@ -241,31 +244,17 @@ class RayExecutor:
         if not todo:
             return _ordered(tasks, results)
         ray = self._init()
-        remote = ray.remote(num_cpus=1, max_retries=self.retries, retry_exceptions=True)(run_task)
-        started = time.perf_counter()
-        refs = {remote.remote(t): t for t in todo}
-        waiting = list(refs)
-        while waiting:
-            ready, waiting = ray.wait(waiting, num_returns=1)
-            task = refs[ready[0]]
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        book = _Attempts(todo, self.retries, results, progress)
+        refs = {remote.remote(t, book.next_try(t)): t for t in todo}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            task = refs.pop(ready[0])
             try:
-                record = ray.get(ready[0])
-                result = TaskResult(
-                    task.key,
-                    "done",
-                    record["value"],
-                    record["attempts"],
-                    time.perf_counter() - started,
-                    worker=record["worker"],
-                )
-            except Exception as exc:  # noqa: BLE001 - recorded, not raised
-                cause = getattr(exc, "cause", None) or exc
-                result = TaskResult(
-                    task.key, "failed", {}, self.retries + 1, time.perf_counter() - started, error=_error_line(cause)
-                )
-            results.append(result)
-            if progress:
-                progress(result)
+                book.done(task, ray.get(ready[0]))
+            except Exception as exc:  # noqa: BLE001 - a task error or a dead worker; recorded, not raised
+                if book.failed(task, getattr(exc, "cause", None) or exc):
+                    refs[remote.remote(task, book.next_try(task))] = task
         return _ordered(tasks, results)
 
 

@@ -11,10 +11,8 @@ suggestion when none passes.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import datetime as _dt
-import multiprocessing
 import os
 import time
 from collections.abc import Callable
@@ -51,6 +49,14 @@ class TrainOptions:
     heights_m: tuple[float, ...] = DEFAULT_HEIGHTS_M
     support: SupportOptions = SupportOptions()
     lipschitz_pairs: int = 20_000
+    seeds: tuple[int, ...] = ()  # a γ x seed grid; empty: ``seed`` alone
+    executor: str = "local"  # "local" (process pool) or "ray"
+    ray_address: str | None = None
+    retries: int = 0  # tries again after a failure (training failures are rarely transient)
+
+    @property
+    def seed_grid(self) -> tuple[int, ...]:
+        return self.seeds or (self.seed,)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,8 +69,9 @@ class SweepResult:
     figure_path: Path | None
 
 
-def bundle_name(gamma: float) -> str:
-    return f"gamma_{gamma:g}"
+def bundle_name(gamma: float, seed: int | None = None) -> str:
+    """``gamma_<γ>``, or ``gamma_<γ>_seed_<s>`` in a sweep over several seeds."""
+    return f"gamma_{gamma:g}" if seed is None else f"gamma_{gamma:g}_seed_{seed}"
 
 
 def recommend(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -119,8 +126,10 @@ def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any]) -> dict[str,
     }
 
 
-def train_gamma(data: LabelData, gamma: float, options: TrainOptions, out: Path, threads: int | None = None) -> dict:
-    """Train, evaluate and write the bundle of one γ; return its result row."""
+def train_gamma(
+    data: LabelData, gamma: float, options: TrainOptions, target: Path, threads: int | None = None
+) -> dict:
+    """Train γ with ``options.seed``, evaluate, and write the bundle folder ``target``; return its result row."""
     import torch
 
     from ndp_cli.learn.bundle import load_bundle, write_bundle
@@ -136,13 +145,14 @@ def train_gamma(data: LabelData, gamma: float, options: TrainOptions, out: Path,
     result = train_network(data, gamma, options.schedule, spec, seed=options.seed, device=options.device)
     from ndp_cli.learn.bundle import Bundle
 
-    predictor = Bundle(out, result.weights, {"gamma": gamma})
+    predictor = Bundle(target, result.weights, {"gamma": gamma})
     sigmas = layer_sigmas(result.weights)
     bound = lipschitz_bound(result.weights)
     support = check_support(predictor.predict, data.x_train, data.y_train, options.support)
     row = {
         "gamma": result.gamma,
-        "bundle": bundle_name(gamma),
+        "seed": options.seed,
+        "bundle": Path(target).name,
         "train": mse_report(data.y_train, predictor.predict(data.x_train)),
         "test": mse_report(data.y_test, predictor.predict(data.x_test)),
         "sigma": sigmas,
@@ -159,15 +169,9 @@ def train_gamma(data: LabelData, gamma: float, options: TrainOptions, out: Path,
         "threads": torch.get_num_threads(),
         "split": {"n_fit": result.n_fit, "n_val": result.n_val, "n_test": data.n_test},
     }
-    target = out / bundle_name(gamma)
     write_bundle(target, result.weights, _bundle_meta(data, result, row), state_dict=result.state_dict)
     load_bundle(target)  # what was written reads back
     return row
-
-
-def _worker(labels_path: str, gamma: float, options: TrainOptions, out: str, threads: int) -> dict:
-    data = load_labels(labels_path)
-    return train_gamma(data, gamma, options, Path(out), threads)
 
 
 def run_sweep(
@@ -175,14 +179,16 @@ def run_sweep(
     out: str | Path,
     options: TrainOptions = TrainOptions(),
     on_done: Callable[[float, dict[str, Any] | None, str | None], None] | None = None,
-    trainer: Callable[..., dict] | None = None,
 ) -> SweepResult:
-    """Train every γ of ``options`` on ``labels``; write bundles, ``metrics.json`` and the figure into ``out``.
+    """Train every γ (x seed) of ``options`` on ``labels``; write bundles, ``metrics.json`` and the figure.
 
-    ``on_done(γ, row, error)`` is called as each γ finishes. ``trainer`` replaces
-    :func:`train_gamma` (same signature) and forces in-process training.
+    Each (γ, seed) is one task on the executor ``options.executor``; a bundle
+    already in ``out`` for the same labels and options is kept, not retrained.
+    ``on_done(γ, row, error)`` is called as each task finishes.
     """
+    from ndp_cli.execution import Task, make_executor
     from ndp_cli.learn.network import check_gamma
+    from ndp_cli.learn.tasks import options_to_dict
     from ndp_cli.learn.trainer import resolve_device
 
     gammas = tuple(check_gamma(g) for g in options.gammas)
@@ -190,50 +196,49 @@ def run_sweep(
         raise NdpError("no γ given", field="gamma")
     if len(set(gammas)) != len(gammas):
         raise NdpError(f"γ values repeat: {list(gammas)}", field="gamma")
+    seeds = options.seed_grid
+    if len(set(seeds)) != len(seeds):
+        raise NdpError(f"seeds repeat: {list(seeds)}", field="seed")
     data = load_labels(labels)
     device = resolve_device(options.device)
     options = dataclasses.replace(options, gammas=gammas, device=device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    n_proc, threads = plan_workers(len(gammas), options.workers, device)
-    rows: dict[float, dict] = {}
+    grid = [(g, s) for g in gammas for s in seeds]
+    n_proc, threads = plan_workers(len(grid), options.workers, device)
+    executor = make_executor(options.executor, workers=n_proc, ray_address=options.ray_address,
+                             retries=options.retries)
+    # How the tasks run does not change what they compute: keep it out of their inputs hash.
+    plain = {k: v for k, v in options_to_dict(options).items()
+             if k not in ("workers", "executor", "ray_address", "retries", "seeds")}
+    tasks = {}
+    for g, s in grid:
+        name = bundle_name(g, None if len(seeds) == 1 else s)
+        kwargs = {"labels": str(data.path), "gamma": g, "seed": s, "options": plain, "threads": threads}
+        tasks[name] = (g, s, Task(name, "ndp_cli.learn.tasks:train_bundle", kwargs, out / name))
+    rows: dict[tuple[float, int], dict] = {}
     failures: list[dict[str, Any]] = []
 
-    def done(gamma: float, row: dict | None, error: BaseException | None) -> None:
-        if row is not None:
-            rows[gamma] = row
+    def done(result: Any) -> None:
+        g, s, _ = tasks[result.key]
+        if result.status != "failed":
+            rows[(g, s)] = dict(result.value)
         else:
-            failures.append({"gamma": gamma, "error": str(error).splitlines()[0] if str(error) else repr(error)})
+            failures.append({"gamma": g, "error": result.error} | ({"seed": s} if len(seeds) > 1 else {}))
         if on_done is not None:
-            on_done(gamma, row, None if error is None else failures[-1]["error"])
+            on_done(g, rows.get((g, s)), result.error or None)
 
     t0 = time.perf_counter()
-    if trainer is not None or n_proc == 1:
-        fn = trainer or train_gamma
-        for g in gammas:
-            try:
-                done(g, fn(data, g, options, out, threads), None)
-            except NdpError as exc:
-                done(g, None, exc)
-            except (RuntimeError, ValueError, OSError, MemoryError) as exc:
-                done(g, None, exc)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=n_proc, mp_context=ctx) as pool:
-            futures = {pool.submit(_worker, str(data.path), g, options, str(out), threads): g for g in gammas}
-            for fut in cf.as_completed(futures):
-                try:
-                    done(futures[fut], fut.result(), None)
-                except Exception as exc:  # noqa: BLE001 - a worker's failure is recorded, the others go on
-                    done(futures[fut], None, exc)
-    ordered = [rows[g] for g in gammas if g in rows]
+    executor.run([t for _, _, t in tasks.values()], progress=done)
+    ordered = [rows[(g, s)] for g, s in grid if (g, s) in rows]
     recommendation = recommend(ordered)
     figure_path = None
     if ordered:
         from ndp_cli.learn.bundle import load_bundle
         from ndp_cli.learn.figures import write_fz_figure
 
-        predictors = [(r["gamma"], load_bundle(out / r["bundle"]).predict) for r in ordered]
+        first_seed = [r for r in ordered if r.get("seed", seeds[0]) == seeds[0]]
+        predictors = [(r["gamma"], load_bundle(out / r["bundle"]).predict) for r in first_seed]
         figure_path = write_fz_figure(out / FIGURE_PNG, predictors, data.x_train, options.heights_m)
     metrics = {
         "stage": "train",
@@ -252,8 +257,9 @@ def run_sweep(
         },
         "schedule": dataclasses.asdict(options.schedule),
         "network": {"sizes": [len(LABEL_FEATURES), *options.hidden, len(LABEL_TARGETS)], "activation": "relu"},
-        "seed": options.seed,
+        "seeds": list(seeds),
         "device": device,
+        "executor": options.executor,
         "processes": n_proc,
         "threads_per_process": threads,
         "sweep_wall_s": time.perf_counter() - t0,

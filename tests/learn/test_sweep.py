@@ -77,7 +77,9 @@ def test_cli_bad_labels(tmp_path):
     assert res.exit_code == 2 and "ERROR:" in res.output and "no such label table" in res.output
 
 
-def test_finished_gamma_survives_a_later_failure(small_labels, tmp_path):
+def test_finished_gamma_survives_a_later_failure(small_labels, tmp_path, monkeypatch):
+    from ndp_cli.learn import sweep
+
     calls = []
 
     def flaky(data, gamma, options, out, threads):
@@ -86,8 +88,9 @@ def test_finished_gamma_survives_a_later_failure(small_labels, tmp_path):
             raise RuntimeError("simulated crash while training γ = 4")
         return train_gamma(data, gamma, options, out, threads)
 
+    monkeypatch.setattr(sweep, "train_gamma", flaky)
     opts = TrainOptions(gammas=(2.0, 4.0), schedule=FAST.with_epochs(2), hidden=(16, 16), workers=1)
-    result = run_sweep(small_labels, tmp_path, opts, trainer=flaky)
+    result = run_sweep(small_labels, tmp_path, opts)
     assert calls == [2.0, 4.0]
     assert [r["gamma"] for r in result.rows] == [2.0]
     assert result.failures == [{"gamma": 4.0, "error": "simulated crash while training γ = 4"}]

@@ -1,0 +1,46 @@
+"""Task functions of the training stage, run by :mod:`ndp_cli.execution` executors.
+
+``train_bundle`` trains one (γ, seed) and writes its bundle into the folder the
+executor hands it; ``ndp train`` and ``ndp sweep`` (stage ``train``) both use it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from ndp_cli.execution.sweep import register_stage
+
+
+def options_to_dict(options: Any) -> dict[str, Any]:
+    """A :class:`~ndp_cli.learn.sweep.TrainOptions` as plain JSON-serializable values."""
+    return dataclasses.asdict(options)
+
+
+def options_from_dict(data: dict[str, Any]) -> Any:
+    from ndp_cli.learn.schedules import Schedule
+    from ndp_cli.learn.support import SupportOptions
+    from ndp_cli.learn.sweep import TrainOptions
+
+    values = dict(data)
+    values["schedule"] = Schedule(**values["schedule"])
+    values["support"] = SupportOptions(**values["support"])
+    for name in ("gammas", "hidden", "heights_m", "seeds"):
+        if name in values:
+            values[name] = tuple(values[name])
+    return TrainOptions(**values)
+
+
+def train_bundle(out_dir: Path, labels: str, gamma: float, seed: int = 0, options: dict | None = None,
+                 threads: int | None = None) -> dict[str, Any]:
+    """Train γ with ``seed`` on ``labels``; write the bundle into ``out_dir``; return its result row."""
+    from ndp_cli.learn import sweep
+    from ndp_cli.learn.dataset import load_labels
+
+    opts = options_from_dict(options) if options else sweep.TrainOptions()
+    opts = dataclasses.replace(opts, seed=int(seed))
+    return sweep.train_gamma(load_labels(labels), float(gamma), opts, Path(out_dir), threads)
+
+
+register_stage("train", "ndp_cli.learn.tasks:train_bundle")
