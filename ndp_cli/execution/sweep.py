@@ -11,6 +11,11 @@ A grid file (TOML)::
     gamma = [0.0, 1.0, 2.0, 4.0, 8.0]
     seed = [0, 1, 2, 3, 4]
 
+A second stage can follow on every finished task of the first: under
+``[sweep.then]`` (``stage``, ``input``, ``fixed``, ``grid``), ``input`` names the
+argument that receives the upstream task's artifact folder (for example
+``input = "model"`` to fly every trained bundle).
+
 Each grid point is one task; its artifact goes to ``OUT/tasks/<key>``. The
 results table (``results.parquet`` and ``results.csv``) has a row per task with
 its grid values, status, attempts, wall time and the numbers the stage
@@ -50,6 +55,8 @@ class SweepSpec:
     fixed: Mapping[str, Any]
     grid: Mapping[str, Sequence[Any]]
     source: Path | None = None
+    then: SweepSpec | None = None  # a stage run on each finished task of this one
+    input: str = ""  # (for a ``then`` stage) the argument that receives the upstream artifact folder
 
     def points(self) -> list[dict[str, Any]]:
         axes = list(self.grid)
@@ -60,33 +67,47 @@ def _point_key(point: Mapping[str, Any]) -> str:
     return "_".join(f"{k}-{v}" for k, v in point.items()) or "single"
 
 
+def _parse_stage(path: Path, table: Mapping[str, Any], where: str, allowed: set[str]) -> dict[str, Any]:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise InputDataError(f"unknown key (allowed: {', '.join(sorted(allowed))})", path=path,
+                             field=f"{where}.{unknown[0]}")
+    stage = table.get("stage")
+    if stage not in STAGES:
+        raise InputDataError(f"unknown stage {stage!r}; expected one of {sorted(STAGES)}", path=path,
+                             field=f"{where}.stage")
+    grid = table.get("grid", {})
+    for axis, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise InputDataError("expected a non-empty list", path=path, field=f"{where}.grid.{axis}")
+    fixed = dict(table.get("fixed", {}))
+    overlap = sorted(set(fixed) & set(grid))
+    if overlap:
+        raise InputDataError("is both fixed and a grid axis", path=path, field=f"{where}.grid.{overlap[0]}")
+    for name, value in fixed.items():  # relative paths are relative to the grid file
+        if isinstance(value, str) and not Path(value).is_absolute() and (path.parent / value).exists():
+            fixed[name] = str((path.parent / value).resolve())
+    return {"stage": stage, "fixed": fixed, "grid": dict(grid)}
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
     path = Path(path)
     data = read_toml(path, InputDataError)
     sweep = data.get("sweep")
     if not isinstance(sweep, Mapping):
         raise InputDataError("missing table [sweep]", path=path, field="sweep")
-    unknown = sorted(set(sweep) - {"name", "stage", "fixed", "grid"})
-    if unknown:
-        raise InputDataError("unknown key (allowed: name, stage, fixed, grid)", path=path, field=f"sweep.{unknown[0]}")
-    stage = sweep.get("stage")
     _load_stage_registry()
-    if stage not in STAGES:
-        raise InputDataError(
-            f"unknown stage {stage!r}; expected one of {sorted(STAGES)}", path=path, field="sweep.stage"
-        )
-    grid = sweep.get("grid", {})
-    for axis, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise InputDataError("expected a non-empty list", path=path, field=f"sweep.grid.{axis}")
-    fixed = dict(sweep.get("fixed", {}))
-    overlap = sorted(set(fixed) & set(grid))
-    if overlap:
-        raise InputDataError("is both fixed and a grid axis", path=path, field=f"sweep.grid.{overlap[0]}")
-    for name, value in fixed.items():  # relative paths are relative to the grid file
-        if isinstance(value, str) and (path.parent / value).exists() and not Path(value).is_absolute():
-            fixed[name] = str((path.parent / value).resolve())
-    return SweepSpec(str(sweep.get("name", path.stem)), stage, fixed, dict(grid), path)
+    first = _parse_stage(path, sweep, "sweep", {"name", "stage", "fixed", "grid", "then"})
+    then = None
+    if "then" in sweep:
+        table = sweep["then"]
+        second = _parse_stage(path, table, "sweep.then", {"stage", "input", "fixed", "grid"})
+        if not isinstance(table.get("input"), str) or not table["input"]:
+            raise InputDataError("expected the argument name that receives each upstream artifact folder",
+                                 path=path, field="sweep.then.input")
+        then = SweepSpec(f"{sweep.get('name', path.stem)}.{second['stage']}", **second, source=path,
+                         input=table["input"])
+    return SweepSpec(str(sweep.get("name", path.stem)), **first, source=path, then=then)
 
 
 def _load_stage_registry() -> None:
@@ -101,12 +122,16 @@ def _load_stage_registry() -> None:
                 raise
 
 
-def tasks_for(spec: SweepSpec, out_dir: Path) -> list[Task]:
+def tasks_for(spec: SweepSpec, out_dir: Path, upstream: Task | None = None) -> list[Task]:
     fn = STAGES[spec.stage]
     tasks = []
     for point in spec.points():
         key = _point_key(point)
-        tasks.append(Task(key=key, fn=fn, kwargs={**spec.fixed, **point}, artifact_dir=out_dir / "tasks" / key))
+        kwargs = {**spec.fixed, **point}
+        if upstream is not None:
+            key = f"{upstream.key}__{key}"
+            kwargs[spec.input] = str(upstream.artifact_dir)
+        tasks.append(Task(key=key, fn=fn, kwargs=kwargs, artifact_dir=out_dir / "tasks" / key))
     return tasks
 
 
@@ -118,9 +143,10 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
         out[prefix] = value
 
 
-def results_rows(spec: SweepSpec, results: Sequence[TaskResult]) -> list[dict[str, Any]]:
+def results_rows(spec: SweepSpec, results: Sequence[TaskResult],
+                 points: Sequence[Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
     rows = []
-    for point, result in zip(spec.points(), results, strict=True):
+    for point, result in zip(points if points is not None else spec.points(), results, strict=True):
         row: dict[str, Any] = dict(point)
         row.update(
             key=result.key,
@@ -148,9 +174,11 @@ def t_interval_95(values: Sequence[float]) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-def summarize(spec: SweepSpec, rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    group_axes = [a for a in spec.grid if a not in REPLICATE_AXES]
-    reserved = set(spec.grid) | {"key", "status", "attempts", "wall_s", "error", "worker"}
+def summarize(spec: SweepSpec, rows: Sequence[Mapping[str, Any]],
+              axes: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    axes = list(axes if axes is not None else spec.grid)
+    group_axes = [a for a in axes if a not in REPLICATE_AXES]
+    reserved = set(axes) | {"key", "status", "attempts", "wall_s", "error", "worker"}
     groups: dict[tuple, list[Mapping[str, Any]]] = {}
     for row in rows:
         if row["status"] != "failed":
@@ -186,33 +214,54 @@ class SweepResult:
         return sum(r["status"] == "failed" for r in self.rows)
 
 
-def run_sweep(
-    spec: SweepSpec, out_dir: str | Path, executor: Executor, progress: ProgressCallback | None = None
-) -> SweepResult:
-    """Run every grid point of ``spec`` on ``executor`` and write the results table and summary."""
+def _write_table(out_dir: Path, stem: str, rows: Sequence[Mapping[str, Any]]) -> None:
     import pandas as pd
 
     from ndp_cli.artifacts import atomic_path
 
-    out_dir = Path(out_dir)
-    results = executor.run(tasks_for(spec, out_dir), progress)
-    rows = results_rows(spec, results)
-    table = pd.DataFrame(rows)
-    with atomic_path(out_dir / "results.parquet") as tmp:
+    table = pd.DataFrame(list(rows))
+    with atomic_path(out_dir / f"{stem}.parquet") as tmp:
         table.to_parquet(tmp, index=False)
-    write_text_atomic(out_dir / "results.csv", table.to_csv(index=False))
-    summary = summarize(spec, rows)
-    write_json_atomic(out_dir / "summary.json", {"sweep": spec.name, "stage": spec.stage, "groups": summary})
+    write_text_atomic(out_dir / f"{stem}.csv", table.to_csv(index=False))
+
+
+def run_sweep(spec: SweepSpec, out_dir: str | Path, executor: Executor,
+              progress: ProgressCallback | None = None) -> SweepResult:
+    """Run every grid point of ``spec`` (then its ``then`` stage) on ``executor``; write tables and summary.
+
+    The results table (``results.parquet``/``.csv``) is the last stage's, its rows
+    carrying the upstream grid values too; a two-stage sweep also writes the
+    first stage's table as ``results_<stage>.parquet``/``.csv``.
+    """
+    out_dir = Path(out_dir)
+    first_tasks = tasks_for(spec, out_dir)
+    results = executor.run(first_tasks, progress)
+    rows = results_rows(spec, results)
+    final_spec, axes = spec, list(spec.grid)
+    if spec.then is not None:
+        _write_table(out_dir, f"results_{spec.stage}", rows)
+        then = spec.then
+        tasks, points = [], []
+        for up_task, up_row in zip(first_tasks, rows, strict=True):
+            if up_row["status"] == "failed":
+                continue
+            for task, point in zip(tasks_for(then, out_dir, up_task), then.points(), strict=True):
+                tasks.append(task)
+                upstream_point = {(a if a not in point else f"{spec.stage}.{a}"): up_row[a] for a in spec.grid}
+                points.append({**upstream_point, **point})
+        rows = results_rows(then, executor.run(tasks, progress), points)
+        final_spec = then
+        axes = list(points[0]) if points else list(then.grid)
+    _write_table(out_dir, "results", rows)
+    summary = summarize(final_spec, rows, axes)
+    write_json_atomic(out_dir / "summary.json", {"sweep": spec.name, "stage": final_spec.stage, "groups": summary})
     inputs = [spec.source] if spec.source else []
-    write_json_atomic(
-        out_dir / "manifest.json",
-        make_manifest(
-            "sweep",
-            SWEEP_SCHEMA_VERSION,
-            inputs=inputs,
-            parameters={"name": spec.name, "stage": spec.stage, "fixed": dict(spec.fixed), "grid": dict(spec.grid)},
-            tasks=len(rows),
-            failed=sum(r["status"] == "failed" for r in rows),
-        ),
-    )
+    write_json_atomic(out_dir / "manifest.json", make_manifest(
+        "sweep", SWEEP_SCHEMA_VERSION, inputs=inputs,
+        parameters={"name": spec.name, "stage": spec.stage, "fixed": dict(spec.fixed), "grid": dict(spec.grid),
+                    "then": None if spec.then is None else {"stage": spec.then.stage, "input": spec.then.input,
+                                                            "fixed": dict(spec.then.fixed),
+                                                            "grid": dict(spec.then.grid)}},
+        tasks=len(rows), failed=sum(r["status"] == "failed" for r in rows),
+    ))
     return SweepResult(out_dir, rows, summary)

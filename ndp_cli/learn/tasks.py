@@ -19,17 +19,19 @@ def options_to_dict(options: Any) -> dict[str, Any]:
 
 
 def options_from_dict(data: dict[str, Any]) -> Any:
-    from ndp_cli.learn.schedules import Schedule
-    from ndp_cli.learn.support import SupportOptions
+    """TrainOptions from plain values; keys left out (also inside ``schedule``, ``support``) keep their defaults."""
     from ndp_cli.learn.sweep import TrainOptions
 
+    base = TrainOptions()
     values = dict(data)
-    values["schedule"] = Schedule(**values["schedule"])
-    values["support"] = SupportOptions(**values["support"])
+    if "schedule" in values:
+        values["schedule"] = dataclasses.replace(base.schedule, **values["schedule"])
+    if "support" in values:
+        values["support"] = dataclasses.replace(base.support, **values["support"])
     for name in ("gammas", "hidden", "heights_m", "seeds"):
         if name in values:
             values[name] = tuple(values[name])
-    return TrainOptions(**values)
+    return dataclasses.replace(base, **values)
 
 
 def train_bundle(out_dir: Path, labels: str, gamma: float, seed: int = 0, options: dict | None = None,

@@ -1,0 +1,57 @@
+"""``ndp sweep`` with a second stage: fly every trained bundle (train -> fly)."""
+
+import json
+
+import pandas as pd
+from typer.testing import CliRunner
+
+from ndp_cli.cli import app
+from ndp_cli.learn.synthetic import SyntheticOptions, write_synthetic_labels
+
+
+def test_train_then_fly_every_bundle(short_plan, tmp_path):
+    labels = write_synthetic_labels(tmp_path / "labels", SyntheticOptions(n_passes=6, rate_hz=20.0))
+    grid = tmp_path / "grid.toml"
+    grid.write_text(f"""
+[sweep]
+name = "chain"
+stage = "train"
+[sweep.fixed]
+labels = "{labels}"
+threads = 1
+[sweep.fixed.options]
+hidden = [8, 8]
+lipschitz_pairs = 200
+device = "cpu"
+[sweep.fixed.options.schedule]
+epochs = 2
+min_steps = 0
+[sweep.fixed.options.support]
+points_per_axis = 3
+[sweep.grid]
+gamma = [4.0]
+seed = [0, 1]
+[sweep.then]
+stage = "fly"
+input = "model"
+[sweep.then.fixed]
+plan = "{short_plan}"
+controller = "ndp-nmpc"
+[sweep.then.grid]
+round = [1]
+""")
+    result = CliRunner().invoke(app, ["sweep", str(grid), "--out", str(tmp_path / "out"), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert "2 done, 0 skipped" in result.output
+    table = pd.read_parquet(tmp_path / "out" / "results.parquet")
+    assert list(table["seed"]) == [0, 1] and list(table["round"]) == [1, 1]
+    assert (table["lower.all.z_m"] > 0).all()
+    trained = pd.read_parquet(tmp_path / "out" / "results_train.parquet")
+    assert set(trained["status"]) == {"done"}
+    fly_manifest = json.loads((tmp_path / "out" / "tasks" / table["key"][0] / "manifest.json").read_text())
+    assert fly_manifest["model"]["path"].endswith("gamma-4.0_seed-0")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["stage"] == "fly" and summary["groups"][0]["n"] == 2
+    # A re-run finds every task's artifact with the same inputs and skips it.
+    again = CliRunner().invoke(app, ["sweep", str(grid), "--out", str(tmp_path / "out"), "--workers", "1"])
+    assert "0 done, 2 skipped" in again.output
