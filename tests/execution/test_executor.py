@@ -118,6 +118,7 @@ def test_sweep_through_local_executor_writes_table_and_summary(tiny_labels, tmp_
     spec = load_sweep(grid)
     spec = SweepSpec(spec.name, spec.stage, {**spec.fixed, "options": _options()}, spec.grid, spec.source)
     result = run_sweep(spec, tmp_path / "out", LocalExecutor(workers=1))
+    assert result.failed == 0 and len(result.rows) == 2
     import pandas as pd
 
     table = pd.read_parquet(tmp_path / "out" / "results.parquet")
