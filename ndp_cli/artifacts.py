@@ -70,11 +70,17 @@ def write_text_atomic(target: str | Path, text: str) -> Path:
     return Path(target)
 
 
+def json_text(obj: Any) -> str:
+    """The JSON text every artifact uses: indented, sorted keys, numpy-aware, ending in a newline."""
+    return json.dumps(obj, indent=2, sort_keys=True, default=json_default) + "\n"
+
+
 def write_json_atomic(target: str | Path, obj: Any) -> Path:
-    return write_text_atomic(target, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+    return write_text_atomic(target, json_text(obj))
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps`` fallback for numpy scalars and arrays and paths."""
     import numpy as np
 
     if isinstance(obj, np.generic):

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_cli.artifacts import atomic_path
+from ndp_cli.artifacts import atomic_path, json_text
 from ndp_cli.errors import ArtifactError
 
 BUNDLE_SCHEMA_VERSION = 1
@@ -106,7 +106,7 @@ def write_bundle(
     with atomic_path(target) as tmp:
         tmp.mkdir()
         np.savez(tmp / MODEL_NPZ, **arrays)
-        (tmp / META_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n")
+        (tmp / META_JSON).write_text(json_text(meta))
         if state_dict is not None:
             import torch
 
@@ -154,12 +154,3 @@ def load_bundle(path: str | Path) -> Bundle:
         raise ArtifactError(f"sizes {meta['sizes']} but the weights give {sizes}", path=meta_path, field="sizes")
     return Bundle(path, weights, meta)
 
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
