@@ -170,11 +170,12 @@ class LocalExecutor:
 
     workers: int = max(1, os.cpu_count() or 1)
     retries: int = 2
+    in_process: bool | None = None  # None: in this process when workers == 1
 
     def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
         results, todo = _skip_finished(tasks, progress)
         book = _Attempts(todo, self.retries, results, progress)
-        if self.workers <= 1:
+        if self.in_process or (self.in_process is None and self.workers <= 1):
             for task in todo:
                 while True:
                     try:
