@@ -64,6 +64,10 @@ def register(app: typer.Typer) -> None:
         baseline: Path = typer.Option(None, "--baseline", help="An earlier nmpc run folder to compare with."),
         bus_bind: str = typer.Option(None, "--bus-bind", help="Share plans over UDP: listen on host:port."),
         bus_peer: list[str] = typer.Option(None, "--bus-peer", help="UDP bus peer host:port (repeat)."),
+        executor: str = typer.Option(None, "--executor", help="Fly the rounds as parallel tasks (lockstep "
+                                     "in-process SITL): local or ray. Default: one round after another."),
+        workers: int = typer.Option(None, "--workers", help="With --executor: processes (local) or Ray CPUs."),
+        ray_address: str = typer.Option(None, "--ray-address", help="With --executor ray: cluster to attach to."),
     ) -> None:
         """Fly the plan's rounds; write tracking tables, MAVROS logs, metrics and a summary."""
         from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, read_summary
@@ -90,7 +94,14 @@ def register(app: typer.Typer) -> None:
                     console.print(f"  t={e['t_s']:.2f} s {e['vehicle']}: {e['event']} {e['reason']}")
 
         try:
-            result = run_fly(plan, out, options, on_round=on_round)
+            if executor is not None:
+                from ndp_cli.execution import make_executor
+                from ndp_cli.fly.stage import fly_rounds_on
+
+                runner = make_executor(executor, workers=workers, ray_address=ray_address)
+                result = fly_rounds_on(runner, plan, out, options, on_round=on_round)
+            else:
+                result = run_fly(plan, out, options, on_round=on_round)
         except FlyInterrupted as exc:
             console.print(f"interrupted: vehicles landed; {exc.result.summary['rounds']} round(s) kept in "
                           f"{exc.result.out}")

@@ -341,22 +341,89 @@ def fly(
                 on_round(r, rm)
             if interrupted:
                 break
-        manifest = make_manifest(
-            STAGE, SCHEMA_VERSION, inputs=inputs,
-            parameters={k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
-            controller=options.controller, plan=plan.name, plan_path=plan.source, rounds=len(round_metrics),
-            model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
-            gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
-            interrupted=interrupted,
-            vehicles=[v.name for v in plan.vehicles],
-        )
-        summary = summarize(plan, options.controller, round_metrics)
-        write_json_atomic(tmp / "manifest.json", manifest)
-        write_json_atomic(tmp / SUMMARY_NAME, summary)
+        manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry, mode,
+                                             interrupted)
     result = FlyResult(out, manifest, summary, interrupted)
     if interrupted:
         raise FlyInterrupted(result)
     return result
+
+
+def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_metrics: list[dict[str, Any]],
+                     inputs: list, model_entry: dict | None, mode: str, interrupted: bool):
+    """The run folder's manifest and summary, from the rounds' metrics."""
+    manifest = make_manifest(
+        STAGE, SCHEMA_VERSION, inputs=inputs,
+        parameters={k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(options).items()},
+        controller=options.controller, plan=plan.name, plan_path=plan.source, rounds=len(round_metrics),
+        model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
+        gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
+        interrupted=interrupted,
+        vehicles=[v.name for v in plan.vehicles],
+    )
+    summary = summarize(plan, options.controller, round_metrics)
+    write_json_atomic(tmp / "manifest.json", manifest)
+    write_json_atomic(tmp / SUMMARY_NAME, summary)
+    return manifest, summary
+
+
+# FlyOptions fields a round task carries (the rest are fixed by lockstep in-process rounds).
+_TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m", "initial_hover_throttle",
+                "prediction_lead_s")
+
+
+def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options: FlyOptions = FlyOptions(),
+                  on_round: Callable[[int, dict[str, Any]], None] | None = None) -> FlyResult:
+    """Fly each round as an independent lockstep SITL task on ``executor``; the same run folder as :func:`fly`.
+
+    Rounds are deterministic for their seed, so the numbers equal a sequential
+    :func:`fly` of the same rounds. Needs the in-process lockstep SITL.
+    """
+    import json
+    import shutil
+
+    from ndp_cli.execution import Task
+
+    if not (options.sitl and options.lockstep and options.transport == "inprocess") or options.connect:
+        raise InputDataError("rounds run as parallel tasks only in the in-process lockstep SITL "
+                             "(--sitl --lockstep)", field="executor")
+    plan = effective_plan(load_plan(plan_path), options)
+    model_entry = None
+    if options.controller == "ndp-nmpc":
+        bundle = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
+                                   plan.gating.min_height_m).bundle
+        model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
+                       "gamma": bundle.gamma}
+    extra = {k: (str(v) if isinstance(v, Path) else v) for k in _TASK_FIELDS
+             if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
+    out = Path(out)
+    rounds = range(options.first_round, options.first_round + plan.rounds)
+    with atomic_path(out) as tmp:
+        tmp.mkdir()
+        work = tmp / "tasks"
+        tasks = [Task(f"round_{r:02d}", "ndp_cli.fly.tasks:fly_round",
+                      {"plan": str(Path(plan_path).resolve()), "controller": options.controller,
+                       "model": str(options.model) if options.model else None, "round": r, "seed": options.seed,
+                       **extra}, work / f"round_{r:02d}") for r in rounds]
+        results = executor.run(tasks)
+        failed = [res for res in results if res.status == "failed"]
+        if failed:
+            raise NdpError(f"{len(failed)} round(s) failed: " + "; ".join(f"{f.key}: {f.error}" for f in failed),
+                           field="rounds")
+        round_metrics = []
+        for r in rounds:
+            name = f"round_{r:02d}"
+            shutil.move(str(work / name / "rounds" / name), str(tmp / "rounds" / name))
+            rm = json.loads((tmp / "rounds" / name / outputs.METRICS_NAME).read_text())
+            rm["round"], rm["seed"] = r, options.seed + r - 1
+            round_metrics.append(rm)
+            if on_round is not None:
+                on_round(r, rm)
+        shutil.rmtree(work)
+        inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
+        manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry,
+                                             "sitl-inprocess-lockstep-tasks", False)
+    return FlyResult(out, manifest, summary, False)
 
 
 class FlyInterrupted(KeyboardInterrupt):

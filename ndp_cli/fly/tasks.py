@@ -17,6 +17,9 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
     """
     from ndp_cli.fly.stage import FlyOptions, fly
 
+    for name in ("scenario", "vehicle_file"):  # paths arrive as text in a task's arguments
+        if options.get(name) is not None:
+            options[name] = Path(options[name])
     opts = FlyOptions(controller=controller, model=Path(model) if model else None, rounds=1, sitl=True,
                       lockstep=True, transport="inprocess", seed=int(seed), first_round=int(round), **options)
     result = fly(plan, out_dir, opts)

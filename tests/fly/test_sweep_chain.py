@@ -55,3 +55,19 @@ round = [1]
     # A re-run finds every task's artifact with the same inputs and skips it.
     again = CliRunner().invoke(app, ["sweep", str(grid), "--out", str(tmp_path / "out"), "--workers", "1"])
     assert "0 done, 2 skipped" in again.output
+
+
+def test_rounds_as_parallel_tasks_equal_sequential_rounds(short_plan, tmp_path):
+    from ndp_cli.execution import LocalExecutor
+    from ndp_cli.fly.stage import FlyOptions, fly, fly_rounds_on
+    from ndp_cli.report.inputs import read_fly_run
+
+    opts = FlyOptions(controller="nmpc", rounds=2, seed=3)
+    seq = fly(short_plan, tmp_path / "seq", opts)
+    par = fly_rounds_on(LocalExecutor(workers=2), short_plan, tmp_path / "par", opts)
+    a = seq.summary["vehicles"]["uav0"]["per_round"]
+    b = par.summary["vehicles"]["uav0"]["per_round"]
+    assert [r["all.z_m"] for r in a] == [r["all.z_m"] for r in b]
+    assert sorted(p.name for p in (tmp_path / "par" / "rounds").iterdir()) == ["round_01", "round_02"]
+    assert not (tmp_path / "par" / "tasks").exists()
+    read_fly_run(tmp_path / "par")  # the report reads it as any fly run
