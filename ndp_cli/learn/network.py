@@ -8,6 +8,12 @@ Spectral normalization as the authors applied it: after every optimizer step,
 each weight matrix whose largest singular value σ(W) exceeds γ is replaced by
 γ·W/σ(W); biases are untouched; γ = 0 turns it off. With ReLU (1-Lipschitz)
 activations the network's Lipschitz constant is at most ∏ σ(W_l) ≤ γ^(H+1).
+
+During training σ(W) comes from warm-started power iteration
+(:class:`PowerIterationNormalizer`, one iteration per step: a lower bound on σ
+that converges as the weights change slowly); the weights that are kept are
+projected once more with the exact σ (SVD, :func:`spectral_normalize_`), so the
+exported network obeys σ(W) ≤ γ exactly.
 """
 
 from __future__ import annotations
@@ -84,6 +90,48 @@ def spectral_normalize_(model: torch.nn.Module, gamma: float) -> None:
         sigma = torch.linalg.matrix_norm(lin.weight, ord=2)
         if sigma > gamma:
             lin.weight.mul_(gamma / sigma)
+
+
+class PowerIterationNormalizer:
+    """Per-step projection W ← γ·W/σ̂ where σ̂ > γ, σ̂ from warm-started power iteration.
+
+    σ̂ = ‖Wᵀu‖ with u = Wv/‖Wv‖ is a lower bound on σ(W), so a projected layer can
+    exceed γ by the estimate's error; finish with :func:`spectral_normalize_` (exact).
+    """
+
+    def __init__(self, model: torch.nn.Module, gamma: float, *, iterations: int = 1, seed: int = 0) -> None:
+        self.gamma = check_gamma(gamma)
+        self.iterations = int(iterations)
+        self.layers = linear_layers(model)
+        gen = torch.Generator().manual_seed(int(seed))
+        self.v = []
+        for lin in self.layers:
+            v = torch.randn(lin.weight.shape[1], generator=gen, dtype=torch.float64).to(lin.weight)
+            self.v.append(v / torch.linalg.vector_norm(v))
+        if self.gamma > 0.0:
+            with torch.no_grad():
+                for _ in range(20):  # converge the estimates on the initial weights
+                    self._estimate()
+
+    def _estimate(self) -> list[torch.Tensor]:
+        sigmas = []
+        for lin, v in zip(self.layers, self.v, strict=True):
+            w = lin.weight
+            for _ in range(self.iterations):
+                u = w @ v
+                u = u / torch.linalg.vector_norm(u).clamp_min(1e-30)
+                wt_u = w.T @ u
+                sigma = torch.linalg.vector_norm(wt_u)
+                v.copy_(wt_u / sigma.clamp_min(1e-30))
+            sigmas.append(sigma)
+        return sigmas
+
+    @torch.no_grad()
+    def step(self) -> None:
+        if self.gamma <= 0.0:
+            return
+        for lin, sigma in zip(self.layers, self._estimate(), strict=True):
+            lin.weight.mul_(torch.clamp(self.gamma / sigma, max=1.0))
 
 
 def weights_numpy(model: torch.nn.Module) -> list[tuple[np.ndarray, np.ndarray]]:

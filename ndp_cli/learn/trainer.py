@@ -10,7 +10,14 @@ import numpy as np
 import torch
 
 from ndp_cli.learn.dataset import LabelData
-from ndp_cli.learn.network import NetworkSpec, build_mlp, check_gamma, spectral_normalize_, weights_numpy
+from ndp_cli.learn.network import (
+    NetworkSpec,
+    PowerIterationNormalizer,
+    build_mlp,
+    check_gamma,
+    spectral_normalize_,
+    weights_numpy,
+)
 from ndp_cli.learn.schedules import Schedule
 
 
@@ -50,6 +57,14 @@ def validation_mask(n_rows: int, schedule: Schedule) -> np.ndarray:
     return mask
 
 
+def focus_weights(x: np.ndarray, schedule: Schedule) -> np.ndarray | None:
+    """Sampling weight per row (features: relative position, m, first), or None for plain shuffling."""
+    if schedule.focus_weight == 1.0:
+        return None
+    near = (x[:, 2] > 0.0) & (np.hypot(x[:, 0], x[:, 1]) < schedule.focus_radius_m)
+    return np.where(near, schedule.focus_weight, 1.0)
+
+
 def train_network(
     data: LabelData,
     gamma: float,
@@ -60,17 +75,23 @@ def train_network(
     device: str = "auto",
     on_epoch: Callable[[int, float, torch.nn.Module], None] | None = None,
 ) -> TrainResult:
-    """Train from ``seed``: Adam on MSE, spectral normalization after every step (γ = 0: off)."""
+    """Train from ``seed``: Adam on MSE, spectral normalization after every step (γ = 0: off).
+
+    Steps project with power-iteration σ; the kept weights are projected with the exact σ.
+    """
     gamma = check_gamma(gamma)
     device = resolve_device(device)
     torch.manual_seed(seed)
     model = build_mlp(spec, seed).to(device)
     spectral_normalize_(model, gamma)  # the initial weights obey the bound too
+    normalizer = PowerIterationNormalizer(model, gamma, seed=seed)
     val = validation_mask(data.n_train, schedule)
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
     x_fit, y_fit = as_t(data.x_train[~val]), as_t(data.y_train[~val])
     x_val, y_val = as_t(data.x_train[val]), as_t(data.y_train[val])
     n_fit = len(x_fit)
+    weights = focus_weights(data.x_train[~val], schedule)
+    draw_w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=device)
     batch = n_fit if schedule.batch_size is None else min(schedule.batch_size, n_fit)
     opt = torch.optim.Adam(model.parameters(), lr=schedule.lr)
     gen = torch.Generator(device=device).manual_seed(seed)
@@ -92,7 +113,10 @@ def train_network(
         for group in opt.param_groups:
             group["lr"] = lr
         model.train()
-        order = None if batch == n_fit else torch.randperm(n_fit, generator=gen, device=device)
+        if draw_w is not None:
+            order = torch.multinomial(draw_w, n_fit, replacement=True, generator=gen)
+        else:
+            order = None if batch == n_fit else torch.randperm(n_fit, generator=gen, device=device)
         loss_sum = 0.0
         for start in range(0, n_fit, batch):
             if order is None:
@@ -104,7 +128,7 @@ def train_network(
             loss = torch.nn.functional.mse_loss(model(xb), yb)
             loss.backward()
             opt.step()
-            spectral_normalize_(model, gamma)
+            normalizer.step()
             loss_sum += float(loss.detach()) * len(xb)
         row = {"epoch": epoch, "wall_s": time.perf_counter() - t0, "lr": lr, "train_loss": loss_sum / n_fit}
         if len(x_val):
@@ -127,6 +151,7 @@ def train_network(
         model.load_state_dict(best_state)
     else:
         best_epoch = epochs_run - 1
+    spectral_normalize_(model, gamma)  # exact σ: the kept weights obey σ(W) ≤ γ
     return TrainResult(
         weights=weights_numpy(model),
         state_dict={k: v.detach().cpu().clone() for k, v in model.state_dict().items()},

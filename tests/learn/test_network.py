@@ -112,3 +112,26 @@ def test_fast_schedule_recovers_the_known_field(tmp_path):
     probe = np.array([[0.0, 0.0, 0.8, 0, 0, 0], [0.2, -0.1, 0.6, 0, 0, 0], [0.0, 0.0, -0.8, 0, 0, 0]])
     truth = downwash_force_n(probe[:, :3])
     assert np.max(np.abs(mlp_forward(result.weights, probe)[:, 2] - truth[:, 2])) < 0.4
+
+
+def test_power_iteration_normalizer_tracks_sigma_and_exact_projection_finishes():
+    from ndp_cli.learn.network import PowerIterationNormalizer
+
+    model = build_mlp(NetworkSpec(), seed=3)
+    norm = PowerIterationNormalizer(model, 2.0, seed=0)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-2)
+    x, y = torch.randn(64, 6), torch.randn(64, 3)
+    for _ in range(200):  # weights drift a little each step; the warm-started estimate follows
+        opt.zero_grad()
+        torch.nn.functional.mse_loss(model(x), y).backward()
+        opt.step()
+        norm.step()
+    sigmas = [float(torch.linalg.matrix_norm(lin.weight.detach(), ord=2)) for lin in linear_layers(model)]
+    assert max(sigmas) == pytest.approx(2.0, rel=1e-3)  # projected to γ within the estimate's error
+    spectral_normalize_(model, 2.0)
+    exact = [float(torch.linalg.matrix_norm(lin.weight.detach(), ord=2)) for lin in linear_layers(model)]
+    assert max(exact) <= 2.0 * (1 + 1e-6)
+    off = PowerIterationNormalizer(model, 0.0)
+    before = [lin.weight.detach().clone() for lin in linear_layers(model)]
+    off.step()
+    assert all(torch.equal(a, lin.weight) for a, lin in zip(before, linear_layers(model), strict=True))
