@@ -31,6 +31,11 @@ class Schedule:
     patience_fraction: float | None = None  # of the epochs, without validation improvement
     min_steps: int = 0  # more epochs if ``epochs`` would give fewer optimizer steps
     max_wall_s: float | None = None  # wall budget for the training loop
+    # Minibatch balance: rows whose neighbour is above the ego (dz > 0) within ``focus_radius_m`` horizontally
+    # (the interaction region, a small share of a campaign) are drawn ``focus_weight`` times as often as the
+    # rest (sampling with replacement, weights by features only); 1: plain shuffling.
+    focus_weight: float = 1.0
+    focus_radius_m: float = 1.0
 
     def total_epochs(self, n_rows: int) -> int:
         """Epochs for ``n_rows`` fitted rows: ``epochs``, or more to reach ``min_steps`` steps."""
