@@ -28,6 +28,15 @@ def markdown(s: Mapping[str, Any]) -> str:
     )
     if s["model_effects"]:
         lines.append(f"Model already holds: {', '.join(s['model_effects'])}.")
+    ex = s.get("excluded_ground_contact")
+    if ex and ex["samples"]:
+        r, c = ex["by_reason"], ex["criteria"]
+        lines.append(
+            f"Left out as ground contact (the model knows no floor reaction): {ex['samples']} samples — "
+            f"{r['resting']} resting (rotor thrust below {c['lift_fraction']:.0%} of the weight, speed below "
+            f"{c['rest_speed_mps']} m/s), {r['floor_contact']} within {c['contact_height_m']} m of the floor "
+            f"(take-off, touch-down), {r['contact_margin']} within {c['margin_s']} s of those."
+        )
     nf = s["noise_floor"]
     lines += [
         "",

@@ -21,7 +21,7 @@ import numpy as np
 
 from ndp_cli.artifacts import atomic_path, make_manifest, write_json_atomic, write_text_atomic
 from ndp_cli.diagnose import gap
-from ndp_cli.diagnose.data import FlightData, load_flight_data
+from ndp_cli.diagnose.data import ContactOptions, FlightData, load_flight_data
 from ndp_cli.diagnose.select import (
     FitSet,
     SelectOptions,
@@ -50,6 +50,7 @@ _REQUIREMENT_TEXT = {
 class DiagnoseOptions:
     select: SelectOptions = SelectOptions()
     regimes: gap.RegimeThresholds = gap.RegimeThresholds()
+    contact: ContactOptions = ContactOptions()  # ground contact left out of every fit and table
     replay_window_s: float = 0.5
     candidates: tuple[str, ...] | None = None  # None: every effect in the library
     figures: bool = True
@@ -162,7 +163,7 @@ def diagnose(
             raise InputDataError(
                 "parameter outside its physical range", path=model_path, field=f"effects.{e.name}.{bad}"
             )
-    data = load_flight_data(flights, model)
+    data = load_flight_data(flights, model, contact=opts.contact)
     sopt = opts.select
     min_s = 2 * sopt.n_folds * sopt.block_s
     if data.duration_s < min_s:
@@ -263,6 +264,11 @@ def diagnose(
             for p in data.pieces
         ],
         "dropped_short_pieces_s": data.dropped_s,
+        "excluded_ground_contact": {
+            "samples": int(sum(data.excluded.values())),
+            "by_reason": dict(data.excluded),
+            "criteria": dataclasses.asdict(opts.contact),
+        },
         "model_effects": [e.name for e in base_effects],
         "noise_floor": {"source": floor_source, **{c: float(v) for c, v in zip(gap.CHANNELS, floor, strict=True)}},
         "effective_sample_fraction": n_eff_ratio,
@@ -293,7 +299,11 @@ def diagnose(
             "replay_before": replay_before,
             "replay_after": replay_after,
         },
-        "options": {"select": dataclasses.asdict(sopt), "replay_window_s": opts.replay_window_s},
+        "options": {
+            "select": dataclasses.asdict(sopt),
+            "replay_window_s": opts.replay_window_s,
+            "contact": dataclasses.asdict(opts.contact),
+        },
         "wall_time_s": elapsed,
     }
     if not named and rounds:
