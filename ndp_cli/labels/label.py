@@ -3,9 +3,13 @@
 Per vehicle and segment: ``f_d = m dv/dt - f_n`` (:mod:`ndp_cli.labels.forces`),
 the first ``settle_taus`` time constants of each segment (and the last, for the
 zero-phase filter) dropped while the filter settles. Bias: the mean ``f_d``
-over hover samples (speed below ``hover_speed_mps``) with no neighbour inside
+over hover samples (speed below ``hover_speed_mps``, at least ``hover_min_height_m``
+above the vehicle's floor, i.e. clear of ground effect) with no neighbour inside
 the interaction region (horizontal distance below ``interaction_radius_m`` and
 height difference below ``interaction_height_m``) is subtracted per vehicle.
+Samples within ``ground_contact_m`` of the floor (the lowest height the vehicle
+logged: resting before take-off, after landing) are not labelled: the floor's
+reaction is no disturbance to learn.
 Pairs: for each ordered (ego, neighbour), features ``[p_n - p_e, v_n - v_e]``
 (world ENU) and the ego's ``f_d``; both directions are kept (the paper's
 doubling). Splits: contiguous time blocks (default; the same blocks for every
@@ -47,6 +51,8 @@ class LabelOptions:
     block_s: float = 10.0
     seed: int = 0
     hover_speed_mps: float = 0.1
+    hover_min_height_m: float = 0.5
+    ground_contact_m: float = 0.05
     interaction_radius_m: float = 0.8
     interaction_height_m: float = 2.0
     settle_taus: float = 5.0
@@ -79,6 +85,7 @@ def _vehicle_forces(
         )
     out = []
     tau = removed = 0.0
+    floor_m = float(rows["pz_m"].min())
     for _, seg in rows.groupby("segment", sort=True):
         seg = seg[seg[list(tables.ROTOR_SPEED)].notna().all(axis=1)]
         # ESC gaps leave NaN rows: split there too so every piece is evenly sampled
@@ -104,11 +111,15 @@ def _vehicle_forces(
             frame.insert(0, "t_s", part["t_s"].to_numpy()[keep])
             for c in tables.POSITION + tables.VELOCITY:
                 frame[c] = part[c].to_numpy()[keep]
+            frame["height_m"] = frame["pz_m"] - floor_m
             out.append(frame)
     if not out:
         raise InputDataError(f"vehicle '{ns}': no segment long enough to label", path=source)
     frame = pd.concat(out, ignore_index=True)
     frame.insert(0, "vehicle", ns)
+    on_ground = (frame["height_m"] < o.ground_contact_m).to_numpy()
+    frame = frame[~on_ground].reset_index(drop=True)
+    frame.attrs["on_ground_samples"] = int(on_ground.sum())
     return frame, tau, removed
 
 
@@ -180,6 +191,7 @@ def label(
     for ns in names:
         f = forces[ns]
         free = np.sqrt(np.sum(f[list(tables.VELOCITY)].to_numpy() ** 2, axis=1)) < o.hover_speed_mps
+        free &= f["height_m"].to_numpy() >= o.hover_min_height_m
         p = f.set_index("t_s")[list(tables.POSITION)]
         for other in names:
             if other == ns:
@@ -193,7 +205,8 @@ def label(
         else:
             b = np.zeros(3)
         forces[ns].loc[:, list(tables.DISTURBANCE_FORCE)] = f[list(tables.DISTURBANCE_FORCE)].to_numpy() - b
-        bias[ns] = {"bias_n": b.tolist(), "samples": int(free.sum()), "removed": bool(free.any())}
+        bias[ns] = {"bias_n": b.tolist(), "samples": int(free.sum()), "removed": bool(free.any()),
+                    "on_ground_samples_dropped": forces[ns].attrs.get("on_ground_samples", 0)}
 
     pairs = []
     for ego, nb in itertools.permutations(names, 2):
