@@ -7,9 +7,10 @@ over hover samples (speed below ``hover_speed_mps``, at least ``hover_min_height
 above the vehicle's floor, i.e. clear of ground effect) with no neighbour inside
 the interaction region (horizontal distance below ``interaction_radius_m`` and
 height difference below ``interaction_height_m``) is subtracted per vehicle.
-Samples within ``ground_contact_m`` of the floor (the lowest height the vehicle
-logged: resting before take-off, after landing) are not labelled: the floor's
-reaction is no disturbance to learn.
+Samples within ``ground_contact_m`` of the floor are not labelled: the floor's
+reaction is no disturbance to learn. The floor is the lowest height at which the
+vehicle rested (still, rotors giving under half its weight); a log in which it
+never rests has its floor at z = 0 (the world origin of motion capture).
 Pairs: for each ordered (ego, neighbour), features ``[p_n - p_e, v_n - v_e]``
 (world ENU) and the ego's ``f_d``; both directions are kept (the paper's
 doubling). Splits: contiguous time blocks (default; the same blocks for every
@@ -85,7 +86,11 @@ def _vehicle_forces(
         )
     out = []
     tau = removed = 0.0
-    floor_m = float(rows["pz_m"].min())
+    rotor = rows[list(tables.ROTOR_SPEED)].to_numpy()
+    thrust_n = vehicle.k_t_n_per_krpm2 * np.nansum(rotor**2, axis=1)
+    still = np.linalg.norm(rows[list(tables.VELOCITY)].to_numpy(), axis=1) < 0.05
+    resting = still & (thrust_n < 0.5 * vehicle.weight_n)
+    floor_m = float(rows["pz_m"].to_numpy()[resting].min()) if resting.any() else 0.0
     for _, seg in rows.groupby("segment", sort=True):
         seg = seg[seg[list(tables.ROTOR_SPEED)].notna().all(axis=1)]
         # ESC gaps leave NaN rows: split there too so every piece is evenly sampled
