@@ -1,13 +1,18 @@
 """Label accuracy against a known disturbance: Tustin labels, naive finite difference, IMU estimate.
 
-Data: the in-repo two-vehicle simulation (``ndp_cli.labels.synthetic``: nominal model,
+Data (``--source sitl``, the default): a ``ndp sitl collect`` campaign of the built-in SITL,
+ingested from its MCAP log and labelled by the real stages; the SITL's truth file (the
+applied disturbance force per frame) is read only here, for scoring, on the airborne
+samples (the floor's reaction before take-off is not a disturbance the truth records).
+
+Data (``--source synthetic``): the in-repo two-vehicle simulation (``ndp_cli.labels.synthetic``: nominal model,
 known Gaussian downwash on the lower vehicle, 2 % thrust-coefficient bias, position
 sigma 1 mm, velocity sigma 0.01 m/s, integer ESC rpm, IMU vibration noise), written as
 a MAVROS bag, ingested and labelled by the real stages. The truth force is read only
 here, for scoring. All three estimates come from the same ingested table; the finite
 difference and IMU estimates get the same bias elimination as the labels.
 
-Run: .venv/bin/python benchmarks/label_accuracy.py [--duration 60]
+Run: .venv/bin/python benchmarks/label_accuracy.py [--source sitl|synthetic] [--duration 60]
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--source", choices=("sitl", "synthetic"), default="sitl")
     args = ap.parse_args()
 
     from ndp_cli import tables
@@ -35,24 +41,43 @@ def main() -> None:
     from ndp_cli.model.vehicle import load_vehicle
 
     vehicle = load_vehicle()
-    t0 = time.perf_counter()
-    flight = simulate_flight(vehicle, SyntheticFlightOptions(duration_s=args.duration, seed=args.seed))
-    print(f"simulated {args.duration:.0f} s of two-vehicle flight in {time.perf_counter() - t0:.1f} s")
-    truth_t = flight.truth_t_s
-    truth = flight.truth_force_W_n
-
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="ndp-label-bench-") as tmp:
         tmp = Path(tmp)
-        log = write_mavros_log(tmp / "flight.bag", flight.streams, "bag")
+        t0 = time.perf_counter()
+        if args.source == "sitl":
+            import pandas as pd
+
+            from ndp_cli.fly.stage import free_port_base
+            from ndp_cli.sim.campaign import CampaignOptions, run_campaign
+
+            campaign = run_campaign(tmp / "campaign", CampaignOptions(duration_s=args.duration, seed=args.seed,
+                                                                      formats=("mcap",)),
+                                    port_bases=(free_port_base(2), free_port_base(2)))
+            log = campaign.logs["mcap"]
+            frame = pd.read_parquet(tmp / "campaign" / "truth.parquet")
+            names = {i: f"uav{i}" for i in sorted(frame["vehicle"].unique())}
+            truth_t = np.sort(frame["t_s"].unique())
+            truth = {names[i]: g.sort_values("t_s")[["fdx_n", "fdy_n", "fdz_n"]].to_numpy()
+                     for i, g in frame.groupby("vehicle")}
+            airborne = {names[i]: (g.sort_values("t_s")["pz_m"].to_numpy() > 0.15) for i, g in frame.groupby("vehicle")}
+            print(f"SITL campaign of {args.duration:.0f} s in {time.perf_counter() - t0:.1f} s")
+        else:
+            flight = simulate_flight(vehicle, SyntheticFlightOptions(duration_s=args.duration, seed=args.seed))
+            print(f"simulated {args.duration:.0f} s of two-vehicle flight in {time.perf_counter() - t0:.1f} s")
+            truth_t = flight.truth_t_s
+            truth = flight.truth_force_W_n
+            airborne = {ns: np.ones(len(truth_t), bool) for ns in truth}
+            log = write_mavros_log(tmp / "flight.bag", flight.streams, "bag")
         ingest([log], tmp / "ingest")
         table, _ = read_flight_table(tmp / "ingest")
 
         def score(frame, column="fdz_n") -> tuple[float, int]:
             err = []
             for ns, f in frame.groupby("vehicle"):
-                idx = np.searchsorted(truth_t, f["t_s"].to_numpy())
-                ok = (idx < len(truth_t)) & (np.abs(truth_t[np.minimum(idx, len(truth_t) - 1)] - f["t_s"]) < 1e-6)
+                t = f["t_s"].to_numpy()
+                idx = np.clip(np.searchsorted(truth_t, t - 1e-6), 0, len(truth_t) - 1)
+                ok = (np.abs(truth_t[idx] - t) < 1e-6) & airborne[ns][idx]
                 err.append(f[column].to_numpy()[ok] - truth[ns][idx[ok], 2])
             e = np.concatenate(err)
             return float(np.sqrt(np.mean(e**2))), len(e)
@@ -79,7 +104,9 @@ def main() -> None:
             f_n = nominal_force_W_n(q, rotor, vehicle)
             fd = disturbance_finite_difference(t, v, f_n, vehicle)
             imu = disturbance_from_imu(q, f[list(tables.SPECIFIC_FORCE)].to_numpy(), rotor, vehicle)
-            hover = t < t[0] + 5.0  # the simulation hovers apart for its first seconds
+            # hover apart: the synthetic flight's first seconds; the SITL's lower vehicle before the first pass
+            hover = (t < t[0] + 5.0) if args.source == "synthetic" else (
+                (f["pz_m"].to_numpy() > 0.8) & (np.linalg.norm(v, axis=1) < 0.05) & (t < t[0] + 15.0))
             fd -= np.nanmean(fd[hover], axis=0)
             imu -= np.nanmean(imu[hover], axis=0)
             ok = np.all(np.isfinite(imu), axis=1)
@@ -97,7 +124,7 @@ def main() -> None:
     best = results["tustin_zero_phase_default"]
     print(f"weight {weight:.2f} N; bar 0.15 N; zero-phase Tustin {best:.4f} N = {100 * best / weight:.2f} % of weight")
     print(
-        "label_accuracy "
+        f"label_accuracy source={args.source} "
         + " ".join(f"{k}_rmse_n={v:.4f}" for k, v in results.items())
         + f" pass={'yes' if best <= 0.15 else 'no'}"
     )
