@@ -37,6 +37,12 @@ class CampaignOptions:
     seed: int = 0
     lower_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     height_range_m: tuple[float, float] = (0.4, 1.6)  # upper above lower
+    # Pass heights: ``near_fraction`` of them uniform over ``near_height_range_m`` (where the downwash is
+    # strong and changes fastest), the rest uniform over the whole ``height_range_m``; heights and speeds are
+    # stratified, ``strata`` equal-probability strata visited once per run of ``strata`` passes.
+    near_height_range_m: tuple[float, float] = (0.4, 0.9)
+    near_fraction: float = 0.0
+    strata: int = 1
     speed_range_mps: tuple[float, float] = (0.3, 1.5)  # peak speed of a pass
     lateral_offset_max_m: float = 0.25
     pass_half_length_m: float = 2.0
@@ -67,14 +73,41 @@ class Segment:
         return Reference(self.start + s * d, ds * d, dds * d)
 
 
+class _Strata:
+    """Draws in [0, 1): every run of ``n`` draws puts one in each of ``n`` equal strata, in random order.
+
+    So even a short campaign covers the whole range (``n`` ≤ 1: plain uniform draws).
+    """
+
+    def __init__(self, rng: np.random.Generator, n: int) -> None:
+        self.rng, self.n, self.queue = rng, max(int(n), 1), []
+
+    def __call__(self) -> float:
+        if not self.queue:
+            self.queue = [int(k) for k in self.rng.permutation(self.n)]
+        return (self.queue.pop() + float(self.rng.uniform())) / self.n
+
+
+def _height_quantile(u: float, opts: CampaignOptions) -> float:
+    """Quantile ``u`` of the pass-height distribution: ``near_fraction`` of it uniform over the near band,
+    the rest uniform over the whole range (m above the lower vehicle)."""
+    lo, hi = opts.height_range_m
+    grid = np.linspace(lo, hi, 1201)
+    n_lo, n_hi = opts.near_height_range_m
+    near = np.clip((grid - n_lo) / max(n_hi - n_lo, 1e-9), 0.0, 1.0)
+    cdf = opts.near_fraction * near + (1.0 - opts.near_fraction) * (grid - lo) / (hi - lo)
+    return float(np.interp(u, cdf, grid))
+
+
 def plan_upper(opts: CampaignOptions) -> list[Segment]:
     """The upper vehicle's segments: take-off beside the lower one, passes and turns, hover to the end."""
     rng = np.random.default_rng(opts.seed)
+    height_u, speed_u = _Strata(rng, opts.strata), _Strata(rng, opts.strata)
     low = np.asarray(opts.lower_position_m, dtype=float)
     L = opts.pass_half_length_m
     segs: list[Segment] = []
     side = -1.0
-    first = low + np.array([side * L, 0.0, float(rng.uniform(*opts.height_range_m))])
+    first = low + np.array([side * L, 0.0, _height_quantile(height_u(), opts)])
     ground = np.array([first[0], first[1], 0.0])
     segs.append(Segment(0.0, opts.takeoff_s, ground, first, "takeoff"))
     t = opts.takeoff_s + opts.settle_s
@@ -82,7 +115,8 @@ def plan_upper(opts: CampaignOptions) -> list[Segment]:
     end_t = t + opts.duration_s
     pos = first
     while True:
-        speed = float(rng.uniform(*opts.speed_range_mps))
+        v_lo, v_hi = opts.speed_range_mps
+        speed = v_lo + (v_hi - v_lo) * speed_u()
         T = 1.875 * 2 * L / speed  # min-jerk peak speed = 1.875 D / T
         if t + T > end_t:
             break
@@ -94,7 +128,7 @@ def plan_upper(opts: CampaignOptions) -> list[Segment]:
         side = -side
         nxt = pos.copy()
         nxt[1] = low[1] + float(rng.uniform(-opts.lateral_offset_max_m, opts.lateral_offset_max_m))
-        nxt[2] = low[2] + float(rng.uniform(*opts.height_range_m))
+        nxt[2] = low[2] + _height_quantile(height_u(), opts)
         if t + opts.turn_s > end_t:
             break
         segs.append(Segment(t, opts.turn_s, pos, nxt, "turn"))

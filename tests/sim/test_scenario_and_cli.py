@@ -107,3 +107,26 @@ def test_serve_prints_endpoints_and_stops(tmp_path):
     assert f"system id 1, UDP 127.0.0.1:{v} -> 127.0.0.1:{c}" in res.output
     assert f"system id 2, UDP 127.0.0.1:{v + 1} -> 127.0.0.1:{c + 1}" in res.output
     assert "served" in res.output and (tmp_path / "t.parquet").is_file()
+
+
+def test_campaign_plan_heights_cover_the_range_and_favour_the_near_band():
+    import numpy as np
+
+    from ndp_cli.sim.campaign import CampaignOptions, plan_upper
+
+    def heights(opts):
+        segs = plan_upper(opts)
+        return np.array([s.start[2] - opts.lower_position_m[2] for s in segs if s.kind == "pass"])
+
+    flat = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.0))
+    near = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.6))
+    for h in (flat, near):
+        assert h.min() >= 0.4 and h.max() <= 1.6 and h.max() > 1.4 and h.min() < 0.5
+    in_band = lambda h: float(np.mean(h <= 0.9))  # noqa: E731
+    assert in_band(flat) == pytest.approx(0.5 / 1.2, abs=0.1)
+    assert in_band(near) == pytest.approx(0.6 + 0.4 * 0.5 / 1.2, abs=0.1)
+    # stratified: a short campaign still flies one pass per sixth of the height range
+    for seed in range(5):
+        short = heights(CampaignOptions(duration_s=120.0, strata=6, near_fraction=0.0, seed=seed))
+        assert len(short) >= 6
+        assert set(np.floor((short[:6] - 0.4) / 0.2).astype(int)) == set(range(6))
