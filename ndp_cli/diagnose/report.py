@@ -81,13 +81,16 @@ def markdown(s: Mapping[str, Any]) -> str:
     lines += [
         "## Candidates (first round)",
         "",
-        "| candidate | CV gain | fold wins | delta BIC | passes |",
-        "|---|---|---|---|---|",
+        "| candidate | CV gain | CV gain where it acts (samples) | fold wins | delta BIC | passes |",
+        "|---|---|---|---|---|---|",
     ]
     if s["rounds"]:
         for c in s["rounds"][0]["candidates"]:
             lines.append(
-                f"| {c['name']} | {c['cv_gain']:.1%} | {c['fold_wins']}/{c['folds']} | {c['delta_bic']:.1f} | "
+                f"| {c['name']} | {c['cv_gain']:.1%} | {c.get('local_cv_gain', float('nan')):.1%} "
+                f"({c.get('acting_samples', 0)}) | "
+                + (f"{c['fold_wins']}/{c['folds']}" if c["folds"] else "not run (training gains too small)")
+                + f" | {c['delta_bic']:.1f} | "
                 f"{'yes' if c['passes'] else 'no'} |"
             )
     h = s["heldout"]

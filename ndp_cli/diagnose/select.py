@@ -6,10 +6,14 @@ folds 1.. are the cross-validation folds. Residuals are weighted per channel
 by the hover noise floor, so force and torque channels count alike.
 
 Forward selection: each round, every remaining candidate is fitted jointly
-with the effects already chosen; it is accepted when its cross-validated
-held-out error falls by at least ``min_gain`` against the current model, it
-wins in most folds, and the BIC with the effective sample size of the
-autocorrelated residual (``n_eff = n / (1 + 2 sum rho_k)``) prefers it.
+with the effects already chosen; it is accepted when it wins in most folds,
+the BIC with the effective sample size of the autocorrelated residual
+(``n_eff = n / (1 + 2 sum rho_k)``, of the residual the candidate leaves)
+prefers it, and its cross-validated held-out error falls by at least
+``min_gain`` of the whole residual, or by at least ``min_local_gain`` on the
+samples where it acts (its fitted wrench above the noise floor in some
+channel; at least ``min_support`` of them): an effect confined to part of
+the flight, such as rotor drag during fast passes, is judged where it acts.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ class SelectOptions:
     max_effects: int = 3
     max_nfev: int = 30
     tie_gain: float = 0.01  # candidates this close to the best gain are told apart by BIC
+    min_local_gain: float = 0.3  # fraction removed where the candidate acts (see the module docstring)
+    min_support: int = 100  # fitted samples where it acts, for the local test
 
 
 # Effects whose force and torque are linear in their parameters: predicted from a cached basis.
@@ -187,41 +193,75 @@ class CandidateScore:
     name: str
     gain: float  # cross-validated fraction of held-out weighted residual energy removed (training, when n_folds 0)
     fold_wins: int
-    n_folds: int  # 0: not cross-validated, its training gain already fell short
+    n_folds: int  # 0: not cross-validated, its training gains already fell short
     delta_bic: float
     accepted: bool
     fit: Fit  # on all training folds
+    local_gain: float = 0.0  # as ``gain``, on the samples where the candidate acts
+    support: int = 0  # fitted samples where it acts
+
+
+def acting(fs: FitSet, effect: Effect, masks: list[np.ndarray]) -> list[np.ndarray]:
+    """Within ``masks``: the samples where ``effect``'s weighted wrench exceeds the noise floor in some channel."""
+    return [
+        m & (np.max(np.abs(fs.prediction(i, effect, effect.theta) * fs.weight), axis=-1) > 1.0)
+        for i, m in enumerate(masks)
+    ]
+
+
+def _and(a: list[np.ndarray], b: list[np.ndarray]) -> list[np.ndarray]:
+    return [x & y for x, y in zip(a, b, strict=True)]
 
 
 def score_candidate(
     fs: FitSet,
     chosen: Sequence[Effect],
     candidate: Effect,
-    base_cv_sse: list[float],
-    base_train_sse: float,
-    n_eff_per_sample: float,
+    base_cv_flats: list[np.ndarray],
+    base_train_flat: np.ndarray,
     opts: SelectOptions,
 ) -> CandidateScore:
+    """Fit ``candidate`` with ``chosen`` and cross-validate it against ``chosen`` refitted per fold."""
     train_folds = list(range(1, opts.n_folds))
     train = fs.masks(train_folds)
     effects = [*chosen, candidate]
     x0 = best_start(fs, chosen, candidate, train)
     full = fit(fs, effects, train, x0, opts)
-    n_eff = max(n_eff_per_sample * full.n / 6.0, 2.0)
+    errors = weighted_errors(fs, effects, full.flat, train)
+    n_eff = max(effective_sample_size(errors, 6), 2.0)
+    base_train_sse = sse(fs, chosen, base_train_flat, train)
     k = len(candidate.parameters)
     delta_bic = n_eff * np.log(max(full.sse, 1e-12) / max(base_train_sse, 1e-12)) + k * np.log(n_eff)
     train_gain = 1.0 - full.sse / max(base_train_sse, 1e-12)
-    if train_gain < opts.min_gain:  # held-out gain cannot beat the training gain by much: skip the refits
-        return CandidateScore(candidate.name, float(train_gain), 0, 0, float(delta_bic), False, full)
-    cv_sse = []
-    for k in train_folds:
+    where = acting(fs, full.effects[-1], train)
+    support = int(sum(int(m.sum()) for m in where))
+    base_local = sse(fs, chosen, base_train_flat, where)
+    local_train = 1.0 - sse(fs, effects, full.flat, where) / max(base_local, 1e-12) if support else 0.0
+    local_ok = support >= opts.min_support
+    if train_gain < opts.min_gain and not (local_ok and local_train >= opts.min_local_gain):
+        # held-out gains cannot beat the training gains by much: skip the refits
+        return CandidateScore(
+            candidate.name, float(train_gain), 0, 0, float(delta_bic), False, full, float(local_train), support
+        )
+    cv, base_cv, cv_local, base_cv_local = [], [], [], []
+    for k, base_flat in zip(train_folds, base_cv_flats, strict=True):
         others = fs.masks([f for f in train_folds if f != k])
         f_k = fit(fs, effects, others, full.flat, opts)
-        cv_sse.append(sse(fs, effects, f_k.flat, fs.masks([k])))
-    gain = 1.0 - sum(cv_sse) / max(sum(base_cv_sse), 1e-12)
-    wins = sum(c < b for c, b in zip(cv_sse, base_cv_sse, strict=True))
-    accepted = bool(gain >= opts.min_gain and wins > len(train_folds) / 2 and delta_bic < 0)
-    return CandidateScore(candidate.name, float(gain), wins, len(train_folds), float(delta_bic), accepted, full)
+        held = fs.masks([k])
+        held_where = _and(held, where)
+        cv.append(sse(fs, effects, f_k.flat, held))
+        base_cv.append(sse(fs, chosen, base_flat, held))
+        cv_local.append(sse(fs, effects, f_k.flat, held_where))
+        base_cv_local.append(sse(fs, chosen, base_flat, held_where))
+    gain = 1.0 - sum(cv) / max(sum(base_cv), 1e-12)
+    local_gain = 1.0 - sum(cv_local) / max(sum(base_cv_local), 1e-12) if support else 0.0
+    wins = sum(c < b for c, b in zip(cv, base_cv, strict=True))
+    enough = gain >= opts.min_gain or (local_ok and local_gain >= opts.min_local_gain and gain > 0)
+    accepted = bool(enough and wins > len(train_folds) / 2 and delta_bic < 0)
+    return CandidateScore(
+        candidate.name, float(gain), wins, len(train_folds), float(delta_bic), accepted, full, float(local_gain),
+        support,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,16 +282,11 @@ def forward_select(
     while remaining and len(chosen) < opts.max_effects:
         flat = current.flat if current else np.zeros(0)
         if chosen:
-            base_cv = []
-            for k in train_folds:
-                f_k = fit(fs, chosen, fs.masks([f for f in train_folds if f != k]), flat, opts)
-                base_cv.append(sse(fs, chosen, f_k.flat, fs.masks([k])))
+            base_cv = [fit(fs, chosen, fs.masks([f for f in train_folds if f != k]), flat, opts).flat
+                       for k in train_folds]
         else:
-            base_cv = [sse(fs, [], flat, fs.masks([k])) for k in train_folds]
-        base_errors = weighted_errors(fs, chosen, flat, fs.masks(train_folds))
-        base_train = float(base_errors @ base_errors)
-        n_eff_ratio = effective_sample_size(base_errors, 6) / (len(base_errors) / 6.0)
-        scores = [score_candidate(fs, chosen, c, base_cv, base_train, n_eff_ratio, opts) for c in remaining]
+            base_cv = [flat for _ in train_folds]
+        scores = [score_candidate(fs, chosen, c, base_cv, flat, opts) for c in remaining]
         scores.sort(key=lambda s: s.gain, reverse=True)
         tied = [s for s in scores if s.accepted and s.gain >= scores[0].gain - opts.tie_gain]
         if len(tied) > 1:

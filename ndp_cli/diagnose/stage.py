@@ -281,6 +281,8 @@ def diagnose(
                     {
                         "name": s.name,
                         "cv_gain": s.gain,
+                        "local_cv_gain": s.local_gain,
+                        "acting_samples": s.support,
                         "fold_wins": s.fold_wins,
                         "folds": s.n_folds,
                         "delta_bic": s.delta_bic,
