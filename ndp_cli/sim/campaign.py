@@ -41,11 +41,11 @@ class CampaignOptions:
     # strong and changes fastest), the rest uniform over the whole ``height_range_m``; heights and speeds are
     # stratified, ``strata`` equal-probability strata visited once per run of ``strata`` passes.
     near_height_range_m: tuple[float, float] = (0.4, 0.9)
-    near_fraction: float = 0.0
-    strata: int = 1
+    near_fraction: float = 0.5
+    strata: int = 6
     speed_range_mps: tuple[float, float] = (0.3, 1.5)  # peak speed of a pass
     lateral_offset_max_m: float = 0.25
-    pass_half_length_m: float = 2.0
+    pass_half_length_m: float = 1.5  # turns 1.5 m clear horizontally, outside the 1 m interaction radius
     turn_s: float = 2.5
     control_hz: float = 50.0  # the pilots' setpoint rate (the authors' code ran 50 Hz); telemetry stays 100 Hz
     takeoff_s: float = 6.0

@@ -118,8 +118,8 @@ def test_campaign_plan_heights_cover_the_range_and_favour_the_near_band():
         segs = plan_upper(opts)
         return np.array([s.start[2] - opts.lower_position_m[2] for s in segs if s.kind == "pass"])
 
-    flat = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.0))
-    near = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.6))
+    flat = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.0, strata=1))
+    near = heights(CampaignOptions(duration_s=3000.0, near_fraction=0.6, strata=1))
     for h in (flat, near):
         assert h.min() >= 0.4 and h.max() <= 1.6 and h.max() > 1.4 and h.min() < 0.5
     in_band = lambda h: float(np.mean(h <= 0.9))  # noqa: E731
