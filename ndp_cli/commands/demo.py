@@ -15,7 +15,7 @@ def register(app: typer.Typer) -> None:
     @stage_errors
     def demo(
         out: Path = typer.Option(None, "--out", help="Output folder for every stage (default: runs/demo)."),
-        campaign_s: float = typer.Option(None, "--campaign-s", help="SITL campaign length (s; default 120)."),
+        campaign_s: float = typer.Option(None, "--campaign-s", help="SITL campaign length (s; default 240)."),
         rounds: int = typer.Option(None, "--rounds", help="Rounds per controller (default 3)."),
         config: Path = typer.Option(None, "--config", help="Pipeline TOML with a [demo] table "
                                     "(default: pipelines/demo.toml)."),

@@ -28,15 +28,20 @@ STAGES = ("campaign", "ingest", "label", "train", "fly nmpc", "fly ndp-nmpc", "r
 @dataclasses.dataclass(frozen=True)
 class DemoOptions:
     out: Path = Path("runs/demo")
-    campaign_s: float = 120.0
+    campaign_s: float = 240.0
     gammas: tuple[float, ...] = (4.0, 0.0)
     fly_gamma: float = 4.0
     rounds: int = 3
     plan: Path = DEFAULT_PLAN
     seed: int = 1
-    # Offline labels: zero-phase differentiation (no filter lag between the force and the relative position).
+    # Offline labels for training: zero-phase differentiation (no filter lag between the force and the
+    # relative position) with no smoothing (τ = 0: central differences). Smoothing biases the short downwash
+    # peak; label noise averages out in the regression, bias does not.
     label_zero_phase: bool = True
-    label_tau_s: float | None = None  # None: the label stage's default
+    label_tau_s: float | None = 0.0  # None: the label stage's default
+    # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
+    # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
+    train_focus_weight: float = 10.0
 
     def __post_init__(self) -> None:
         if self.fly_gamma not in self.gammas:
@@ -81,6 +86,7 @@ def run_demo(options: DemoOptions = DemoOptions(),
     from ndp_cli.fly.stage import FlyOptions, compare, free_port_base
     from ndp_cli.fly.stage import fly as fly_stage
     from ndp_cli.labels.label import LabelOptions, label
+    from ndp_cli.learn.schedules import FAST
     from ndp_cli.learn.sweep import TrainOptions, bundle_name, run_sweep
     from ndp_cli.logs.ingest import ingest
     from ndp_cli.report.stage import ReportOptions, build_report
@@ -107,7 +113,8 @@ def run_demo(options: DemoOptions = DemoOptions(),
     timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
         plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s)))
     sweep = timed("train", lambda: run_sweep(
-        out / "labels", out / "train", TrainOptions(gammas=tuple(options.gammas)),
+        out / "labels", out / "train",
+        TrainOptions(gammas=tuple(options.gammas), schedule=FAST.replace(focus_weight=options.train_focus_weight)),
         on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
     model = out / "train" / bundle_name(options.fly_gamma)
     if not (model / "model.npz").is_file():
@@ -136,6 +143,6 @@ def run_demo(options: DemoOptions = DemoOptions(),
         "comparison": comparison, "stage_wall_s": walls, "campaign_s": options.campaign_s,
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
         "plan": str(options.plan), "report": str(report.html), "label_zero_phase": options.label_zero_phase,
-        "label_tau_s": options.label_tau_s,
+        "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
     })
     return DemoResult(out, comparison, report.html, walls, {"nmpc": base.summary, "ndp-nmpc": ndp.summary})
