@@ -47,6 +47,10 @@ class CampaignOptions:
     lateral_offset_max_m: float = 0.25
     pass_half_length_m: float = 1.5  # turns 1.5 m clear horizontally, outside the 1 m interaction radius
     turn_s: float = 2.5
+    # The lower vehicle sways along x around its position after take-off and settling (amplitude m, period s;
+    # 0: it holds), so the relative velocity of a pass is not just the upper vehicle's velocity.
+    lower_sway_m: float = 0.0
+    lower_sway_period_s: float = 8.0
     control_hz: float = 50.0  # the pilots' setpoint rate (the authors' code ran 50 Hz); telemetry stays 100 Hz
     takeoff_s: float = 6.0
     settle_s: float = 2.0
@@ -138,6 +142,20 @@ def plan_upper(opts: CampaignOptions) -> list[Segment]:
     return segs
 
 
+def lower_reference(opts: CampaignOptions, t_s: float) -> Reference:
+    """The lower vehicle's reference: take-off, then hold or sway along x (ENU)."""
+    low = np.asarray(opts.lower_position_m, dtype=float)
+    if t_s < opts.takeoff_s:
+        return Segment(0.0, opts.takeoff_s, np.array([low[0], low[1], 0.0]), low, "takeoff").reference(t_s)
+    t = t_s - opts.takeoff_s - opts.settle_s
+    if opts.lower_sway_m <= 0.0 or t <= 0.0:
+        return Reference(low.copy())
+    w = 2.0 * math.pi / opts.lower_sway_period_s
+    a = opts.lower_sway_m
+    e = np.array([1.0, 0.0, 0.0])
+    return Reference(low + a * math.sin(w * t) * e, a * w * math.cos(w * t) * e, -a * w * w * math.sin(w * t) * e)
+
+
 def _reference_at(segs: list[Segment], t_s: float) -> Reference:
     for s in segs:
         if t_s < s.t0_s + s.duration_s:
@@ -182,8 +200,6 @@ def run_campaign(
     out.mkdir(parents=True, exist_ok=True)
     scen = campaign_scenario(scenario or Scenario(), opts)
     segs = plan_upper(opts)
-    low = np.asarray(opts.lower_position_m, dtype=float)
-    lower_segs = [Segment(0.0, opts.takeoff_s, np.array([low[0], low[1], 0.0]), low, "takeoff")]
     dt = scen.frame_dt_s
     wall0 = time.monotonic()
     truth_path = out / "truth.parquet"
@@ -213,7 +229,7 @@ def run_campaign(
         min_sep = math.inf
         for k in range(0, n_frames, step):
             t = k * dt
-            refs = [_reference_at(lower_segs, t), _reference_at(segs, t)]
+            refs = [lower_reference(opts, t), _reference_at(segs, t)]
             frame += step
             for c, p, r in zip(clients, pilots, refs, strict=True):
                 rates, thrust = p.command(c.state, r, step * dt)

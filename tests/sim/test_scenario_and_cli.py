@@ -130,3 +130,21 @@ def test_campaign_plan_heights_cover_the_range_and_favour_the_near_band():
         short = heights(CampaignOptions(duration_s=120.0, strata=6, near_fraction=0.0, seed=seed))
         assert len(short) >= 6
         assert set(np.floor((short[:6] - 0.4) / 0.2).astype(int)) == set(range(6))
+
+
+def test_campaign_lower_reference_holds_or_sways_consistently():
+    import numpy as np
+
+    from ndp_cli.sim.campaign import CampaignOptions, lower_reference
+
+    hold = CampaignOptions()
+    t_after = hold.takeoff_s + hold.settle_s + 3.0
+    assert np.allclose(lower_reference(hold, t_after).position_W_m, hold.lower_position_m)
+    sway = CampaignOptions(lower_sway_m=0.5, lower_sway_period_s=4.0)
+    ts = np.linspace(t_after, t_after + 8.0, 801)
+    x = np.array([lower_reference(sway, t).position_W_m[0] for t in ts])
+    v = np.array([lower_reference(sway, t).velocity_W_mps[0] for t in ts])
+    assert x.max() == pytest.approx(0.5, abs=1e-3) and x.min() == pytest.approx(-0.5, abs=1e-3)
+    assert np.allclose(np.gradient(x, ts)[1:-1], v[1:-1], atol=2e-3)  # velocity is the derivative of position
+    start = hold.takeoff_s + hold.settle_s
+    assert np.allclose(lower_reference(sway, start).position_W_m, hold.lower_position_m)  # continuous at the start
