@@ -128,6 +128,15 @@ def _error_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _limit_threads(threads: int) -> None:
+    """Pool initializer: each worker's BLAS and OpenMP get their share of the cores (set before numpy loads)."""
+    for name in _THREAD_VARIABLES:
+        os.environ[name] = str(threads)
+
+
 class _Attempts:
     """Retry bookkeeping shared by the executors: each task gets ``1 + retries`` tries."""
 
@@ -192,7 +201,10 @@ class LocalExecutor:
         pending = list(todo)
         while pending:
             retry: list[Task] = []
-            with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(pending)), mp_context=context) as pool:
+            n = min(self.workers, len(pending))
+            share = max(1, (os.cpu_count() or 1) // n)
+            with cf.ProcessPoolExecutor(max_workers=n, mp_context=context, initializer=_limit_threads,
+                                        initargs=(share,)) as pool:
                 futures = {pool.submit(run_task, t, book.next_try(t)): t for t in pending}
                 for future in cf.as_completed(futures):
                     task = futures[future]
