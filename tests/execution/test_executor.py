@@ -153,7 +153,7 @@ def _ray_task_pids():
 
 
 def test_ray_sweep_survives_a_killed_worker(ray_local, tiny_labels, tmp_path):
-    tasks = _tasks(tiny_labels, tmp_path, epochs=400, gammas=(4.0,))
+    tasks = _tasks(tiny_labels, tmp_path, epochs=3000, gammas=(4.0,))
     results = {}
     runner = threading.Thread(target=lambda: results.setdefault("r", RayExecutor(retries=2).run(tasks)))
     runner.start()
@@ -162,9 +162,10 @@ def test_ray_sweep_survives_a_killed_worker(ray_local, tiny_labels, tmp_path):
     while killed is None and time.monotonic() < deadline and runner.is_alive():
         pids = _ray_task_pids()
         if pids:
-            time.sleep(1.0)  # mid-run, not at start-up
-            os.kill(pids[0], signal.SIGKILL)
-            killed = pids[0]
+            time.sleep(0.5)  # mid-run, not at start-up
+            if pids[0] in _ray_task_pids():  # still running its task, not idle after finishing it
+                os.kill(pids[0], signal.SIGKILL)
+                killed = pids[0]
         time.sleep(0.05)
     runner.join(timeout=240)
     assert killed is not None, "no running task was found to kill"
