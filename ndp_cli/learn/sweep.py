@@ -96,12 +96,17 @@ def _available_cores() -> int:
 
 
 def plan_workers(n_gammas: int, workers: int | None, device: str) -> tuple[int, int]:
-    """``(processes, torch threads per process)``; a GPU run trains the γ one after another."""
+    """``(processes, torch threads per process)``; a GPU run trains the γ one after another.
+
+    On the CPU each process trains with one thread: the network is small, and more
+    threads per step cost more in synchronization than they gain (several times slower
+    per step on a loaded machine).
+    """
     cores = _available_cores()
     if device == "cuda":
         return 1, max(1, cores)
     n = min(n_gammas, cores) if workers is None else max(1, min(workers, n_gammas))
-    return n, max(1, cores // n)
+    return n, 1
 
 
 def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any]) -> dict[str, Any]:
