@@ -6,12 +6,9 @@ evenly sampled pieces. Each piece carries its neighbour's relative position
 (world ENU, neighbour minus ego), interpolated from the same table onto the
 ego vehicle's clock.
 
-Samples where a vehicle is on the floor or touching it are left out (the
-nominal model knows no floor reaction): resting (rotor thrust below what could
-lift the vehicle while it neither moves nor accelerates), within ``contact_height_m`` of the
-floor (take-off and touch-down), and ``margin_s`` either side of those, where
-the impact still shows through the differentiator. It is decided from the log
-alone (height, velocity, rotor speeds); the floor is the model's ground plane.
+Samples where a vehicle is on the floor or touching it are left out
+(:func:`ndp_cli.labels.contact.ground_contact`, the same rule ``ndp label`` uses):
+the nominal model knows no floor reaction.
 """
 
 from __future__ import annotations
@@ -25,67 +22,13 @@ import pandas as pd
 
 from ndp_cli import tables as T
 from ndp_cli.errors import InputDataError
-from ndp_cli.labels.differentiate import tustin_derivative
+from ndp_cli.labels.contact import CONTACT_REASONS, ContactOptions, ground_contact, split_even
 from ndp_cli.model.dynamics import wrench_from_rotor_speeds
-from ndp_cli.model.effects import GROUND_HEIGHT_M, EffectInputs
+from ndp_cli.model.effects import EffectInputs
 from ndp_cli.model.frames import quat_normalize
 from ndp_cli.model.vehicle import Vehicle
 
 GAP_FACTOR = 1.5  # a step this many sample periods long splits a piece
-CONTACT_REASONS = ("resting", "floor_contact", "contact_margin")
-
-
-@dataclasses.dataclass(frozen=True)
-class ContactOptions:
-    """When a sample counts as on the ground or in contact with it (see the module docstring)."""
-
-    contact_height_m: float = 0.05  # above the floor (world ENU z = GROUND_HEIGHT_M)
-    lift_fraction: float = 0.8  # rotor thrust below this fraction of the weight cannot lift the vehicle
-    rest_speed_mps: float = 0.2
-    rest_accel_mps2: float = 1.0  # in flight, thrust below lift_fraction of the weight accelerates it downward
-    margin_s: float = 0.3
-    enabled: bool = True
-
-
-def ground_contact(
-    t_s: np.ndarray,
-    p_W: np.ndarray,
-    v_W: np.ndarray,
-    thrust_n: np.ndarray | None,
-    vehicle: Vehicle,
-    opts: ContactOptions = ContactOptions(),
-) -> np.ndarray:
-    """Per sample (n,): 0 free flight, else 1 + the index of its reason in :data:`CONTACT_REASONS`."""
-    reason = np.zeros(len(t_s), dtype=np.int8)
-    if not opts.enabled or len(t_s) == 0:
-        return reason
-    height = p_W[:, 2] - GROUND_HEIGHT_M
-    speed = np.linalg.norm(v_W, axis=-1)
-    near = height < opts.contact_height_m
-    if thrust_n is not None:
-        # thrust that cannot lift it, yet it neither moves nor accelerates: something holds it up
-        a_z = np.zeros(len(t_s))
-        for sl in _split_even(t_s):
-            a_z[sl] = tustin_derivative(t_s[sl], v_W[sl, 2], zero_phase=True).values
-        resting = (
-            (thrust_n < opts.lift_fraction * vehicle.weight_n)
-            & (speed < opts.rest_speed_mps)
-            & (np.abs(a_z) < opts.rest_accel_mps2)
-        )
-    else:  # no rotor speeds: a vehicle standing still on the floor is resting
-        resting = near & (speed < opts.rest_speed_mps)
-    touching = near | resting
-    if touching.any() and opts.margin_s > 0:
-        idx = np.flatnonzero(touching)
-        lo = np.searchsorted(t_s, t_s[idx] - opts.margin_s, side="left")
-        hi = np.searchsorted(t_s, t_s[idx] + opts.margin_s, side="right")
-        cover = np.zeros(len(t_s) + 1, dtype=int)
-        np.add.at(cover, lo, 1)
-        np.add.at(cover, hi, -1)
-        reason[np.cumsum(cover)[:-1] > 0] = 3
-    reason[near] = 2
-    reason[resting] = 1
-    return reason
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,15 +118,6 @@ def read_flight_table(path: str | Path) -> tuple[pd.DataFrame, Path]:
     return df, table_file
 
 
-def _split_even(t_s: np.ndarray) -> list[slice]:
-    if len(t_s) < 3:
-        return []
-    period = float(np.median(np.diff(t_s)))
-    breaks = np.flatnonzero(np.abs(np.diff(t_s) - period) > 0.05 * period) + 1
-    edges = [0, *breaks.tolist(), len(t_s)]
-    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b - a >= 3]
-
-
 def _free_runs(slices: list[slice], free: np.ndarray) -> list[slice]:
     """``slices`` cut again wherever ``free`` is False (runs of at least 3 samples)."""
     out = []
@@ -254,7 +188,7 @@ def load_flight_data(
         )
         for k, key in enumerate(CONTACT_REASONS):
             excluded[key] += int(np.sum(reason == k + 1))
-        for sl in _free_runs(_split_even(t_all), reason == 0):
+        for sl in _free_runs(split_even(t_all), reason == 0):
             t = t_all[sl]
             if t[-1] - t[0] < min_piece_s:
                 dropped += float(t[-1] - t[0])

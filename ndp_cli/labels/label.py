@@ -4,13 +4,12 @@ Per vehicle and segment: ``f_d = m dv/dt - f_n`` (:mod:`ndp_cli.labels.forces`),
 the first ``settle_taus`` time constants of each segment (and the last, for the
 zero-phase filter) dropped while the filter settles. Bias: the mean ``f_d``
 over hover samples (speed below ``hover_speed_mps``, at least ``hover_min_height_m``
-above the vehicle's floor, i.e. clear of ground effect) with no neighbour inside
+above the floor, i.e. clear of ground effect) with no neighbour inside
 the interaction region (horizontal distance below ``interaction_radius_m`` and
 height difference below ``interaction_height_m``) is subtracted per vehicle.
-Samples within ``ground_contact_m`` of the floor are not labelled: the floor's
-reaction is no disturbance to learn. The floor is the lowest height at which the
-vehicle rested (still, rotors giving under half its weight); a log in which it
-never rests has its floor at z = 0 (the world origin of motion capture).
+Samples in ground contact (:func:`ndp_cli.labels.contact.ground_contact`, the
+rule ``ndp diagnose`` uses too) are not labelled: the floor's reaction is no
+disturbance to learn.
 Pairs: for each ordered (ego, neighbour), features ``[p_n - p_e, v_n - v_e]``
 (world ENU) and the ego's ``f_d``; both directions are kept (the paper's
 doubling). Splits: contiguous time blocks (default; the same blocks for every
@@ -31,8 +30,10 @@ import pandas as pd
 from ndp_cli import tables
 from ndp_cli.artifacts import MANIFEST_NAME, atomic_path, make_manifest, sha256_file, write_json_atomic
 from ndp_cli.errors import InputDataError
+from ndp_cli.labels.contact import ContactOptions, ground_contact
 from ndp_cli.labels.forces import disturbance_tustin, nominal_force_W_n
 from ndp_cli.logs.ingest import FLIGHT_TABLE_NAME, read_flight_table
+from ndp_cli.model.effects import GROUND_HEIGHT_M
 from ndp_cli.model.vehicle import Vehicle, load_vehicle
 
 STAGE = "label"
@@ -53,7 +54,7 @@ class LabelOptions:
     seed: int = 0
     hover_speed_mps: float = 0.1
     hover_min_height_m: float = 0.5
-    ground_contact_m: float = 0.05
+    contact: ContactOptions = ContactOptions()
     interaction_radius_m: float = 0.8
     interaction_height_m: float = 2.0
     settle_taus: float = 5.0
@@ -86,11 +87,12 @@ def _vehicle_forces(
         )
     out = []
     tau = removed = 0.0
-    rotor = rows[list(tables.ROTOR_SPEED)].to_numpy()
-    thrust_n = vehicle.k_t_n_per_krpm2 * np.nansum(rotor**2, axis=1)
-    still = np.linalg.norm(rows[list(tables.VELOCITY)].to_numpy(), axis=1) < 0.05
-    resting = still & (thrust_n < 0.5 * vehicle.weight_n)
-    floor_m = float(rows["pz_m"].to_numpy()[resting].min()) if resting.any() else 0.0
+    rows = rows.drop_duplicates("t_s")
+    contact = ground_contact(
+        rows["t_s"].to_numpy(), rows[list(tables.POSITION)].to_numpy(), rows[list(tables.VELOCITY)].to_numpy(),
+        np.nansum(vehicle.rotor_thrusts_n(rows[list(tables.ROTOR_SPEED)].to_numpy()), axis=1), vehicle, o.contact,
+    )
+    in_contact = pd.Series(contact != 0, index=rows["t_s"].to_numpy())
     for _, seg in rows.groupby("segment", sort=True):
         seg = seg[seg[list(tables.ROTOR_SPEED)].notna().all(axis=1)]
         # ESC gaps leave NaN rows: split there too so every piece is evenly sampled
@@ -116,13 +118,13 @@ def _vehicle_forces(
             frame.insert(0, "t_s", part["t_s"].to_numpy()[keep])
             for c in tables.POSITION + tables.VELOCITY:
                 frame[c] = part[c].to_numpy()[keep]
-            frame["height_m"] = frame["pz_m"] - floor_m
+            frame["height_m"] = frame["pz_m"] - GROUND_HEIGHT_M
             out.append(frame)
     if not out:
         raise InputDataError(f"vehicle '{ns}': no segment long enough to label", path=source)
     frame = pd.concat(out, ignore_index=True)
     frame.insert(0, "vehicle", ns)
-    on_ground = (frame["height_m"] < o.ground_contact_m).to_numpy()
+    on_ground = in_contact.reindex(frame["t_s"].to_numpy(), fill_value=False).to_numpy(dtype=bool)
     frame = frame[~on_ground].reset_index(drop=True)
     frame.attrs["on_ground_samples"] = int(on_ground.sum())
     return frame, tau, removed
