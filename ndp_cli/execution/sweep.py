@@ -39,6 +39,7 @@ from ndp_cli.model.tomlio import read_toml
 
 SWEEP_SCHEMA_VERSION = 1
 REPLICATE_AXES = ("seed", "round")
+BOOKKEEPING = ("key", "status", "attempts", "wall_s", "error", "worker")  # columns every results row has
 
 # Stage name -> "module:function" of a task function ``fn(out_dir, **kwargs) -> dict``.
 STAGES: dict[str, str] = {}
@@ -178,7 +179,7 @@ def summarize(spec: SweepSpec, rows: Sequence[Mapping[str, Any]],
               axes: Sequence[str] | None = None) -> list[dict[str, Any]]:
     axes = list(axes if axes is not None else spec.grid)
     group_axes = [a for a in axes if a not in REPLICATE_AXES]
-    reserved = set(axes) | {"key", "status", "attempts", "wall_s", "error", "worker"}
+    reserved = set(axes) | set(BOOKKEEPING)
     groups: dict[tuple, list[Mapping[str, Any]]] = {}
     for row in rows:
         if row["status"] != "failed":

@@ -302,13 +302,7 @@ def fly(
                            field="arm")
     elif not options.sitl:
         raise InputDataError("choose --sitl or --connect URL", field="sitl")
-    predictor = None
-    model_entry = None
-    if options.controller == "ndp-nmpc":
-        predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
-                                      plan.gating.min_height_m)
-        model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
-                       "gamma": predictor.bundle.gamma}
+    predictor, model_entry = _predictor(plan, options)
     out = Path(out)
     inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
     round_metrics: list[dict[str, Any]] = []
@@ -347,6 +341,17 @@ def fly(
     if interrupted:
         raise FlyInterrupted(result)
     return result
+
+
+def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor | None, dict | None]:
+    """NDP-NMPC's predictor and the manifest's model entry (path, hash, γ); (None, None) for plain NMPC."""
+    if options.controller != "ndp-nmpc":
+        return None, None
+    predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
+                                  plan.gating.min_height_m)
+    entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
+             "gamma": predictor.bundle.gamma}
+    return predictor, entry
 
 
 def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_metrics: list[dict[str, Any]],
@@ -388,12 +393,7 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
         raise InputDataError("rounds run as parallel tasks only in the in-process lockstep SITL "
                              "(--sitl --lockstep)", field="executor")
     plan = effective_plan(load_plan(plan_path), options)
-    model_entry = None
-    if options.controller == "ndp-nmpc":
-        bundle = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
-                                   plan.gating.min_height_m).bundle
-        model_entry = {"path": str(options.model), "sha256": sha256_file(Path(options.model) / "model.npz"),
-                       "gamma": bundle.gamma}
+    _, model_entry = _predictor(plan, options)
     extra = {k: (str(v) if isinstance(v, Path) else v) for k in _TASK_FIELDS
              if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
     out = Path(out)
