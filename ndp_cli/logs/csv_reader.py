@@ -136,6 +136,8 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
         frame = pd.read_csv(path)
     except Exception as exc:  # noqa: BLE001 - pandas parse errors of many kinds
         raise InputDataError(f"cannot read CSV ({type(exc).__name__}: {exc})", path=path) from exc
+    if frame.empty:
+        raise InputDataError("no data rows (only a header); expected one row per sample", path=path)
     fields = doc.get("fields", {})
     vcfg = doc.get("vehicle", {})
     named = [doc["time"]["column"]] + [s["column"] for s in fields.values()]
@@ -152,8 +154,11 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
     else:
         groups = [(str(vcfg.get("name", path.stem)), frame)]
     scale = TIME_UNITS[str(doc["time"].get("unit", "s"))]
-    streams, used = [], []
+    streams, used, notes = [], [], []
     for ns, g in groups:
+        g, unsorted = _time_sorted(g, doc["time"]["column"], path)
+        if unsorted:
+            notes.append(f"vehicle '{ns}': {unsorted} of {len(g)} rows out of time order, sorted by time")
         t = g[doc["time"]["column"]].to_numpy(dtype=np.float64) * scale
         values = {grp: _group_values(g, fields, grp, map_path) for grp in GROUPS}
         p, pf = values["position"]
@@ -187,4 +192,18 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
                 stream = {"rotor": "esc", "specific_force": "imu", "battery": "battery"}.get(grp, "odometry")
                 cols = [fields[c]["column"] for c in GROUPS[grp][0]]
                 used.append(TopicUse(",".join(cols), f"csv:{grp}", ns, stream, len(t)))
-    return LogSource(path, "csv", tuple(streams), tuple(used), tuple(frame.columns))
+    return LogSource(path, "csv", tuple(streams), tuple(used), tuple(frame.columns), tuple(notes))
+
+
+def _time_sorted(rows: Any, column: str, path: Path) -> tuple[Any, int]:
+    """Rows in time order (stable) and how many were out of order (below the running maximum before)."""
+    try:
+        t = rows[column].to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputDataError("expected numbers in the time column", path=path, field=column) from None
+    finite = t[np.isfinite(t)]
+    running = np.maximum.accumulate(finite) if len(finite) else finite
+    unsorted = int(np.sum(finite[1:] < running[:-1]))
+    if not unsorted:
+        return rows, 0
+    return rows.iloc[np.argsort(t, kind="stable")], unsorted
