@@ -206,12 +206,13 @@ def test_duplicate_nonmonotonic_and_nan_stamps_are_dropped_and_counted(tmp_path)
         imu=vs.imu,
         battery=vs.battery,
     )
-    # a CSV keeps the rows in the order given (a bag writer would sort them by receive time)
+    # a CSV's rows are sorted by time (counted in a note): the out-of-order row becomes a duplicate of t[100]
     log = write_csv(tmp_path / "f.csv", [bad, flight_streams("uav1")])
     res = ingest([log], tmp_path / "out", IngestOptions(csv_map=_write_map(tmp_path / "map.toml")))
     odo = [s for s in res.flight.streams if s.vehicle == "uav0" and s.stream == "odometry"][0]
-    assert odo.dropped == {"nan_or_inf": 1, "duplicate": 1, "out_of_order": 1, "invalid_quaternion": 0}
-    assert res.manifest["dropped_total"]["duplicate"] == 4  # the CSV time column serves all 4 streams
+    assert odo.dropped == {"nan_or_inf": 1, "duplicate": 2, "out_of_order": 0, "invalid_quaternion": 0}
+    assert res.manifest["dropped_total"]["duplicate"] == 8  # the CSV time column serves all 4 streams
+    assert res.manifest["sources"][0]["notes"] == ["vehicle 'uav0': 1 of 400 rows out of time order, sorted by time"]
     assert np.all(np.isfinite(res.flight.table[list(tables.POSITION)].to_numpy()))
 
 
