@@ -31,7 +31,7 @@ import numpy as np
 from ndp_cli.errors import NdpError
 from ndp_cli.link import px4
 from ndp_cli.link.convert import attitude_q_from_wire, attitude_q_to_wire, flu_to_frd, frd_to_flu, ned_to_enu
-from ndp_cli.link.dialect import MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
+from ndp_cli.link.dialect import DIALECT_NAME, MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
 
 NAN = float("nan")
 
@@ -80,7 +80,7 @@ class Px4Client:
         self.target_system = target_system
         self.target_component = target_component
         self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                               dialect="common", autoreconnect=True)
+                                               dialect=DIALECT_NAME, autoreconnect=True)
         self.conn.mav.robust_parsing = True
         self.state = VehicleState()
         self.command_timeout_s = command_timeout_s

@@ -1,119 +1,112 @@
-"""The MAVLink 2 dialect ndp speaks: pymavlink's ``common`` plus ESC_STATUS and ESC_INFO.
+"""The MAVLink 2 dialect ndp speaks: pymavlink's ``common`` plus ESC_INFO and ESC_STATUS, built by mavgen.
 
 pymavlink 2.4.50's dialects lack ESC_INFO (290) and ESC_STATUS (291), which PX4
-sends with DShot telemetry; without them they decode as ``UNKNOWN_291``. When
-missing, the upstream definitions are registered here for sending and
-receiving (encode/send methods on ``MAVLink``, entries in ``mavlink_map``).
-Import :data:`mavlink` from this module, never the dialect directly.
+sends with DShot telemetry; without them they decode as ``UNKNOWN_291``. Their
+definitions are in ``esc.xml`` beside this module. On first use pymavlink's own
+generator (mavgen) builds one Python dialect from pymavlink's ``common.xml`` and
+``esc.xml`` into ndp's cache folder (the file name carries a hash of both XML
+files and pymavlink's version, so a new pymavlink or definition builds a new
+one); the module is installed as pymavlink's dialect ``ndp`` and selected with
+``mavutil.set_dialect``. Where pymavlink's ``common`` already has both
+messages, it is used as it is. Import :data:`mavlink` from this module, never a
+dialect directly.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import importlib.util
+import io
 import os
-import struct
+import py_compile
+import sys
+import tempfile
+from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import pymavlink  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-mavutil.set_dialect("common")
-mavlink = mavutil.mavlink
-
+DIALECT = "ndp"
+ESC_XML = Path(__file__).with_name("esc.xml")
+ESC_MESSAGE_IDS = (290, 291)
 MAV_CMD_NDP_LOCKSTEP_ADVANCE = 31010  # MAV_CMD_USER_1: param1 = frame index the world may advance to
 
 
-def _define(name: str, msg_id: int, crc_extra: int, fields: list[tuple[str, str, int]]) -> type:
-    """A pymavlink message class; ``fields`` are (name, struct code, array length) in declaration order."""
-    order = sorted(range(len(fields)), key=lambda k: -struct.calcsize(fields[k][1]))
-    ordered = [fields[k] for k in order]
-    fmt = "<" + "".join((f"{n}{c}" if n > 1 else c) for _, c, n in ordered)
-    fieldnames = [f[0] for f in fields]
-    cls_name = f"MAVLink_{name.lower()}_message"
-
-    def __init__(self, *args, **kwargs):
-        mavlink.MAVLink_message.__init__(self, msg_id, name)
-        self._fieldnames = fieldnames
-        self._instance_field = None
-        self._instance_offset = -1
-        values = dict(zip(fieldnames, args, strict=False))
-        values.update(kwargs)
-        for fname, _, n in fields:
-            setattr(self, fname, values.get(fname, [0] * n if n > 1 else 0))
-
-    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
-        flat: list = []
-        for fname, _, n in ordered:
-            v = getattr(self, fname)
-            flat.extend(list(v) if n > 1 else [v])
-        return self._pack(mav, crc_extra, cls.unpacker.pack(*flat), force_mavlink1=force_mavlink1)
-
-    attrs = {
-        "id": msg_id,
-        "msgname": name,
-        "fieldnames": fieldnames,
-        "ordered_fieldnames": [f[0] for f in ordered],
-        "fieldtypes": [c for _, c, _ in fields],
-        "fielddisplays_by_name": {},
-        "fieldenums_by_name": {},
-        "fieldunits_by_name": {},
-        "native_format": bytearray(fmt.encode()),
-        "orders": [order.index(k) for k in range(len(fields))],
-        "lengths": [n for _, _, n in ordered],
-        "array_lengths": [n if n > 1 else 0 for _, _, n in ordered],
-        "crc_extra": crc_extra,
-        "unpacker": struct.Struct(fmt),
-        "instance_field": None,
-        "instance_offset": -1,
-        "__init__": __init__,
-        "pack": pack,
-    }
-    cls = type(cls_name, (mavlink.MAVLink_message,), attrs)
-    setattr(mavlink, cls_name, cls)
-    setattr(mavlink, f"MAVLINK_MSG_ID_{name}", msg_id)
-    mavlink.mavlink_map[msg_id] = cls
-
-    def encode(self, *args, **kwargs):
-        return cls(*args, **kwargs)
-
-    def send(self, *args, force_mavlink1: bool = False, **kwargs):
-        return self.send(cls(*args, **kwargs), force_mavlink1=force_mavlink1)
-
-    setattr(mavlink.MAVLink, f"{name.lower()}_encode", encode)
-    setattr(mavlink.MAVLink, f"{name.lower()}_send", send)
-    return cls
+def cache_dir() -> Path:
+    """Where generated code is kept: ``$NDP_CACHE_DIR``, else ``$XDG_CACHE_HOME/ndp``, else ``~/.cache/ndp``."""
+    if os.environ.get("NDP_CACHE_DIR"):
+        return Path(os.environ["NDP_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ndp"
 
 
-def _register() -> None:
-    if 291 not in mavlink.mavlink_map:
-        _define(
-            "ESC_STATUS",
-            291,
-            10,
-            [
-                ("index", "B", 1),
-                ("time_usec", "Q", 1),
-                ("rpm", "i", 4),
-                ("voltage", "f", 4),
-                ("current", "f", 4),
-            ],
-        )
-    if 290 not in mavlink.mavlink_map:
-        _define(
-            "ESC_INFO",
-            290,
-            251,
-            [
-                ("index", "B", 1),
-                ("time_usec", "Q", 1),
-                ("counter", "H", 1),
-                ("count", "B", 1),
-                ("connection_type", "B", 1),
-                ("info", "B", 1),
-                ("failure_flags", "H", 4),
-                ("error_count", "I", 4),
-                ("temperature", "h", 4),
-            ],
-        )
+def _common_xml() -> Path:
+    return Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
 
 
-_register()
+def generate_dialect(out_py: Path, xml_files: list[Path]) -> Path:
+    """Run pymavlink's mavgen (Python 3, MAVLink 2) over ``xml_files`` into ``out_py``, atomically."""
+    from pymavlink.generator import mavgen, mavparse
+
+    out_py.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out_py.stem}.", suffix=".py", dir=out_py.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    opts = mavgen.Opts(str(tmp), mavparse.PROTOCOL_2_0, language="Python3", validate=False)
+    chatter = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter):
+            ok = mavgen.mavgen(opts, [str(p) for p in xml_files])
+        if not ok:
+            raise RuntimeError(f"mavgen failed on {[str(p) for p in xml_files]}: {chatter.getvalue()[-500:]}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out_py)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out_py
+
+
+def _generated_module_path() -> Path:
+    digest = hashlib.sha256()
+    for p in (_common_xml(), ESC_XML):
+        digest.update(p.read_bytes())
+    digest.update(getattr(pymavlink, "__version__", "").encode())
+    return cache_dir() / "mavlink" / f"{DIALECT}_{digest.hexdigest()[:16]}.py"
+
+
+def _install(path: Path):
+    """Import the generated module as ``pymavlink.dialects.v20.ndp`` and select it as mavutil's dialect."""
+    import pymavlink.dialects.v20 as v20
+
+    name = f"pymavlink.dialects.v20.{DIALECT}"
+    if not Path(importlib.util.cache_from_source(str(path))).exists():
+        with contextlib.suppress(OSError, py_compile.PyCompileError):  # compile once (1.7 MB of source)
+            py_compile.compile(str(path), doraise=True)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[name] = module
+    setattr(v20, DIALECT, module)
+    mavutil.set_dialect(DIALECT)
+    return mavutil.mavlink
+
+
+def _load():
+    mavutil.set_dialect("common")
+    if all(i in mavutil.mavlink.mavlink_map for i in ESC_MESSAGE_IDS):
+        return mavutil.mavlink, "common"
+    path = _generated_module_path()
+    if not path.is_file():
+        try:
+            generate_dialect(path, [_common_xml(), ESC_XML])
+        except OSError:  # cache not writable: the temporary folder of this user
+            path = Path(tempfile.gettempdir()) / f"ndp-{os.getuid()}" / path.parent.name / path.name
+            if not path.is_file():
+                generate_dialect(path, [_common_xml(), ESC_XML])
+    return _install(path), DIALECT
+
+
+mavlink, DIALECT_NAME = _load()
