@@ -38,10 +38,16 @@ class FlightPath:
         land = np.array([last[0], last[1], plan.landing_height_m])
         t_pattern, t_end = plan.pattern_window_s
         self.yaw_rad = vehicle.yaw_rad
+        legs = plan.leg_durations
+        if plan.stop_at_waypoints:  # a phase per leg: at rest at every waypoint
+            t_legs = t_pattern + np.concatenate([[0.0], np.cumsum(legs)[:-1]])
+            pattern = [_Phase(float(t0), wp[k:k + 2], legs[k:k + 1]) for k, t0 in enumerate(t_legs)]
+        else:
+            pattern = [_Phase(t_pattern, wp, legs)]
         self.phases = [
             _Phase(0.0, np.stack([start, first]), np.array([plan.takeoff_s])),
             _Phase(plan.takeoff_s, np.stack([first, first]), np.array([plan.settle_s])),
-            _Phase(t_pattern, wp, np.full(len(wp) - 1, plan.leg_s)),
+            *pattern,
             _Phase(t_end, np.stack([last, last]), np.array([plan.settle_s])),
             _Phase(t_end + plan.settle_s, np.stack([last, land]), np.array([plan.descent_s])),
         ]

@@ -8,6 +8,8 @@ A plan is a TOML file, world ENU, SI units::
     takeoff_s = 3.0                 # ground -> first waypoint
     settle_s = 2.0                  # hover before and after the pattern
     leg_s = 6.0                     # duration of every pattern segment (all vehicles in step)
+    # leg_durations_s = [6.0, ...]  # or one duration per leg (overrides leg_s)
+    # stop_at_waypoints = false     # true: every leg starts and ends at rest (a campaign's passes)
     landing_height_m = 0.3          # descend to this, then MAV_CMD_NAV_LAND
 
     [room]                          # the geofence box
@@ -31,8 +33,10 @@ A plan is a TOML file, world ENU, SI units::
     waypoints_m = [[-1.5, 0.0, 1.0], [1.5, 0.0, 1.0], ...]
 
 Each vehicle's timeline is the same: take-off from ``start_m`` to its first
-waypoint, hover, the pattern through its waypoints (one leg of ``leg_s`` per
-segment), hover, descend above its last waypoint, land. The tracking metrics
+waypoint, hover, the pattern through its waypoints (one leg of ``leg_s``, or of
+its ``leg_durations_s`` entry, per segment; smooth through the waypoints, or at
+rest at each with ``stop_at_waypoints``), hover, descend above its last
+waypoint, land. The tracking metrics
 cover the pattern (:attr:`FlightPlan.pattern_window_s`).
 """
 
@@ -112,16 +116,25 @@ class FlightPlan:
     safety: SafetyLimits = SafetyLimits()
     gating: Gating = Gating()
     source: str | None = None
+    leg_durations_s: tuple[float, ...] | None = None  # None: leg_s for every leg
+    stop_at_waypoints: bool = False
 
     @property
     def legs(self) -> int:
         return len(self.vehicles[0].waypoints_m) - 1
 
     @property
+    def leg_durations(self) -> np.ndarray:
+        """Duration of every pattern leg (s)."""
+        if self.leg_durations_s is not None:
+            return np.asarray(self.leg_durations_s, dtype=float)
+        return np.full(self.legs, self.leg_s)
+
+    @property
     def pattern_window_s(self) -> tuple[float, float]:
         """Start and end of the pattern on the round's clock (s from the start of the take-off)."""
         t0 = self.takeoff_s + self.settle_s
-        return t0, t0 + self.legs * self.leg_s
+        return t0, t0 + float(np.sum(self.leg_durations))
 
     @property
     def flight_s(self) -> float:
@@ -136,7 +149,7 @@ class FlightPlan:
 
 _TOP = {
     "name", "rounds", "control_rate_hz", "takeoff_s", "settle_s", "leg_s", "landing_height_m", "descent_s",
-    "room", "safety", "gating", "vehicles",
+    "room", "safety", "gating", "vehicles", "leg_durations_s", "stop_at_waypoints",
 }
 
 
@@ -253,6 +266,18 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
     if len(legs) != 1:
         raise _fail(p, "vehicles", "the same number of waypoints for every vehicle (they fly in step)",
                     {v.name: len(v.waypoints_m) for v in vehicles})
+    durations = data.get("leg_durations_s")
+    if durations is not None:
+        n_legs = len(vehicles[0].waypoints_m) - 1
+        if (not isinstance(durations, list) or len(durations) != n_legs
+                or not all(isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d) and d > 0
+                           for d in durations)):
+            raise _fail(p, "leg_durations_s", f"a list of {n_legs} positive durations in s (one per leg)",
+                        durations)
+        durations = tuple(float(d) for d in durations)
+    stop = data.get("stop_at_waypoints", False)
+    if not isinstance(stop, bool):
+        raise _fail(p, "stop_at_waypoints", "true or false", stop)
     plan = FlightPlan(
         name=name,
         vehicles=tuple(vehicles),
@@ -267,6 +292,8 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
         safety=safety,
         gating=gating,
         source=str(path),
+        leg_durations_s=durations,
+        stop_at_waypoints=stop,
     )
     return plan
 

@@ -67,3 +67,22 @@ def test_missing_and_broken_files(tmp_path):
         load_plan(tmp_path / "nope.toml")
     with pytest.raises(PlanError, match="not valid TOML"):
         load_plan(write_plan(tmp_path, "rounds = = 3"))
+
+
+def test_leg_durations_and_stops_at_waypoints(tmp_path):
+    text = SHORT_PLAN.replace("leg_s = 2.5", "leg_s = 2.5\nleg_durations_s = [2.0, 4.0]\nstop_at_waypoints = true")
+    plan = load_plan(write_plan(tmp_path, text))
+    t0, t1 = plan.pattern_window_s
+    assert t1 - t0 == pytest.approx(6.0)
+    path = FlightPath(plan, plan.vehicles[0])
+    t_way = t0 + np.array([0.0, 2.0, 6.0])
+    np.testing.assert_allclose(path.derivative(t_way, 0), np.asarray(plan.vehicles[0].waypoints_m), atol=1e-12)
+    np.testing.assert_allclose(path.derivative(t_way, 1), 0.0, atol=1e-12)  # at rest at every waypoint
+    # rest-to-rest minimum snap over D in T peaks at 35/16 D / T, mid-leg
+    peak = np.abs(path.derivative(np.array([t0 + 1.0, t0 + 4.0]), 1)[:, 0])
+    np.testing.assert_allclose(peak, [35 / 16 * 1.6 / 2.0, 35 / 16 * 1.6 / 4.0], rtol=1e-9)
+    for bad in ("leg_durations_s = [2.0]", "leg_durations_s = [2.0, -1.0]", 'leg_durations_s = "x"'):
+        with pytest.raises(PlanError, match="field 'leg_durations_s'"):
+            load_plan(write_plan(tmp_path, SHORT_PLAN.replace("leg_s = 2.5", bad)))
+    with pytest.raises(PlanError, match="field 'stop_at_waypoints'"):
+        load_plan(write_plan(tmp_path, SHORT_PLAN.replace("leg_s = 2.5", "stop_at_waypoints = 1")))
