@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ndp_cli.control.hover_throttle import HoverThrottleEstimator, HoverThrottleOptions
-from ndp_cli.control.nmpc import STATUS_FALLBACK_HOVER, Nmpc, NmpcOptions, NmpcResult
+from ndp_cli.control.nmpc import Nmpc, NmpcOptions, NmpcResult
 from ndp_cli.control.reference import TrajectoryServer
 from ndp_cli.fly.bus import SharedPlan
 from ndp_cli.fly.predict import DownwashPredictor
@@ -73,7 +73,6 @@ class VehicleController:
         self.plan: SharedPlan | None = None
         self.last_throttle = 0.0
         self.last_fd_z_n = 0.0
-        self.fail_next = 0  # test hook: make the next n solves report a failure
 
     def spinup_throttle(self, fraction: float) -> float:
         """The ground spin-up ramp: from 0.1 to 45 % of the prior hover throttle (never lifts off)."""
@@ -113,11 +112,6 @@ class VehicleController:
         fd = self.disturbance_sequence(t_s, neighbours)
         ref = self.server.reference(t_s, fd if self.predictor is not None else None)
         res = self.nmpc.step(x_meas, ref, fd)
-        if self.fail_next > 0:
-            self.fail_next -= 1
-            res = dataclasses.replace(res, fallback=True, status=STATUS_FALLBACK_HOVER,
-                                      u=self.nmpc.hover_input.copy())
-            self.nmpc.reset()
         u = res.u
         throttle = self.throttle(float(u[0]))
         self.last_throttle = throttle

@@ -149,7 +149,6 @@ def fly_round(
                 s = link.state
                 if s.t_s != last_t[i]:
                     last_t[i], last_rx[i] = s.t_s, now
-                failed_before = ctl.fail_next > 0
                 x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
                 verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, None)
                 if verdict.action == sf.LINK_LOST:
@@ -163,7 +162,7 @@ def fly_round(
                     continue
                 ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
                 cmd = ctl.step(t, x, bus.neighbours(name))
-                nmpc_failed = cmd.result.fallback or failed_before
+                nmpc_failed = cmd.result.fallback
                 verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, nmpc_failed)
                 rates, thrust = cmd.rate_B_radps, cmd.thrust_normalized
                 if verdict.action == sf.FAILSAFE:

@@ -96,10 +96,30 @@ def test_tilt_limit_triggers_the_failsafe(short_plan, tmp_path):
         assert c.contact and not c.armed
 
 
+def failing_solves(controller, n: int) -> None:
+    """Make the controller's next ``n`` NMPC solves report a failure (the NMPC's own hover fallback)."""
+    import dataclasses
+
+    from ndp_cli.control.nmpc import STATUS_FALLBACK_HOVER
+
+    nmpc, solve = controller.nmpc, controller.nmpc.step
+    left = [n]
+
+    def step(*args, **kwargs):
+        res = solve(*args, **kwargs)
+        if left[0] <= 0:
+            return res
+        left[0] -= 1
+        nmpc.reset()
+        return dataclasses.replace(res, fallback=True, status=STATUS_FALLBACK_HOVER, u=nmpc.hover_input.copy())
+
+    nmpc.step = step
+
+
 def test_solver_failure_sends_hover_then_failsafe_hold(short_plan, tmp_path):
     def fail_briefly(session, controllers):
-        controllers[0].fail_next = 3  # three failed solves: hover commands, then the NMPC again
-        controllers[1].fail_next = 100  # repeated failures: failsafe (hold), stream stopped
+        failing_solves(controllers[0], 3)  # three failed solves: hover commands, then the NMPC again
+        failing_solves(controllers[1], 100)  # repeated failures: failsafe (hold), stream stopped
 
     out, world = _fly_with(short_plan, tmp_path, 4.0, fail_briefly)
     ev0 = _events(out, "uav0")
