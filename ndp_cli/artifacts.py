@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import hashlib
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,29 +39,263 @@ def sha256_file(path: str | Path, chunk_bytes: int = 1 << 20) -> str:
     return digest.hexdigest()
 
 
-@contextlib.contextmanager
-def atomic_path(target: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``target``; rename it over ``target`` on success.
+# --- the swap ------------------------------------------------------------------------------------
+#
+# A folder cannot be replaced by one rename. Where Linux offers renameat2(RENAME_EXCHANGE) the staged
+# folder and the old one trade places in one atomic step; elsewhere the old folder is first renamed
+# aside to a fixed name beside the target (``.<name>.ndp-old``), the new one renamed in, and the aside
+# copy deleted. A process killed between those two renames leaves the aside copy, which the next write
+# of the same target (or :func:`recover`) renames back, so no interrupt loses both results.
 
-    Works for files and folders: whatever the caller creates at the yielded
-    path replaces ``target`` only when the block exits without an exception.
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+_TMP_TAG = ".ndp-"
+_ASIDE_SUFFIX = ".ndp-old"
+_renameat2: Any = None
+
+
+def _libc_renameat2() -> Any:
+    global _renameat2
+    if _renameat2 is None:
+        try:
+            import ctypes
+
+            fn = ctypes.CDLL(None, use_errno=True).renameat2
+            fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+            fn.restype = ctypes.c_int
+            _renameat2 = fn
+        except (OSError, AttributeError):
+            _renameat2 = False
+    return _renameat2 or None
+
+
+def exchange_paths(a: Path, b: Path) -> bool:
+    """Swap two existing paths atomically (renameat2 RENAME_EXCHANGE); False where that is not supported."""
+    import ctypes
+
+    fn = _libc_renameat2()
+    if fn is None:
+        return False
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EPERM):
+        return False  # a file system or kernel without the flag
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def aside_path(target: Path) -> Path:
+    """Where the fallback swap keeps the old ``target`` while the new one is renamed in."""
+    return target.parent / f".{target.name}{_ASIDE_SUFFIX}"
+
+
+def recover(target: str | Path) -> None:
+    """Finish a swap that a killed process left half done, and remove its dead staging folders.
+
+    An aside copy with no target is the old result: it goes back. An aside copy beside a target is
+    an old result already replaced: it goes. Staging folders of processes no longer alive go.
     """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    aside = aside_path(target)
+    if os.path.lexists(aside):
+        if os.path.lexists(target):
+            _remove(aside)
+        else:
+            os.replace(aside, target)
+    prefix = f".{target.name}{_TMP_TAG}"
+    try:
+        leftovers = [p for p in target.parent.iterdir() if p.name.startswith(prefix) and p.name.endswith(".tmp")]
+    except OSError:
+        return
+    for p in leftovers:
+        pid = p.name[len(prefix):].split(".", 1)[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
+def _swap_in(staged: Path, target: Path) -> None:
+    """Put ``staged`` at ``target``; an old folder there ends up at ``staged`` (deleted with the staging)."""
+    if not (target.is_dir() and not target.is_symlink()):
+        os.replace(staged, target)  # files (and a new target): one atomic rename
+        return
+    if exchange_paths(staged, target):
+        return
+    aside = aside_path(target)
+    os.replace(target, aside)
+    try:
+        os.replace(staged, target)
+    except BaseException:
+        os.replace(aside, target)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _write_error(exc: OSError, target: Path, staging: Path) -> ArtifactError | None:
+    """An OS error about the staging folder, told about ``target`` (None: it concerns another path)."""
+    names = [str(n) for n in (exc.filename, getattr(exc, "filename2", None)) if n]
+    if names and not any(n.startswith(str(staging)) or n.startswith(str(target)) for n in names):
+        return None
+    if not names and exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
+        return None  # e.g. a socket error of the stage's own work
+    reason = exc.strerror or type(exc).__name__
+    return ArtifactError(f"cannot write here ({reason}); choose another output path or free the space", path=target)
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; put it at ``target`` on success.
+
+    Works for files and folders: whatever the caller creates at the yielded
+    path replaces ``target`` only when the block exits without an exception,
+    and at no moment are both the old and the new result gone (see above).
+    """
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        recover(target)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{_TMP_TAG}{os.getpid()}.", suffix=".tmp",
+                                    dir=target.parent))
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ArtifactError(f"cannot create the output here ({reason}); choose another output path",
+                            path=target) from exc
     staged = tmp / target.name
     try:
-        yield staged
-        if not staged.exists():
-            raise ArtifactError("stage produced nothing", path=target)
-        if target.is_dir() and not target.is_symlink():
-            old = tmp / (target.name + ".old")
-            os.replace(target, old)
-            os.replace(staged, target)
-        else:
-            os.replace(staged, target)
+        try:
+            yield staged
+            if not os.path.lexists(staged):
+                raise ArtifactError("stage produced nothing", path=target)
+            _swap_in(staged, target)
+        except OSError as exc:
+            mapped = _write_error(exc, target, tmp)
+            if mapped is None:
+                raise
+            raise mapped from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+# --- output folders are owned ----------------------------------------------------------------------
+
+# Files that mark a folder as written by ndp, and the stage each names (None: read it from the file).
+_OWNER_FILES = (MANIFEST_NAME, "metrics.json", "meta.json", "task.json")
+
+
+def written_by(folder: str | Path) -> str | None:
+    """The ndp stage that wrote ``folder`` ("task" for an executor task), or None when ndp did not."""
+    folder = Path(folder)
+    for name in _OWNER_FILES:
+        path = folder / name
+        if not path.is_file():
+            continue
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(doc, dict):
+            continue
+        if name == "task.json":
+            if "inputs_hash" in doc and "fn" in doc:
+                return "task"
+        elif doc.get("tool") == "ndp" or (name == "metrics.json" and doc.get("stage") == "train"):
+            return str(doc.get("stage") or "ndp")
+    return None
+
+
+def _is_empty_dir(path: Path) -> bool:
+    try:
+        return not any(path.iterdir())
+    except OSError:
+        return False
+
+
+def check_output_dir(
+    target: str | Path,
+    inputs: Iterable[str | Path | None] = (),
+    *,
+    stage: str | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Refuse an output folder that would destroy what ndp did not write; return it.
+
+    ``target`` must not be, or contain, any of ``inputs`` (even with ``overwrite``: replacing
+    it would delete them). An existing ``target`` must be an empty folder or a folder that
+    ``ndp <stage>`` wrote; anything else (a file, a folder of someone's data, another stage's
+    output) is replaced only with ``overwrite``.
+    """
+    target = Path(target)
+    resolved = target.resolve()
+    for item in inputs:
+        if item is None:
+            continue
+        inp = Path(item).resolve()
+        if inp == resolved or resolved in inp.parents:
+            what = "is" if inp == resolved else "contains"
+            raise ArtifactError(
+                f"the output folder {what} the input {item}: writing it would delete that input; "
+                "choose an output folder outside the inputs",
+                path=target,
+            )
+    recover(target)
+    if not os.path.lexists(target):
+        return target
+    if overwrite:
+        return target
+    if not target.is_dir() or target.is_symlink():
+        raise ArtifactError("exists and is not a folder; choose another --out, or pass --overwrite to replace it",
+                            path=target)
+    if _is_empty_dir(target):
+        return target
+    owner = written_by(target)
+    if owner is None:
+        raise ArtifactError(
+            "exists and was not written by ndp (no ndp manifest); choose another --out, "
+            "or pass --overwrite to replace it and everything in it",
+            path=target,
+        )
+    if stage is not None and owner != stage:
+        raise ArtifactError(
+            f"holds the output of 'ndp {owner}', not of 'ndp {stage}'; choose another --out, "
+            "or pass --overwrite to replace it",
+            path=target,
+        )
+    return target
+
+
+@contextlib.contextmanager
+def atomic_dir(
+    target: str | Path,
+    inputs: Iterable[str | Path | None] = (),
+    *,
+    stage: str | None = None,
+    overwrite: bool = False,
+) -> Iterator[Path]:
+    """An owned output folder: :func:`check_output_dir`, then a staging folder swapped in on success."""
+    inputs = tuple(inputs)
+    check_output_dir(target, inputs, stage=stage, overwrite=overwrite)
+    with atomic_path(target) as staging:
+        staging.mkdir()
+        yield staging
+        check_output_dir(target, inputs, stage=stage, overwrite=overwrite)  # nothing changed meanwhile
 
 
 def write_text_atomic(target: str | Path, text: str) -> Path:

@@ -30,6 +30,16 @@ def debug_enabled() -> bool:
     return _cli_state["debug"]
 
 
+def overwrite_option() -> Any:
+    """The ``--overwrite`` option of every command that writes an output folder."""
+    return typer.Option(
+        False,
+        "--overwrite",
+        help="Replace an existing --out that ndp did not write, or that another stage wrote "
+        "(never one holding an input).",
+    )
+
+
 def _is_cli_exception(exc: BaseException) -> bool:
     return type(exc).__module__.split(".")[0] in ("typer", "click")
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -20,6 +20,7 @@ def register(app: typer.Typer) -> None:
         min_gain: float = typer.Option(0.05, "--min-gain", help="Held-out residual fraction a candidate must remove."),
         candidate: list[str] = typer.Option(None, "--candidate", help="Test only these effects (repeatable)."),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Measure the model-data gap, name the missing effect with its evidence, write an augmented model."""
         import dataclasses
@@ -32,7 +33,7 @@ def register(app: typer.Typer) -> None:
             figures=not no_figures,
             candidates=tuple(candidate) if candidate else None,
         )
-        result = diagnose(flights, vehicle, out, model, opts)
+        result = diagnose(flights, vehicle, out, model, opts, overwrite=overwrite)
         console.print(f"verdict: {result.verdict}")
         for e in result.named:
             params = ", ".join(

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def _fmt(x: float, scale: float = 100.0, digits: int = 2) -> str:
@@ -68,6 +68,7 @@ def register(app: typer.Typer) -> None:
                                      "in-process SITL): local or ray. Default: one round after another."),
         workers: int = typer.Option(None, "--workers", help="With --executor: processes (local) or Ray CPUs."),
         ray_address: str = typer.Option(None, "--ray-address", help="With --executor ray: cluster to attach to."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Fly the plan's rounds; write tracking tables, MAVROS logs, metrics and a summary."""
         from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, read_summary
@@ -99,9 +100,9 @@ def register(app: typer.Typer) -> None:
                 from ndp_cli.fly.stage import fly_rounds_on
 
                 runner = make_executor(executor, workers=workers, ray_address=ray_address)
-                result = fly_rounds_on(runner, plan, out, options, on_round=on_round)
+                result = fly_rounds_on(runner, plan, out, options, on_round=on_round, overwrite=overwrite)
             else:
-                result = run_fly(plan, out, options, on_round=on_round)
+                result = run_fly(plan, out, options, on_round=on_round, overwrite=overwrite)
         except FlyInterrupted as exc:
             console.print(f"interrupted: vehicles landed; {exc.result.summary['rounds']} round(s) kept in "
                           f"{exc.result.out}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -23,6 +23,7 @@ def register(app: typer.Typer) -> None:
         refine_clock: bool = typer.Option(
             False, "--refine-clock", help="Refine vehicle clock offsets by cross-correlating their velocities."
         ),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Read flight logs into the canonical per-vehicle flight table on a common time base."""
         from ndp_cli.logs.ingest import IngestOptions, ingest
@@ -35,7 +36,7 @@ def register(app: typer.Typer) -> None:
             csv_map=csv_map,
             vehicle_file=vehicle,
         )
-        result = ingest(logs, out, options)
+        result = ingest(logs, out, options, overwrite=overwrite)
         m = result.manifest
         console.print(f"wrote {result.out} ({len(result.flight.table)} rows)")
         for ns, info in m["vehicles"].items():

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -23,6 +23,7 @@ def register(app: typer.Typer) -> None:
         test_fraction: float = typer.Option(0.25, "--test-fraction", help="Share of samples/blocks for testing."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split."),
         plots: bool = typer.Option(True, "--plots/--no-plots", help="Write a PNG per vehicle pair."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Compute f_d = m dv/dt - f_n per vehicle, remove the hover bias, pair the vehicles, split."""
         from ndp_cli.labels.label import LabelOptions, label
@@ -36,7 +37,7 @@ def register(app: typer.Typer) -> None:
             seed=seed,
             plots=plots,
         )
-        result = label(flight_dir, out, vehicle, options)
+        result = label(flight_dir, out, vehicle, options, overwrite=overwrite)
         m = result.manifest
         console.print(f"wrote {result.out} ({len(result.labels)} labelled samples)")
         d = m["differentiator"]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def default_out(inputs: list[Path]) -> Path:
@@ -43,6 +43,7 @@ def register(app: typer.Typer) -> None:
         max_offset_s: float = typer.Option(
             0.0, "--max-offset-s", help="Clock offset searched when aligning a flight to --reference (s)."
         ),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Tables of RMSE, reductions, deviations and solver times, the Fig. 7 and Fig. 6 analogues."""
         from ndp_cli.report.stage import ReportOptions, build_report
@@ -57,7 +58,7 @@ def register(app: typer.Typer) -> None:
             reference=reference,
             max_offset_s=max_offset_s,
         )
-        result = build_report(inputs, options)
+        result = build_report(inputs, options, overwrite=overwrite)
         for h in result.headlines:
             console.print(
                 f"{h.vehicle} z RMSE: {h.run} {h.z_rmse_m:.4f} m vs {h.baseline} {h.baseline_z_rmse_m:.4f} m "

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_cli.artifacts import atomic_path, make_manifest, write_json_atomic, write_text_atomic
+from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, write_json_atomic, write_text_atomic
 from ndp_cli.diagnose import gap
 from ndp_cli.diagnose.data import ContactOptions, FlightData, load_flight_data
 from ndp_cli.diagnose.select import (
@@ -150,6 +150,8 @@ def diagnose(
     out_dir: str | Path,
     model_path: str | Path | None = None,
     options: DiagnoseOptions | None = None,
+    *,
+    overwrite: bool = False,
 ) -> DiagnoseResult:
     """Run the diagnosis and write its folder atomically (nothing is written when an input is bad)."""
     opts = options or DiagnoseOptions()
@@ -173,6 +175,7 @@ def diagnose(
             path=data.table_file,
             field="t_s",
         )
+    check_output_dir(out_dir, [flights, vehicle_path, model_path], stage="diagnose", overwrite=overwrite)
 
     # 1. the gap of the current model
     resid = [gap.residual(p.inputs, base_effects) for p in data.pieces]
@@ -319,8 +322,7 @@ def diagnose(
         }
 
     out_dir = Path(out_dir)
-    with atomic_path(out_dir) as tmp:
-        tmp.mkdir()
+    with atomic_dir(out_dir, [flights, vehicle_path, model_path], stage="diagnose", overwrite=overwrite) as tmp:
         if named:
             evidence = {
                 e.name: {

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import atomic_path, make_manifest, sha256_file, write_json_atomic
+from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, sha256_file, write_json_atomic
 from ndp_cli.errors import InputDataError, NdpError
 from ndp_cli.fly import outputs
 from ndp_cli.fly.bus import LocalBus, UdpBus
@@ -289,8 +289,11 @@ def fly(
     on_round: Callable[[int, dict[str, Any]], None] | None = None,
     on_step: Callable[[float], None] | None = None,
     session_hook: Callable[[Any, list], None] | None = None,
+    *,
+    overwrite: bool = False,
 ) -> FlyResult:
     """Fly every round of the plan with ``options.controller``; write the run folder ``out``."""
+    check_output_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite)
     plan = plan_path if isinstance(plan_path, FlightPlan) else load_plan(plan_path)
     plan = effective_plan(plan, options)
     if options.connect:
@@ -309,8 +312,7 @@ def fly(
     interrupted = False
     mode = ("connect" if options.connect else
             f"sitl-{options.transport}-{'lockstep' if options.lockstep else 'realtime'}")
-    with atomic_path(out) as tmp:
-        tmp.mkdir()
+    with atomic_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite) as tmp:
         for r in range(options.first_round, options.first_round + plan.rounds):
             session = _Session(plan, options, r)
             bus = _bus(options)
@@ -377,8 +379,15 @@ _TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m"
                 "prediction_lead_s")
 
 
+def _owned_inputs(plan_path: Any, options: FlyOptions) -> list[Any]:
+    """The files a run reads, which its output folder must not hold."""
+    plan = plan_path.source if isinstance(plan_path, FlightPlan) else plan_path
+    return [plan, options.model, options.scenario, options.vehicle_file]
+
+
 def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options: FlyOptions = FlyOptions(),
-                  on_round: Callable[[int, dict[str, Any]], None] | None = None) -> FlyResult:
+                  on_round: Callable[[int, dict[str, Any]], None] | None = None, *,
+                  overwrite: bool = False) -> FlyResult:
     """Fly each round as an independent lockstep SITL task on ``executor``; the same run folder as :func:`fly`.
 
     Rounds are deterministic for their seed, so the numbers equal a sequential
@@ -398,8 +407,8 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
              if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
     out = Path(out)
     rounds = range(options.first_round, options.first_round + plan.rounds)
-    with atomic_path(out) as tmp:
-        tmp.mkdir()
+    check_output_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite)
+    with atomic_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite) as tmp:
         work = tmp / "tasks"
         tasks = [Task(f"round_{r:02d}", "ndp_cli.fly.tasks:fly_round",
                       {"plan": str(Path(plan_path).resolve()), "controller": options.controller,

@@ -28,7 +28,14 @@ import numpy as np
 import pandas as pd
 
 from ndp_cli import tables
-from ndp_cli.artifacts import MANIFEST_NAME, atomic_path, make_manifest, sha256_file, write_json_atomic
+from ndp_cli.artifacts import (
+    MANIFEST_NAME,
+    atomic_dir,
+    check_output_dir,
+    make_manifest,
+    sha256_file,
+    write_json_atomic,
+)
 from ndp_cli.errors import InputDataError
 from ndp_cli.labels.contact import ContactOptions, ground_contact
 from ndp_cli.labels.forces import disturbance_tustin, nominal_force_W_n
@@ -130,6 +137,20 @@ def _vehicle_forces(
     return frame, tau, removed
 
 
+def _check_columns(table: pd.DataFrame, source: Path) -> None:
+    """Refuse a flight table whose state columns are NaN throughout for a vehicle (nothing could be labelled)."""
+    state = list(tables.POSITION + tables.VELOCITY + tables.QUATERNION)
+    for ns, rows in table.groupby("vehicle", sort=True):
+        empty = [c for c in state if c in rows.columns and not np.isfinite(rows[c].to_numpy(dtype=float)).any()]
+        if empty:
+            raise InputDataError(
+                f"vehicle '{ns}': no finite value in {', '.join(empty)} ({len(rows)} rows); "
+                "re-run 'ndp ingest' on a log with that state",
+                path=source,
+                field=empty[0],
+            )
+
+
 def _assign_split(t_s: np.ndarray, o: LabelOptions, t0: float) -> tuple[np.ndarray, dict[str, Any]]:
     rng = np.random.default_rng(o.seed)
     if o.split == "random":
@@ -175,6 +196,8 @@ def label(
     out: str | Path,
     vehicle_file: str | Path | None = None,
     options: LabelOptions = LabelOptions(),
+    *,
+    overwrite: bool = False,
 ) -> LabelResult:
     """Label the flight tables in ``flight_dir``; write ``out/`` (labels, manifest, plots) atomically."""
     o = options
@@ -182,9 +205,15 @@ def label(
         raise InputDataError(f"unknown split '{o.split}'; expected one of {list(SPLITS)}", field="split")
     if not 0 < o.test_fraction < 1:
         raise InputDataError("test fraction must be in (0, 1)", field="test_fraction")
+    if not (np.isfinite(o.block_s) and o.block_s > 0):
+        raise InputDataError(f"block length must be a positive number of seconds, got {o.block_s}", field="block_s")
+    if o.tau_s is not None and not (np.isfinite(o.tau_s) and o.tau_s > 0):
+        raise InputDataError(f"time constant must be a positive number of seconds, got {o.tau_s}", field="tau_s")
     flight_dir, out = Path(flight_dir), Path(out)
+    check_output_dir(out, [flight_dir, vehicle_file], stage=STAGE, overwrite=overwrite)
     vehicle = load_vehicle(vehicle_file)
     table, flight_manifest = read_flight_table(flight_dir)
+    _check_columns(table, flight_dir / flight_manifest.get("table", FLIGHT_TABLE_NAME))
     names = sorted(table["vehicle"].unique())
     if len(names) < 2:
         raise InputDataError(f"labels need at least two vehicles, the flight table has {names}", path=flight_dir)
@@ -232,8 +261,18 @@ def label(
         raise InputDataError("no pair of vehicles has labelled samples at the same times", path=flight_dir)
     labels = pd.concat(pairs, ignore_index=True)
     labels = labels[np.all(np.isfinite(labels[list(tables.LABEL_FEATURES + tables.LABEL_TARGETS)]), axis=1)]
+    if labels.empty:
+        raise InputDataError("no finite labelled sample: every pair's features or forces are NaN", path=flight_dir)
     split, split_info = _assign_split(labels["t_s"].to_numpy(), o, float(table["t_s"].min()))
     labels = labels.assign(split=split).reset_index(drop=True)[list(tables.LABEL_COLUMNS)]
+    for part in ("train", "test"):
+        if not (labels.split == part).any():
+            raise InputDataError(
+                f"the {o.split} split leaves no {part} rows ({len(labels)} samples"
+                + (f", {split_info['blocks']} block(s) of {o.block_s:g} s" if o.split == "blocks" else "")
+                + "); use a shorter --block-s, another --test-fraction or a longer flight",
+                path=flight_dir,
+            )
 
     flight_path = flight_dir / flight_manifest.get("table", FLIGHT_TABLE_NAME)
     manifest = make_manifest(
@@ -262,8 +301,7 @@ def label(
         },
         rows_by_split={s: int((labels.split == s).sum()) for s in ("train", "test")},
     )
-    with atomic_path(out) as tmp:
-        tmp.mkdir()
+    with atomic_dir(out, [flight_dir, vehicle_file], stage=STAGE, overwrite=overwrite) as tmp:
         labels.to_parquet(tmp / LABEL_TABLE_NAME, index=False)
         if o.plots:
             (tmp / "plots").mkdir()

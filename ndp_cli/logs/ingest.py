@@ -16,7 +16,15 @@ from typing import Any
 import pandas as pd
 
 from ndp_cli import tables
-from ndp_cli.artifacts import MANIFEST_NAME, atomic_path, make_manifest, read_manifest, sha256_file, write_json_atomic
+from ndp_cli.artifacts import (
+    MANIFEST_NAME,
+    atomic_dir,
+    check_output_dir,
+    make_manifest,
+    read_manifest,
+    sha256_file,
+    write_json_atomic,
+)
 from ndp_cli.errors import ArtifactError, InputDataError
 from ndp_cli.logs import detect
 from ndp_cli.logs.canonical import CanonicalOptions, FlightTable, build_flight_table
@@ -74,11 +82,15 @@ def _vehicle_entry(vehicle_file: Path | None) -> dict[str, Any]:
     return {"path": str(vehicle_file), "sha256": sha256_file(vehicle_file)}
 
 
-def ingest(logs: list[str | Path], out: str | Path, options: IngestOptions = IngestOptions()) -> IngestResult:
-    """Read ``logs``, build the canonical flight table, write ``out/`` (atomically)."""
+def ingest(
+    logs: list[str | Path], out: str | Path, options: IngestOptions = IngestOptions(), *, overwrite: bool = False
+) -> IngestResult:
+    """Read ``logs``, build the canonical flight table, write ``out/`` (atomically; see ``atomic_dir``)."""
     if not logs:
         raise InputDataError("no logs given")
     out = Path(out)
+    inputs = [*logs, options.vehicle_file, options.topics_file, options.csv_map]
+    check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
     vehicle = _vehicle_entry(options.vehicle_file)
     layout = load_topic_layout(options.topics_file)
     sources = [read_log(p, layout, options.csv_map) for p in logs]
@@ -135,8 +147,7 @@ def ingest(logs: list[str | Path], out: str | Path, options: IngestOptions = Ing
             for ns in flight.segments
         },
     )
-    with atomic_path(out) as tmp:
-        tmp.mkdir()
+    with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as tmp:
         flight.table.to_parquet(tmp / FLIGHT_TABLE_NAME, index=False)
         write_json_atomic(tmp / MANIFEST_NAME, manifest)
     return IngestResult(out, flight, tuple(sources), manifest)

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import atomic_path, make_manifest, write_json_atomic
+from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.report import analysis, figures, sections
 from ndp_cli.report import metrics as m
@@ -131,10 +131,12 @@ def _run_json(r: analysis.RunResult) -> dict[str, Any]:
     }
 
 
-def build_report(inputs: Sequence[str | Path], options: ReportOptions) -> ReportResult:
+def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwrite: bool = False) -> ReportResult:
     """Read the inputs, compute every metric, draw the figures and write the report folder atomically."""
     if not inputs:
         raise InputDataError("no inputs; give ndp fly run folders, tracking tables, train or diagnose folders")
+    owned_inputs = [*inputs, options.reference]
+    check_output_dir(options.out, owned_inputs, stage="report", overwrite=overwrite)
     loaded = [
         load_input(p, options.reference, options.max_offset_s) for p in inputs
     ]  # every input is checked before anything is written
@@ -165,7 +167,7 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions) -> Report
         notes.append("No baseline: no run has controller 'nmpc' and --baseline was not given; no reductions.")
 
     out = Path(options.out)
-    with atomic_path(out) as tmp:
+    with atomic_dir(out, owned_inputs, stage="report", overwrite=overwrite) as tmp:
         fig_dir = tmp / FIGURES_DIR
         fig_dir.mkdir(parents=True)
         secs: list[sections.Section] = []

@@ -108,9 +108,13 @@ def _copy_run(src: Path, dst: Path) -> Path:
 
 
 def _old_report(tmp_path: Path) -> Path:
+    """An earlier report folder (its manifest says ndp wrote it, so a new report may replace it)."""
+    from ndp_cli.artifacts import make_manifest, write_json_atomic
+
     old = tmp_path / "out"
     old.mkdir()
     (old / "index.html").write_text("old")
+    write_json_atomic(old / "manifest.json", make_manifest("report", 1))
     return old
 
 
