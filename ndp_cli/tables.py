@@ -14,13 +14,17 @@ POSITION = ("px_m", "py_m", "pz_m")
 VELOCITY = ("vx_mps", "vy_mps", "vz_mps")
 QUATERNION = ("qw", "qx", "qy", "qz")
 BODY_RATE = ("wx_radps", "wy_radps", "wz_radps")
-ROTOR_SPEED = ("rotor1_krpm", "rotor2_krpm", "rotor3_krpm", "rotor4_krpm")
+ROTOR_SPEED = ("rotor1_krpm", "rotor2_krpm", "rotor3_krpm", "rotor4_krpm")  # ESC index order
+ROTOR_THRUST = ("rotor1_thrust_n", "rotor2_thrust_n", "rotor3_thrust_n", "rotor4_thrust_n")  # ESC index order
 SPECIFIC_FORCE = ("ax_mps2", "ay_mps2", "az_mps2")  # IMU specific force, body FLU
 BATTERY = ("vbat_v",)
+# The autopilot's command as logged: normalized collective thrust in [0, 1] and body rates (FLU, rad/s).
+SETPOINT = ("cmd_thrust", "cmd_wx_radps", "cmd_wy_radps", "cmd_wz_radps")
+FLIGHT = "flight"  # flight index within a dataset of several flights (absent: one flight, index 0)
 
 FLIGHT_KEYS = ("vehicle", "segment", "t_s")
 FLIGHT_REQUIRED = FLIGHT_KEYS + POSITION + VELOCITY + QUATERNION + BODY_RATE
-FLIGHT_OPTIONAL = ROTOR_SPEED + SPECIFIC_FORCE + BATTERY
+FLIGHT_OPTIONAL = ROTOR_SPEED + ROTOR_THRUST + SPECIFIC_FORCE + BATTERY + SETPOINT
 FLIGHT_COLUMNS = FLIGHT_REQUIRED + FLIGHT_OPTIONAL
 
 REL_POSITION = ("dpx_m", "dpy_m", "dpz_m")  # neighbour - ego, world ENU

@@ -32,6 +32,29 @@ def _print_rows(title: str, rows: list[tuple[str, str, str]]) -> None:
         console.print(f"  {name:<34} {value:>14}  {quality}", soft_wrap=True)
 
 
+def _pair_spin_from_vehicle(rotors: str, vehicle, spin: Spin | None) -> int:
+    """The driven pair's spin from the vehicle file's rotor layout (the one allocation's spins)."""
+    from ndp_cli.errors import NdpError
+    from ndp_cli.model.allocation import pair_spin
+
+    if vehicle is None:
+        raise NdpError("--rotors takes the spin from the vehicle file: give it with --update FILE", field="rotors")
+    if spin is not None:
+        raise NdpError("give --rotors or --spin, not both", field="rotors")
+    try:
+        indices = [int(v) for v in rotors.split(",")]
+    except ValueError:
+        raise NdpError(f"--rotors {rotors!r}: expected two ESC indices, e.g. 1,2", field="rotors") from None
+    n = len(vehicle.rotor_spin)
+    if len(indices) != 2 or len(set(indices)) != 2 or not all(1 <= i <= n for i in indices):
+        raise NdpError(f"--rotors {rotors!r}: expected two different ESC indices from 1 to {n}", field="rotors")
+    try:
+        return pair_spin(vehicle.rotor_spin, indices)
+    except ValueError as exc:
+        raise NdpError(f"--rotors {rotors!r}: {exc}; a load-cell pair is a diagonal pair of one spin",
+                       field="rotors") from None
+
+
 def register(app: typer.Typer) -> None:
     group = typer.Typer(
         help="Identify vehicle parameters from load-cell and bifilar-pendulum recordings.", no_args_is_help=True
@@ -49,8 +72,12 @@ def register(app: typer.Typer) -> None:
         out_png: Path | None = typer.Option(
             None, "--out-png", help="Figure of fits and residuals (default: reports/sysid/<csv>_loadcell.png)."
         ),
-        spin: Spin = typer.Option(
-            Spin.ccw, "--spin", help="Spin of the driven pair seen from above (vehicle file: +1 = ccw)."
+        spin: Spin | None = typer.Option(
+            None, "--spin", help="Spin of the driven pair seen from above (vehicle file: +1 = ccw; default ccw)."
+        ),
+        rotors: str | None = typer.Option(
+            None, "--rotors", help="ESC indices of the driven pair, e.g. 1,2: the spin comes from the vehicle file "
+            "(--update) instead of --spin."
         ),
         time_column: str = typer.Option("t_s", help="Time column (s)."),
         rpm_a_column: str = typer.Option("rpm_a", help="First rotor's speed column (rpm)."),
@@ -64,13 +91,16 @@ def register(app: typer.Typer) -> None:
         from ndp_cli.sysid.update import apply_loadcell
 
         vehicle = load_vehicle(update) if update is not None else None
+        pair_spin = 1 if spin in (None, Spin.ccw) else -1
+        if rotors is not None:
+            pair_spin = _pair_spin_from_vehicle(rotors, vehicle, spin)
         options = LoadCellOptions(
             time_column=time_column,
             rpm_a_column=rpm_a_column,
             rpm_b_column=rpm_b_column,
             force_column=force_column,
             torque_column=torque_column,
-            pair_spin=1 if spin is Spin.ccw else -1,
+            pair_spin=pair_spin,
         )
         frame = read_loadcell(csv, options)
         result = identify_loadcell(frame, options, source=str(csv))

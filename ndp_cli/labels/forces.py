@@ -1,6 +1,8 @@
 """Nominal, measured and disturbance forces of one vehicle, world ENU, in N.
 
-Nominal force (the model without disturbance): ``f_n = R(q) [0, 0, sum k_t Omega_i^2] - m g e_z``.
+Rotor thrusts come from the flight table (:func:`rotor_thrusts_n`): the per-rotor thrust
+columns (``rotor{i}_thrust_n``) where the log gave thrust, else ``k_t Omega_i^2`` of the
+rotor speeds. Nominal force (the model without disturbance): ``f_n = R(q) [0, 0, sum f_i] - m g e_z``.
 Measured force: ``m dv/dt``. Disturbance: ``f_d = m dv/dt - f_n``.
 
 :func:`disturbance_tustin` differentiates ``m v - F_n`` with ``F_n`` the
@@ -13,10 +15,41 @@ are filtered alike and the label carries no filter mismatch.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
+from ndp_cli import tables
 from ndp_cli.labels.differentiate import Derivative, tustin_derivative
 from ndp_cli.model.frames import E_Z, quat_rotate
 from ndp_cli.model.vehicle import Vehicle
+
+THRUST_SOURCES = {
+    "rotor_thrust": "per-rotor thrust columns rotor1_thrust_n..rotor4_thrust_n (N)",
+    "rotor_speed": "k_t Omega^2 of the rotor speeds rotor1_krpm..rotor4_krpm",
+}
+
+
+def thrust_source(frame: pd.DataFrame) -> str | None:
+    """``rotor_thrust`` or ``rotor_speed``: where the table's rotor thrusts come from (None: nowhere)."""
+    for name, cols in (("rotor_thrust", tables.ROTOR_THRUST), ("rotor_speed", tables.ROTOR_SPEED)):
+        if all(c in frame.columns for c in cols) and bool(frame[list(cols)].notna().all(axis=1).any()):
+            return name
+    return None
+
+
+def rotor_thrusts_n(frame: pd.DataFrame, vehicle: Vehicle) -> np.ndarray:
+    """(n, 4) thrust per rotor (N) in ESC order from a flight table's rows (NaN where not logged)."""
+    source = thrust_source(frame)
+    if source == "rotor_thrust":
+        return frame[list(tables.ROTOR_THRUST)].to_numpy(dtype=float)
+    if source == "rotor_speed":
+        return vehicle.rotor_thrusts_n(frame[list(tables.ROTOR_SPEED)].to_numpy(dtype=float))
+    return np.full((len(frame), 4), np.nan)
+
+
+def nominal_force_from_thrusts_W_n(q_WB: np.ndarray, thrusts_n: np.ndarray, vehicle: Vehicle) -> np.ndarray:
+    """``R(q) e_z sum f_i - m g e_z`` (n, 3), world ENU, for rotor thrusts (n, 4) in N."""
+    thrust_B = np.sum(thrusts_n, axis=-1)[:, None] * E_Z
+    return quat_rotate(q_WB, thrust_B) - vehicle.mass_kg * vehicle.gravity_mps2 * E_Z
 
 
 def collective_thrust_n(rotor_speed_krpm: np.ndarray, vehicle: Vehicle) -> np.ndarray:
@@ -25,10 +58,8 @@ def collective_thrust_n(rotor_speed_krpm: np.ndarray, vehicle: Vehicle) -> np.nd
 
 
 def nominal_force_W_n(q_WB: np.ndarray, rotor_speed_krpm: np.ndarray, vehicle: Vehicle) -> np.ndarray:
-    """``R(q) e_z f_c - m g e_z`` (n, 3), world ENU."""
-    f_c = collective_thrust_n(rotor_speed_krpm, vehicle)
-    thrust_B = f_c[:, None] * E_Z
-    return quat_rotate(q_WB, thrust_B) - vehicle.mass_kg * vehicle.gravity_mps2 * E_Z
+    """``R(q) e_z f_c - m g e_z`` (n, 3), world ENU, for rotor speeds (n, 4) in kRPM."""
+    return nominal_force_from_thrusts_W_n(q_WB, vehicle.rotor_thrusts_n(rotor_speed_krpm), vehicle)
 
 
 def _cumtrapz(t_s: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -1,14 +1,19 @@
 """The vehicle: one frozen, validated object loaded from one TOML format.
 
-Rotor order and geometry follow PX4's quadrotor X: rotor 1 front-right,
-2 rear-left, 3 front-left, 4 rear-right, at ``arm_angle_deg`` from the body x
-axis. ``rotor_spin`` is +1 for a rotor turning counter-clockwise seen from
-above (its drag torque on the body is about -z) and -1 for clockwise.
+Rotors are listed in ESC index order (the order of ``esc_status[i]`` and of the
+flight table's ``rotor{i+1}_*`` columns). ``[rotors] positions_m`` gives each
+hub's position (body FLU, m) and ``spin`` its direction: +1 counter-clockwise
+seen from above (its drag torque on the body is about -z), -1 clockwise. Without
+``positions_m``, ``[body] arm_length_m`` and ``arm_angle_deg`` are the shorthand
+for PX4's quadrotor X: rotor 1 front-right, 2 rear-left, 3 front-left, 4
+rear-right, at ``arm_angle_deg`` from the body x axis.
 
 Thrust and drag torque per rotor: ``f_i = k_t * Omega_i^2`` and
-``tau_i = k_q * Omega_i^2`` with Omega in kRPM. The allocation matrix maps
-rotor thrusts to the collective thrust and body (FLU) torques:
-``[f_c, tau_x, tau_y, tau_z]^T = G [f_1 .. f_4]^T``.
+``tau_i = k_q * Omega_i^2`` with Omega in kRPM. The allocation matrix
+(:mod:`ndp_cli.model.allocation`) maps rotor thrusts to the collective thrust and
+body (FLU) torques: ``[f_c, tau_x, tau_y, tau_z]^T = G [f_1 .. f_4]^T``. An
+optional ``[thrust_curve]`` (:mod:`ndp_cli.model.thrust_curve`) maps normalized
+motor commands to thrust for logs without rotor speeds.
 """
 
 from __future__ import annotations
@@ -24,21 +29,18 @@ import numpy as np
 
 from ndp_cli.artifacts import write_text_atomic
 from ndp_cli.errors import VehicleFileError
+from ndp_cli.model import allocation
+from ndp_cli.model.thrust_curve import ThrustCurve, thrust_curve_from_dict
 from ndp_cli.model.tomlio import dumps_toml, read_toml
 
 VEHICLE_SCHEMA_VERSION = 1
 DEFAULT_VEHICLE_PATH = Path(__file__).resolve().parents[2] / "datasets" / "vehicles" / "paper_quad.toml"
-
-# Position of each rotor's arm, as a multiple of pi minus/plus the arm angle (PX4 quad X order).
-_ROTOR_ARM_SIGNS = ((+1, -1), (-1, +1), (+1, +1), (-1, -1))  # (sign of x, sign of y)
 
 # File layout: table -> {key: (field name, kind)}; kind says how to parse and check it.
 _LAYOUT: dict[str, dict[str, tuple[str, str]]] = {
     "body": {
         "mass_kg": ("mass_kg", "positive"),
         "gravity_mps2": ("gravity_mps2", "positive"),
-        "arm_length_m": ("arm_length_m", "positive"),
-        "arm_angle_deg": ("arm_angle_deg", "angle"),
         "inertia_kgm2": ("inertia_kgm2", "vec3_positive"),
     },
     "rotors": {
@@ -50,9 +52,16 @@ _LAYOUT: dict[str, dict[str, tuple[str, str]]] = {
     },
 }
 _OPTIONAL = {
-    "rotors": {"motor_time_constant_s": ("motor_time_constant_s", "positive")},
+    "body": {
+        "arm_length_m": ("arm_length_m", "positive"),
+        "arm_angle_deg": ("arm_angle_deg", "angle"),
+    },
+    "rotors": {
+        "positions_m": ("rotor_layout_m", "positions"),
+        "motor_time_constant_s": ("motor_time_constant_s", "positive"),
+    },
 }
-_TOP_LEVEL = {"schema_version", "name", "description", "body", "rotors", "provenance", "effects"}
+_TOP_LEVEL = {"schema_version", "name", "description", "body", "rotors", "thrust_curve", "provenance", "effects"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +78,11 @@ class Vehicle:
     k_q_nm_per_krpm2: float
     rotor_speed_min_krpm: float
     rotor_speed_max_krpm: float
-    rotor_spin: tuple[int, int, int, int] = (1, 1, -1, -1)
+    rotor_spin: tuple[int, int, int, int] = allocation.PX4_QUAD_X_SPIN
+    # Hub positions (body FLU, m) in ESC index order; None: PX4 quad X from arm_length_m / arm_angle_deg.
+    # Given, it fixes arm_length_m (mean hub distance from the z axis) and arm_angle_deg (mean angle off x).
+    rotor_layout_m: tuple[tuple[float, float, float], ...] | None = None
+    thrust_curve: ThrustCurve | None = None
     motor_time_constant_s: float | None = None
     description: str = ""
     provenance: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -80,6 +93,23 @@ class Vehicle:
         object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
         object.__setattr__(self, "inertia_kgm2", tuple(float(v) for v in self.inertia_kgm2))
         object.__setattr__(self, "rotor_spin", tuple(int(v) for v in self.rotor_spin))
+        if self.rotor_layout_m is not None:
+            layout = tuple(tuple(float(c) for c in p) for p in self.rotor_layout_m)
+            object.__setattr__(self, "rotor_layout_m", layout)
+            if len(layout) != len(self.rotor_spin):
+                raise VehicleFileError(
+                    f"{len(layout)} positions for {len(self.rotor_spin)} spins", field="rotors.positions_m"
+                )
+            radius = [math.hypot(p[0], p[1]) for p in layout]
+            angle = [math.degrees(math.atan2(abs(p[1]), abs(p[0]))) for p in layout]
+            object.__setattr__(self, "arm_length_m", float(np.mean(radius)))
+            object.__setattr__(self, "arm_angle_deg", float(np.mean(angle)))
+        problem = allocation.layout_problem(
+            self.rotor_positions_m, self.rotor_spin, self.k_q_nm_per_krpm2 / self.k_t_n_per_krpm2
+        )
+        if problem is not None:
+            key = "rotors.positions_m" if self.rotor_layout_m is not None else "rotors.spin"
+            raise VehicleFileError(problem, field=key)
         if self.rotor_speed_min_krpm >= self.rotor_speed_max_krpm:
             raise VehicleFileError(
                 f"speed_min_krpm ({self.rotor_speed_min_krpm}) must be below speed_max_krpm "
@@ -98,18 +128,17 @@ class Vehicle:
 
     @property
     def rotor_positions_m(self) -> np.ndarray:
-        """Rotor hub positions in the body FLU frame, shape (4, 3)."""
-        a = math.radians(self.arm_angle_deg)
-        L = self.arm_length_m
-        return np.array([[sx * L * math.cos(a), sy * L * math.sin(a), 0.0] for sx, sy in _ROTOR_ARM_SIGNS])
+        """Rotor hub positions in the body FLU frame in ESC index order, shape (4, 3)."""
+        if self.rotor_layout_m is not None:
+            return np.array(self.rotor_layout_m, dtype=float)
+        return allocation.quad_x_positions_m(self.arm_length_m, self.arm_angle_deg)
 
     @property
     def allocation_matrix(self) -> np.ndarray:
-        """G, 4x4: rotor thrusts (N) -> [f_c (N), tau_x, tau_y, tau_z (N m)] in body FLU."""
-        pos = self.rotor_positions_m
-        ratio = self.k_q_nm_per_krpm2 / self.k_t_n_per_krpm2
-        spin = np.asarray(self.rotor_spin, dtype=float)
-        return np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], -spin * ratio])
+        """G, 4x4: rotor thrusts (N) in ESC order -> [f_c (N), tau_x, tau_y, tau_z (N m)] in body FLU."""
+        return allocation.allocation_matrix(
+            self.rotor_positions_m, self.rotor_spin, self.k_q_nm_per_krpm2 / self.k_t_n_per_krpm2
+        )
 
     @property
     def hover_rotor_speed_krpm(self) -> float:
@@ -140,7 +169,7 @@ class Vehicle:
 
     def rotor_speeds_from_wrench(self, wrench: Any) -> np.ndarray:
         """Inverse allocation (unsaturated): rotor speeds in kRPM for a wrench of shape (..., 4)."""
-        f = np.einsum("ij,...j->...i", np.linalg.inv(self.allocation_matrix), np.asarray(wrench, float))
+        f = allocation.thrusts_from_wrench(self.allocation_matrix, wrench)
         return np.sqrt(np.clip(f, 0.0, None) / self.k_t_n_per_krpm2)
 
     # --- changes and files ----------------------------------------------------------------------
@@ -161,8 +190,13 @@ class Vehicle:
                 data[table][key] = list(value) if isinstance(value, tuple) else value
         for table, keys in _OPTIONAL.items():
             for key, (field, _) in keys.items():
-                if getattr(self, field) is not None:
-                    data[table][key] = getattr(self, field)
+                value = getattr(self, field)
+                if field in ("arm_length_m", "arm_angle_deg") and self.rotor_layout_m is not None:
+                    continue  # derived from the positions
+                if value is not None:
+                    data[table][key] = [list(p) for p in value] if field == "rotor_layout_m" else value
+        if self.thrust_curve is not None:
+            data["thrust_curve"] = self.thrust_curve.to_dict()
         if self.provenance:
             data["provenance"] = _plain(self.provenance)
         if self.effects:
@@ -212,6 +246,11 @@ def _parse_value(value: Any, kind: str, key: str, path: Path) -> Any:
         if min(vals) <= 0:
             raise fail("a list of 3 positive numbers [Ixx, Iyy, Izz]")
         return vals
+    if kind == "positions":
+        expected = "a list of [x, y, z] hub positions (body FLU, m), one per ESC"
+        if not isinstance(value, list) or not all(isinstance(p, list) and len(p) == 3 for p in value):
+            raise fail(expected)
+        return tuple(tuple(number(c) for c in p) for p in value)
     if kind == "spin4":
         if not isinstance(value, list) or len(value) != 4 or any(v not in (1, -1) for v in value):
             raise fail("a list of four +1/-1 spin directions")
@@ -252,6 +291,26 @@ def vehicle_from_dict(data: Mapping[str, Any], path: str | Path = "<vehicle>") -
                     raise VehicleFileError("missing key", path=path, field=f"{table}.{key}")
                 continue
             fields[field] = _parse_value(section[key], kind, f"{table}.{key}", path)
+    arms = [k for k in ("arm_length_m", "arm_angle_deg") if k in fields]
+    if "rotor_layout_m" in fields:
+        if arms:
+            raise VehicleFileError(
+                "give either rotors.positions_m or the PX4 quad X shorthand (body.arm_length_m, "
+                "body.arm_angle_deg), not both",
+                path=path,
+                field=f"body.{arms[0]}",
+            )
+        fields["arm_length_m"] = fields["arm_angle_deg"] = 0.0  # derived from the positions
+    else:
+        for key in ("arm_length_m", "arm_angle_deg"):
+            if key not in fields:
+                raise VehicleFileError(
+                    "missing key (or give rotors.positions_m, the hub of each ESC's rotor)",
+                    path=path,
+                    field=f"body.{key}",
+                )
+    if "thrust_curve" in data:
+        fields["thrust_curve"] = thrust_curve_from_dict(data["thrust_curve"], path)
     for table in ("provenance", "effects"):
         if table in data:
             if not isinstance(data[table], Mapping):

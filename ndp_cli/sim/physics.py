@@ -7,7 +7,8 @@ it, per physics step (h = 1 / physics_hz):
 
 - body-rate PID (PX4-like: P and I on the error, D on the measured rate),
   normalized torque ``u`` in [-1, 1]-ish units;
-- mixer for quad X with saturation handling (roll/pitch first, collective
+- mixer from the vehicle file's rotor layout (:func:`ndp_cli.model.allocation.mixer_matrix`,
+  ESC index order) with saturation handling (roll/pitch first, collective
   shifted to keep them, yaw scaled into the remaining headroom), motor
   throttles clipped to [0, 1];
 - throttle -> thrust per motor ``(a * throttle + b) * sag`` (the autopilot's
@@ -27,6 +28,7 @@ import math
 
 import numpy as np
 
+from ndp_cli.model import allocation
 from ndp_cli.model.dynamics import rigid_body_derivative
 from ndp_cli.model.frames import quat_to_rotmat
 from ndp_cli.model.vehicle import Vehicle
@@ -43,10 +45,8 @@ KRPM_TO_RADPS = 1000.0 * 2.0 * math.pi / 60.0
 
 
 def mixer_matrix(vehicle: Vehicle) -> np.ndarray:
-    """(4, 3): motor throttle change per normalized [roll, pitch, yaw] torque command (body FLU)."""
-    pos = vehicle.rotor_positions_m
-    spin = np.asarray(vehicle.rotor_spin, dtype=float)
-    return 0.25 * np.column_stack([np.sign(pos[:, 1]), -np.sign(pos[:, 0]), -spin])
+    """(4, 3): motor throttle change per normalized [roll, pitch, yaw] torque command (body FLU), ESC order."""
+    return allocation.mixer_matrix(vehicle.allocation_matrix)
 
 
 def build_frame_function(

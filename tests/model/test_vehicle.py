@@ -51,3 +51,121 @@ def test_invalid_files_name_the_key(tmp_path, edit, key):
     assert result.exit_code == 2
     assert key in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+# --- rotor geometry per ESC index --------------------------------------------------------------
+
+L45 = 0.1372 * np.sqrt(0.5)
+# ESC order front-left, front-right, rear-right, rear-left (a common flight-controller order)
+FLFR_ROTORS = (
+    f"positions_m = [[{L45}, {L45}, 0.0], [{L45}, {-L45}, 0.0], [{-L45}, {-L45}, 0.0], [{-L45}, {L45}, 0.0]]\n"
+    "spin = [-1, 1, -1, 1]"
+)
+
+
+def vehicle_text(rotors: str = FLFR_ROTORS) -> str:
+    """The paper vehicle with the arm shorthand replaced by explicit ``[rotors]`` positions and spins."""
+    text = DEFAULT_VEHICLE_PATH.read_text()
+    lines = [ln for ln in text.splitlines() if not ln.startswith(("arm_length_m =", "arm_angle_deg ="))]
+    return "\n".join(lines).replace("spin = [1, 1, -1, -1]", rotors) + "\n"
+
+
+def test_declared_rotor_order_gives_the_closed_form_allocation(tmp_path):
+    """ESC order FL, FR, RR, RL: G's columns are the quad-X rotors in that order (hand-written)."""
+    path = tmp_path / "flfr.toml"
+    path.write_text(vehicle_text())
+    v = load_vehicle(path)
+    L, r = L45, 3.7611e-4 / 2.8158e-2
+    # tau_x = y f, tau_y = -x f, tau_z = -spin r f
+    G = np.array([[1, 1, 1, 1], [L, -L, -L, L], [-L, -L, L, L], [r, -r, r, -r]])
+    np.testing.assert_allclose(v.allocation_matrix, G, atol=1e-12)
+    assert v.arm_length_m == pytest.approx(0.1372) and v.arm_angle_deg == pytest.approx(45.0)
+    # the same four rotors as the PX4 quad X default, in another order
+    px4 = load_vehicle()
+    perm = [2, 0, 3, 1]  # FL is PX4's 3, FR its 1, RR its 4, RL its 2
+    np.testing.assert_allclose(v.allocation_matrix, px4.allocation_matrix[:, perm], atol=1e-12)
+    assert load_vehicle(v.save(tmp_path / "again.toml")) == v
+    assert "positions_m" in v.to_toml() and "arm_length_m =" not in v.to_toml().split("[provenance]")[0]
+
+
+def test_vehicle_show_prints_the_layout_and_writes_a_top_view(tmp_path):
+    path = tmp_path / "flfr.toml"
+    path.write_text(vehicle_text())
+    png = tmp_path / "layout.png"
+    result = runner.invoke(app, ["vehicle", "show", str(path), "--png", str(png)])
+    assert result.exit_code == 0, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip().startswith("ESC ")]
+    assert [ln.split()[-2:] for ln in lines] == [["front-left", "cw"], ["front-right", "ccw"], ["rear-right", "cw"],
+                                                 ["rear-left", "ccw"]]
+    assert png.stat().st_size > 5_000
+
+
+@pytest.mark.parametrize(
+    "rotors, key, message",
+    [
+        (FLFR_ROTORS.replace(f", [{-L45}, {L45}, 0.0]]", "]"), "rotors.positions_m", "3 positions for 4 spins"),
+        ("positions_m = [[0.1, 0.0], [0, 0.1, 0], [-0.1, 0, 0], [0, -0.1, 0]]\nspin = [1, -1, 1, -1]",
+         "rotors.positions_m", "list of \\[x, y, z\\] hub positions"),
+        ("positions_m = [[0.1, 0, 0], [0.2, 0, 0], [-0.1, 0, 0], [-0.2, 0, 0]]\nspin = [1, -1, 1, -1]",
+         "rotors.positions_m", "no roll torque"),
+        ("positions_m = [[0.1, 0.1, 0], [0.1, -0.1, 0], [-0.1, -0.1, 0], [-0.1, 0.1, 0]]\nspin = [1, 1, -1, -1]",
+         "rotors.positions_m", "singular"),
+        ("positions_m = [[0.1, 0.1, 0], [0.1, -0.1, 0], [-0.1, -0.1, 0], [-0.1, 0.1, 0]]\nspin = [1, 1, 1, -1]",
+         "rotors.spin", "two rotors of each spin"),
+        ("positions_m = [[0.1, 0.1, 0], [0.1, -0.1, 0], [-0.1, -0.1, 'a'], [-0.1, 0.1, 0]]\nspin = [1, -1, 1, -1]",
+         "rotors.positions_m", "finite number"),
+    ],
+)
+def test_bad_rotor_layouts_name_the_field(tmp_path, rotors, key, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(vehicle_text(rotors))
+    with pytest.raises(VehicleFileError, match=f"field '{key}': .*{message}"):
+        load_vehicle(bad)
+    result = runner.invoke(app, ["vehicle", "show", str(bad)])
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1
+    assert result.output.startswith(f"ERROR: {bad}: field '{key}'")
+
+
+def test_positions_and_arm_shorthand_together_or_neither(tmp_path):
+    both = tmp_path / "both.toml"
+    both.write_text(DEFAULT_VEHICLE_PATH.read_text().replace("spin = [1, 1, -1, -1]", FLFR_ROTORS))
+    with pytest.raises(VehicleFileError, match="field 'body.arm_length_m': give either rotors.positions_m"):
+        load_vehicle(both)
+    neither = tmp_path / "neither.toml"
+    neither.write_text(vehicle_text("spin = [1, 1, -1, -1]"))
+    with pytest.raises(VehicleFileError, match="field 'body.arm_length_m': missing key .*rotors.positions_m"):
+        load_vehicle(neither)
+
+
+THRUST_CURVE = "\n[thrust_curve]\nmax_thrust_n = 0.16\nthr_mdl_fac = 0.3\nreference_voltage_v = 4.2\n"
+
+
+def test_thrust_curve_is_px4s_model(tmp_path):
+    path = tmp_path / "tc.toml"
+    path.write_text(DEFAULT_VEHICLE_PATH.read_text().split("[provenance]")[0] + THRUST_CURVE)
+    v = load_vehicle(path)
+    tc = v.thrust_curve
+    u = np.array([0.0, 0.25, 0.5, 1.0])
+    np.testing.assert_allclose(tc.thrust_n(u), 0.16 * (0.7 * u + 0.3 * u * u))  # T_max ((1 - f) u + f u^2)
+    np.testing.assert_allclose(tc.thrust_n([[1.0, 0.5]], [3.7]), [[0.16 * (3.7 / 4.2) ** 2, 0.16 * 0.5 * 0.85
+                                                                    * (3.7 / 4.2) ** 2]])
+    assert load_vehicle(v.save(tmp_path / "again.toml")) == v
+
+
+@pytest.mark.parametrize(
+    "table, key",
+    [
+        ("[thrust_curve]\nthr_mdl_fac = 0.3\n", "thrust_curve.max_thrust_n"),
+        ("[thrust_curve]\nmax_thrust_n = 1.0\nthr_mdl_fac = 1.5\n", "thrust_curve.thr_mdl_fac"),
+        ("[thrust_curve]\nmax_thrust_n = 1.0\nvoltage_exponent = 2.0\n", "thrust_curve.voltage_exponent"),
+        ("[thrust_curve]\nmax_thrust_n = 1.0\noutput_min = 1000.0\n", "thrust_curve.output_max"),
+        ("[thrust_curve]\nmax_thrust_n = 1.0\noutput_min = 2000.0\noutput_max = 1000.0\n", "thrust_curve.output_max"),
+        ("[thrust_curve]\nmax_thrust_n = 1.0\nkv = 3\n", "thrust_curve.kv"),
+    ],
+)
+def test_bad_thrust_curves_name_the_field(tmp_path, table, key):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DEFAULT_VEHICLE_PATH.read_text().split("[provenance]")[0] + table)
+    result = runner.invoke(app, ["vehicle", "show", str(bad)])
+    assert result.exit_code == 2 and f"field '{key}'" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1
