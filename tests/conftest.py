@@ -3,6 +3,7 @@ import os
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("NDP_SITL_STRICT", "1")  # the SITL refuses and counts setpoints a strict PX4 would refuse
 
 
 @pytest.fixture(scope="session")

@@ -80,17 +80,40 @@ class VehicleController:
         return 0.1 + (top - 0.1) * min(max(fraction, 0.0), 1.0)
 
     def throttle(self, thrust_n: float) -> float:
+        """Normalized throttle in [0, 1] for a collective thrust (N): rotor map, else estimator, else the prior."""
+        candidates = []
         if self.rotor_map is not None and self.rotor_map.ready:
-            return self.rotor_map.throttle(thrust_n)
-        return self.estimator.throttle(thrust_n)
+            candidates.append(self.rotor_map.throttle)
+        candidates.append(self.estimator.throttle)
+        for fn in candidates:
+            try:
+                thr = float(fn(thrust_n))
+            except ZeroDivisionError:
+                continue
+            if math.isfinite(thr):
+                return min(max(thr, 0.0), 1.0)
+        if math.isfinite(thrust_n):  # both maps broken: the prior's straight line through the hover point
+            thr = self.options.initial_hover_throttle * thrust_n / self.vehicle.weight_n
+            return min(max(thr, 0.0), 1.0)
+        return self.options.initial_hover_throttle
+
+    def hover_throttle(self) -> float:
+        """The throttle that holds the vehicle's weight, as the throttle mapping stands now."""
+        return self.throttle(self.vehicle.weight_n)
 
     def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool, rpm=None) -> None:
-        """Feed the estimator (and the rotor map) the throttle applied over the last period (only in the air)."""
-        if self.rotor_map is not None and rpm is not None:
+        """Feed the estimator (and the rotor map) the throttle applied over the last period (only in the air).
+
+        Non-finite telemetry is not fed to either (it would corrupt them for the rest of the flight).
+        """
+        q = np.asarray(q_WB, dtype=float)
+        if not (math.isfinite(vz_mps) and np.all(np.isfinite(q)) and abs(float(np.linalg.norm(q)) - 1) < 0.05):
+            return
+        if self.rotor_map is not None and rpm is not None and np.all(np.isfinite(np.asarray(rpm, dtype=float))):
             self.rotor_map.update(self.last_throttle, rpm, True)
         if not in_air or self.last_throttle <= 0:
             return
-        cos_tilt = float(thrust_axis_world(q_WB)[2])
+        cos_tilt = float(thrust_axis_world(q)[2])
         if cos_tilt <= 0.1:
             return
         # The estimator measures m (a_z + g) / cos(tilt); a known vertical force is removed from it by
@@ -121,19 +144,28 @@ class VehicleController:
                        time.perf_counter() - t0)
 
     def hover_command(self, q_WB: np.ndarray) -> tuple[np.ndarray, float]:
-        """Level the vehicle and hold its weight: the command after an NMPC failure."""
-        z = thrust_axis_world(np.asarray(q_WB, float))
+        """Level the vehicle and hold its weight: the command after an NMPC failure (always finite).
+
+        With an attitude that is not finite or of (near) zero norm: zero body rates and the hover throttle.
+        """
+        q = np.asarray(q_WB, dtype=float)
+        norm = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+        if not (math.isfinite(norm) and norm > 0.5):
+            return np.zeros(3), self.hover_throttle()
+        q = q / norm
+        z = thrust_axis_world(q)
         # Rotate the thrust axis back to vertical with a proportional body-rate command (FLU).
         from ndp_cli.model.frames import quat_conjugate, quat_rotate
 
-        up_B = quat_rotate(quat_conjugate(np.asarray(q_WB, float)), np.array([0.0, 0.0, 1.0]))
+        up_B = quat_rotate(quat_conjugate(q), np.array([0.0, 0.0, 1.0]))
         rate = 4.0 * np.array([-up_B[1], up_B[0], 0.0])  # e_z x up_B turns body z up
         thrust = self.vehicle.weight_n / max(float(z[2]), 0.5)
         return np.clip(rate, -2.0, 2.0), self.throttle(thrust)
 
 
 def state_vector(position_W_m, velocity_W_mps, q_WB) -> np.ndarray:
-    """The NMPC state [p, v, q] (10,)."""
+    """The NMPC state [p, v, q] (10,); q normalized (NaN when it has no direction: zero or non-finite)."""
     q = np.asarray(q_WB, dtype=float)
-    n = math.sqrt(float(np.dot(q, q)))
-    return np.concatenate([np.asarray(position_W_m, float), np.asarray(velocity_W_mps, float), q / n])
+    n = math.sqrt(float(np.dot(q, q))) if np.all(np.isfinite(q)) else math.nan
+    q = q / n if (math.isfinite(n) and n > 1e-9) else np.full(4, math.nan)
+    return np.concatenate([np.asarray(position_W_m, float), np.asarray(velocity_W_mps, float), q])

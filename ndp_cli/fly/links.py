@@ -25,6 +25,7 @@ import numpy as np
 
 from ndp_cli.link import px4
 from ndp_cli.link.client import LinkError, VehicleState
+from ndp_cli.link.guard import SetpointGuard
 from ndp_cli.sim.autopilot import Result
 
 
@@ -37,6 +38,7 @@ class InProcessLink:
         self.url = url or f"sitl-inprocess:{index}"
         self.state = VehicleState()
         self.cut = False  # a cut link neither delivers telemetry nor carries commands
+        self.guard = SetpointGuard(name=self.url)  # as in Px4Client: nothing non-finite or out of range is sent
 
     def poll(self, timeout_s: float = 0.0) -> int:
         if self.cut:
@@ -88,10 +90,17 @@ class InProcessLink:
         self._expect(Result.ACCEPTED if self.cut else
                      self.world.set_mode(self.index, px4.MAIN_AUTO, px4.SUB_AUTO_LAND), "landing")
 
-    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> None:
+    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> bool:
+        """Body rates (FLU) + thrust through the guard; False when its safe hold went instead."""
+        sp = self.guard.screen(body_rate_B_radps, thrust_normalized, self.state.q_WB)
         if not self.cut:
-            self.world.set_attitude_target(self.index, px4.TYPE_MASK_BODY_RATES, np.zeros(4),
-                                           np.asarray(body_rate_B_radps, float), float(thrust_normalized))
+            if sp.kind == "rates":
+                self.world.set_attitude_target(self.index, px4.TYPE_MASK_BODY_RATES, np.zeros(4),
+                                               sp.body_rate_B_radps, sp.thrust_normalized)
+            else:
+                self.world.set_attitude_target(self.index, px4.TYPE_MASK_ATTITUDE, sp.q_WB, np.zeros(3),
+                                               sp.thrust_normalized)
+        return not sp.refused
 
     def close(self) -> None:
         pass

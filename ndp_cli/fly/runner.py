@@ -7,8 +7,10 @@ under offboard control: the safety verdict on its latest telemetry, the
 controller step, ``SET_ATTITUDE_TARGET``, the shared plan on the bus, and a
 record of everything for the tracking table and the flight log.
 
-Safety: a fence breach or a tilt beyond the limit lands the vehicle and stops
-its stream; repeated NMPC failures switch it to Hold and stop the stream; a
+Safety: telemetry that is not finite (or an attitude that is not a unit
+quaternion), a fence breach or a tilt beyond the limit lands the vehicle and stops
+its stream; every setpoint passes the link's guard (a refused one is replaced by
+a level hold and logged as ``setpoint_refused``); repeated NMPC failures switch it to Hold and stop the stream; a
 single NMPC failure sends a hover command; lost telemetry stops the stream and
 leaves the vehicle to its offboard-loss failsafe; a KeyboardInterrupt lands
 every vehicle, waits for the landing, and is raised again.
@@ -98,7 +100,8 @@ def fly_round(
     events: list[dict] = []
     logs = {n: VehicleLog() for n in names}
     record = RoundRecord(tuple(names), logs, events, control_period_s=period)
-    for name, link in zip(names, links, strict=True):
+    for name, link, ctl in zip(names, links, controllers, strict=True):
+        link.guard.max_body_rate_radps = ctl.nmpc_options.rate_max_radps  # the guard's bound: the NMPC's
         link.connect(connect_timeout_s)
         _event(events, driver.now_s(), name, "connected", getattr(link, "url", ""))
         refused = [k for k, v in configure_streams(link).items() if v != 0]
@@ -149,8 +152,7 @@ def fly_round(
                 s = link.state
                 if s.t_s != last_t[i]:
                     last_t[i], last_rx[i] = s.t_s, now
-                x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
-                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, None)
+                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, None, s.velocity_W_mps)
                 if verdict.action == sf.LINK_LOST:
                     active[i] = False
                     _event(events, t, name, sf.LINK_LOST, verdict.reason)
@@ -161,6 +163,7 @@ def fly_round(
                     _safe(events, t, name, "land", link.land)
                     continue
                 ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
+                x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
                 cmd = ctl.step(t, x, bus.neighbours(name))
                 nmpc_failed = cmd.result.fallback
                 verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, nmpc_failed)
@@ -174,7 +177,9 @@ def fly_round(
                     rates, thrust = ctl.hover_command(s.q_WB)
                     ctl.last_throttle = thrust
                     _event(events, t, name, "hover_command", verdict.reason)
-                link.set_body_rates(rates, thrust)
+                link.guard.hover_throttle = ctl.hover_throttle()
+                if not link.set_body_rates(rates, thrust):
+                    _event(events, t, name, "setpoint_refused", link.guard.last_reason)
                 bus.publish(ctl.plan)
                 sent = time.perf_counter()
                 res = cmd.result

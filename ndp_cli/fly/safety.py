@@ -1,9 +1,10 @@
-"""The safety monitor of one vehicle: geofence, tilt limit, link loss, NMPC failures.
+"""The safety monitor of one vehicle: usable telemetry, geofence, tilt limit, link loss, NMPC failures.
 
 Checked at every control step on the latest telemetry (ENU). Its verdict is
 one of :data:`OK`, :data:`HOVER` (the NMPC failed this step: send a hover
-command), :data:`FAILSAFE` (fence breach, tilt beyond the limit or repeated
-NMPC failures: switch the vehicle to hold or land and stop streaming) and
+command), :data:`FAILSAFE` (telemetry that is not finite or whose attitude is
+not a unit quaternion, fence breach, tilt beyond the limit or repeated NMPC
+failures: switch the vehicle to hold or land and stop streaming) and
 :data:`LINK_LOST` (no telemetry within the timeout: stop streaming and leave
 the vehicle to its own offboard-loss failsafe).
 """
@@ -22,12 +23,38 @@ OK = "ok"
 HOVER = "hover"
 FAILSAFE = "failsafe"
 LINK_LOST = "link_lost"
+UNIT_NORM_TOLERANCE = 0.05  # |q| of telemetry may differ from 1 by this (estimators normalize far better)
 
 
 @dataclasses.dataclass(frozen=True)
 class Verdict:
     action: str
     reason: str = ""
+
+
+def telemetry_problem(position_W_m, q_WB, velocity_W_mps=None) -> str:
+    """Why this telemetry cannot be flown on ("" when it can): non-finite values or a non-unit attitude."""
+    p = np.asarray(position_W_m, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        return f"position {p.tolist()}"
+    if velocity_W_mps is not None:
+        v = np.asarray(velocity_W_mps, dtype=float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            return f"velocity {v.tolist()}"
+    q = np.asarray(q_WB, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        return f"attitude {q.tolist()}"
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > UNIT_NORM_TOLERANCE:
+        return f"attitude of norm {norm:.3g} (expected a unit quaternion)"
+    return ""
+
+
+def tilt_deg_of(q_WB) -> float:
+    """Angle between body z and world z in degrees, of a unit quaternion (call :func:`telemetry_problem` first)."""
+    q = np.asarray(q_WB, dtype=float)
+    cos_tilt = float(thrust_axis_world(q / np.linalg.norm(q))[2])
+    return math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0)))
 
 
 class SafetyMonitor:
@@ -38,7 +65,7 @@ class SafetyMonitor:
         self.tripped: Verdict | None = None
 
     def check(self, now_s: float, last_telemetry_s: float, position_W_m: np.ndarray, q_WB: np.ndarray,
-              nmpc_failed: bool | None) -> Verdict:
+              nmpc_failed: bool | None, velocity_W_mps: np.ndarray | None = None) -> Verdict:
         """Verdict for this control step (``now_s`` and ``last_telemetry_s`` on the controller's clock).
 
         ``nmpc_failed`` None checks the telemetry only (before the solve), leaving the failure count alone.
@@ -47,10 +74,13 @@ class SafetyMonitor:
             return self.tripped
         if not math.isfinite(last_telemetry_s) or now_s - last_telemetry_s > self.limits.link_timeout_s:
             return self._trip(LINK_LOST, f"no telemetry for {now_s - last_telemetry_s:.2f} s")
+        problem = telemetry_problem(position_W_m, q_WB, velocity_W_mps)
+        if problem:
+            return self._trip(FAILSAFE, f"unusable telemetry: {problem}")
         if not self.room.inside(position_W_m):
             p = np.round(np.asarray(position_W_m, dtype=float), 2).tolist()
             return self._trip(FAILSAFE, f"geofence breached at {p} m")
-        tilt_deg = math.degrees(math.acos(float(np.clip(thrust_axis_world(np.asarray(q_WB, float))[2], -1, 1))))
+        tilt_deg = tilt_deg_of(q_WB)
         if tilt_deg > self.limits.max_tilt_deg:
             return self._trip(FAILSAFE, f"tilt {tilt_deg:.1f} deg beyond {self.limits.max_tilt_deg:g} deg")
         if nmpc_failed is None:

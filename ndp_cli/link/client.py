@@ -9,7 +9,9 @@ body rates + normalized thrust (type_mask 128, q = [0, 0, 0, 0]) or attitude
 MAV_CMD_DO_SET_MODE (param1 = custom-mode flag | armed flag, main mode 6)
 after a first setpoint, leaves it for Hold (AUTO.LOITER), lands with
 MAV_CMD_NAV_LAND (NaN parameters), disarms with param1 = 0, param2 = NaN, and
-retries commands that get no COMMAND_ACK.
+retries commands that get no COMMAND_ACK. Every setpoint passes its
+:class:`~ndp_cli.link.guard.SetpointGuard`: nothing non-finite or out of range
+is sent (a level hold goes out instead, counted and logged).
 
 Everything it returns is in ENU / FLU; conversions happen at this boundary.
 Lockstep (ndp's SITL only): send the frame's setpoint and :meth:`Px4Client.grant`
@@ -32,6 +34,7 @@ from ndp_cli.errors import NdpError
 from ndp_cli.link import px4
 from ndp_cli.link.convert import attitude_q_from_wire, attitude_q_to_wire, flu_to_frd, frd_to_flu, ned_to_enu
 from ndp_cli.link.dialect import DIALECT_NAME, MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
+from ndp_cli.link.guard import DEFAULT_MAX_BODY_RATE_RADPS, Screened, SetpointGuard
 
 NAN = float("nan")
 
@@ -75,7 +78,8 @@ class VehicleState:
 class Px4Client:
     def __init__(self, url: str = "udpin:0.0.0.0:14540", *, target_system: int = 1, target_component: int = 1,
                  source_system: int = 245, source_component: int = 190, command_timeout_s: float = 0.5,
-                 command_retries: int = 5, clock: Callable[[], float] = time.monotonic):
+                 command_retries: int = 5, clock: Callable[[], float] = time.monotonic,
+                 max_body_rate_radps: float = DEFAULT_MAX_BODY_RATE_RADPS):
         self.url = url
         self.target_system = target_system
         self.target_component = target_component
@@ -93,6 +97,7 @@ class Px4Client:
         self.counters = {"received": 0, "ignored": 0}
         self._last_heartbeat_sent = -math.inf
         self._batch: list[bytes] | None = None
+        self.guard = SetpointGuard(max_body_rate_radps, name=url)  # every setpoint passes it
 
     def close(self) -> None:
         self.conn.close()
@@ -255,22 +260,33 @@ class Px4Client:
     def request_message(self, msg_id: int) -> int:
         return self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, [msg_id, NAN, NAN, NAN, NAN, NAN, 0])
 
-    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> None:
-        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU, rad/s) and normalized thrust in [0, 1]."""
-        rates = flu_to_frd(np.asarray(body_rate_B_radps, dtype=float))
-        t_ms = int(max(self.state.t_s, 0.0) * 1e3) if math.isfinite(self.state.t_s) else 0
-        self._send(self.conn.mav.set_attitude_target_encode(
-            t_ms, self.target_system, self.target_component, px4.TYPE_MASK_BODY_RATES, [0.0, 0.0, 0.0, 0.0],
-            float(rates[0]), float(rates[1]), float(rates[2]), float(thrust_normalized)))
-        for listener in self.setpoint_listeners:
-            listener(self.state.t_s, np.asarray(body_rate_B_radps, dtype=float), float(thrust_normalized))
+    def set_body_rates(self, body_rate_B_radps, thrust_normalized: float) -> bool:
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU, rad/s) and normalized thrust in [0, 1].
 
-    def set_attitude(self, q_WB, thrust_normalized: float) -> None:
-        """SET_ATTITUDE_TARGET, type_mask 7: attitude (ENU/FLU) and normalized thrust."""
+        Through the :class:`~ndp_cli.link.guard.SetpointGuard`: a non-finite or out-of-range setpoint is not
+        sent; its safe hold is. Returns False when the setpoint was replaced.
+        """
+        screened = self.guard.screen(body_rate_B_radps, thrust_normalized, self.state.q_WB)
+        self._send_setpoint(screened)
+        return not screened.refused
+
+    def set_attitude(self, q_WB, thrust_normalized: float) -> bool:
+        """SET_ATTITUDE_TARGET, type_mask 7: attitude (ENU/FLU) and normalized thrust, through the guard."""
+        screened = self.guard.screen(None, thrust_normalized, self.state.q_WB, q_target_WB=q_WB)
+        self._send_setpoint(screened)
+        return not screened.refused
+
+    def _send_setpoint(self, sp: Screened) -> None:
         t_ms = int(max(self.state.t_s, 0.0) * 1e3) if math.isfinite(self.state.t_s) else 0
+        if sp.kind == "rates":
+            mask, q_wire, rates = px4.TYPE_MASK_BODY_RATES, [0.0, 0.0, 0.0, 0.0], flu_to_frd(sp.body_rate_B_radps)
+        else:
+            mask, q_wire, rates = px4.TYPE_MASK_ATTITUDE, attitude_q_to_wire(sp.q_WB), np.zeros(3)
         self._send(self.conn.mav.set_attitude_target_encode(
-            t_ms, self.target_system, self.target_component, px4.TYPE_MASK_ATTITUDE, attitude_q_to_wire(q_WB),
-            0.0, 0.0, 0.0, float(thrust_normalized)))
+            t_ms, self.target_system, self.target_component, mask, q_wire,
+            float(rates[0]), float(rates[1]), float(rates[2]), float(sp.thrust_normalized)))
+        for listener in self.setpoint_listeners:
+            listener(self.state.t_s, sp.body_rate_B_radps.copy(), float(sp.thrust_normalized))
 
     def _mode_params(self, main: int, sub: int = 0) -> list[float]:
         base = px4.MODE_FLAG_CUSTOM_MODE_ENABLED | (px4.MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)

@@ -79,7 +79,7 @@ class VehicleLink(Protocol):
 
     def set_mode(self, i: int, main_mode: int, sub_mode: int) -> int: ...
 
-    def set_attitude_target(self, i: int, type_mask: int, q_WB, body_rate_B_radps, thrust: float) -> None: ...
+    def set_attitude_target(self, i: int, type_mask: int, q_WB, body_rate_B_radps, thrust: float) -> bool: ...
 
     def current_telemetry(self, i: int): ...
 
@@ -190,11 +190,12 @@ class VehicleEndpoint:
             q_wire = np.asarray(msg.q, dtype=float)
             norm = float(np.linalg.norm(q_wire))
             if not math.isfinite(norm) or norm < 0.5:
-                self.counters["rejected_setpoints"] += 1
-                return
-            q = attitude_q_from_wire(q_wire / norm)
+                q = np.full(4, math.nan)  # the autopilot counts it and refuses it
+            else:
+                q = attitude_q_from_wire(q_wire / norm)
         rates = frd_to_flu(np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float))
-        self.world.set_attitude_target(self.index, mask, q, rates, float(msg.thrust))
+        if self.world.set_attitude_target(self.index, mask, q, rates, float(msg.thrust)) is False:
+            self.counters["rejected_setpoints"] += 1
         self.counters["setpoints"] += 1
 
     def _ack(self, command: int, result: int, progress: int = 0, result_param2: int = 0) -> None:

@@ -8,6 +8,14 @@ the active mode into a body-rate setpoint and a normalized thrust for the
 inner rate loop in :mod:`ndp_cli.sim.physics`. Hold and Land fly a cascaded
 position -> velocity -> attitude controller on the vehicle's own estimate.
 
+Setpoints: every SET_ATTITUDE_TARGET with a non-finite used field, a thrust
+outside [0, 1] or an attitude that is not a unit quaternion is counted
+(:attr:`Commander.bad_setpoints`). By default it is then cleaned as PX4 does
+(NaN rates read as 0, thrust clamped, NaN thrust ignored); with
+``strict_setpoints`` (or ``NDP_SITL_STRICT=1`` in the environment, as the tests
+set it) it is refused outright and also counted in
+:attr:`Commander.refused_setpoints`, so that a test sees any that reach a vehicle.
+
 Everything here is in ENU / FLU; the MAVLink boundary converts.
 """
 
@@ -16,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import os
 
 import numpy as np
 
@@ -97,6 +106,27 @@ def attitude_from_thrust_direction(z_W: np.ndarray, yaw_rad: float) -> np.ndarra
     return quat_from_rotmat(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]]))
 
 
+def setpoint_problem(type_mask: int, q_WB, body_rate_B_radps, thrust_normalized) -> str:
+    """Why a strict autopilot refuses this SET_ATTITUDE_TARGET ("" when it is well formed); fields by type_mask."""
+    if not type_mask & px4.IGNORE_THRUST:
+        t = float(thrust_normalized)
+        if not math.isfinite(t):
+            return "non-finite thrust"
+        if not 0.0 <= t <= 1.0:
+            return f"thrust {t:g} outside [0, 1]"
+    rates = np.asarray(body_rate_B_radps, dtype=float)
+    for axis, bit in enumerate((px4.IGNORE_ROLL_RATE, px4.IGNORE_PITCH_RATE, px4.IGNORE_YAW_RATE)):
+        if not type_mask & bit and not math.isfinite(float(rates[axis])):
+            return "non-finite body rate"
+    if not type_mask & px4.IGNORE_ATTITUDE:
+        q = np.asarray(q_WB, dtype=float)
+        if not np.all(np.isfinite(q)):
+            return "non-finite attitude"
+        if abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
+            return "attitude not a unit quaternion"
+    return ""
+
+
 class Commander:
     """One vehicle's arming, mode logic and outer loops."""
 
@@ -122,6 +152,10 @@ class Commander:
         self.max_impact_mps = 0.0
         self._last_estimate: Estimate | None = None
         self._t_s = 0.0
+        self.strict = bool(options.strict_setpoints) or os.environ.get("NDP_SITL_STRICT", "") == "1"
+        self.bad_setpoints = 0  # setpoints a client should never have sent
+        self.refused_setpoints = 0  # of those, refused (strict)
+        self.last_bad_setpoint = ""
 
     # --- commands -------------------------------------------------------------------------------
     def arm(self, t_s: float, q_WB: np.ndarray) -> Result:
@@ -168,14 +202,25 @@ class Commander:
         return self.set_mode(t_s, px4.MAIN_AUTO, px4.SUB_AUTO_LAND)
 
     def set_attitude_target(self, t_s: float, type_mask: int, q_WB: np.ndarray, body_rate_B_radps: np.ndarray,
-                            thrust_normalized: float) -> None:
+                            thrust_normalized: float) -> bool:
+        """Take an offboard setpoint; False when it was refused (strict) or ignored (NaN thrust)."""
+        problem = setpoint_problem(type_mask, q_WB, body_rate_B_radps, thrust_normalized)
+        if problem:
+            self.bad_setpoints += 1
+            self.last_bad_setpoint = problem
+            if self.strict:
+                self.refused_setpoints += 1
+                return False
         thrust = float(thrust_normalized)
         if type_mask & px4.IGNORE_THRUST and self.setpoint is not None:
             thrust = self.setpoint.thrust_normalized
         if not math.isfinite(thrust):
-            return
+            return False
+        if not type_mask & px4.IGNORE_ATTITUDE and not np.all(np.isfinite(q_WB)):
+            return False
         rates = np.where(np.isfinite(body_rate_B_radps), body_rate_B_radps, 0.0)
         self.setpoint = Setpoint(t_s, int(type_mask), np.asarray(q_WB, float), rates, float(np.clip(thrust, 0, 1)))
+        return True
 
     # --- state ----------------------------------------------------------------------------------
     def _offboard_valid(self, t_s: float) -> bool:

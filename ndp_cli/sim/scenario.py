@@ -70,6 +70,7 @@ class AutopilotOptions:
     land_speed_mps: float = 0.7
     disarm_after_landing_s: float = 2.0
     max_arm_tilt_deg: float = 60.0
+    strict_setpoints: bool = False  # refuse non-finite / out-of-range setpoints (also on with NDP_SITL_STRICT=1)
 
 
 @dataclasses.dataclass(frozen=True)

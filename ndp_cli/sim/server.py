@@ -81,7 +81,7 @@ class WorldPort:
         return self.w.set_mode(i, main, sub)
 
     def set_attitude_target(self, i, mask, q, rates, thrust):
-        self.w.set_attitude_target(i, mask, q, rates, thrust)
+        return self.w.set_attitude_target(i, mask, q, rates, thrust)
 
     def all_telemetry(self) -> list[Telemetry]:
         """Every vehicle's telemetry for the current frame (conversions done once, vectorized)."""

@@ -151,8 +151,9 @@ class World:
     def set_mode(self, i: int, main_mode: int, sub_mode: int = 0) -> Result:
         return self.commanders[i].set_mode(self.t_s, main_mode, sub_mode)
 
-    def set_attitude_target(self, i: int, type_mask: int, q_WB, body_rate_B_radps, thrust_normalized: float) -> None:
-        self.commanders[i].set_attitude_target(
+    def set_attitude_target(self, i: int, type_mask: int, q_WB, body_rate_B_radps, thrust_normalized: float) -> bool:
+        """False when the autopilot refused or ignored it (:func:`ndp_cli.sim.autopilot.setpoint_problem`)."""
+        return self.commanders[i].set_attitude_target(
             self.t_s, type_mask, np.asarray(q_WB, float), np.asarray(body_rate_B_radps, float), thrust_normalized
         )
 
