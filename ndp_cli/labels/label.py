@@ -207,8 +207,9 @@ def label(
         raise InputDataError("test fraction must be in (0, 1)", field="test_fraction")
     if not (np.isfinite(o.block_s) and o.block_s > 0):
         raise InputDataError(f"block length must be a positive number of seconds, got {o.block_s}", field="block_s")
-    if o.tau_s is not None and not (np.isfinite(o.tau_s) and o.tau_s > 0):
-        raise InputDataError(f"time constant must be a positive number of seconds, got {o.tau_s}", field="tau_s")
+    if o.tau_s is not None and not (np.isfinite(o.tau_s) and o.tau_s >= 0):
+        raise InputDataError(f"time constant must be a number of seconds >= 0 (0: central differences), "
+                             f"got {o.tau_s}", field="tau_s")
     flight_dir, out = Path(flight_dir), Path(out)
     check_output_dir(out, [flight_dir, vehicle_file], stage=STAGE, overwrite=overwrite)
     vehicle = load_vehicle(vehicle_file)
