@@ -11,6 +11,7 @@ Loading needs neither torch nor a GPU.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +116,13 @@ def write_bundle(
 
 
 def load_bundle(path: str | Path) -> Bundle:
-    """Load a bundle folder; refuse a missing file, an unknown schema version or inconsistent shapes."""
+    """Load a bundle folder; refuse anything a controller must not fly with.
+
+    Refused, with an error naming the file and field: a missing or unreadable file, an unknown schema
+    version or activation, arrays other than ``W0, b0, …``, shapes that do not chain, a non-finite
+    weight or bias, a γ that is not a finite number >= 0, and ``sizes``, ``inputs`` or ``outputs`` in
+    the meta that disagree with the weights.
+    """
     path = Path(path)
     npz_path, meta_path = path / MODEL_NPZ, path / META_JSON
     for p in (npz_path, meta_path):
@@ -125,6 +132,11 @@ def load_bundle(path: str | Path) -> Bundle:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise ArtifactError(f"unreadable JSON ({exc.msg} at line {exc.lineno})", path=meta_path) from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"unreadable ({type(exc).__name__}); expected the meta.json of 'ndp train'",
+                            path=meta_path) from exc
+    if not isinstance(meta, dict):
+        raise ArtifactError(f"a JSON {type(meta).__name__}; expected an object", path=meta_path)
     version = meta.get("schema_version")
     if version != BUNDLE_SCHEMA_VERSION:
         raise ArtifactError(
@@ -138,19 +150,57 @@ def load_bundle(path: str | Path) -> Bundle:
             path=meta_path,
             field="activation",
         )
-    with np.load(npz_path) as npz:
-        names = set(npz.files)
-        n_layers = len([n for n in names if n.startswith("W")])
-        expected = {f"W{i}" for i in range(n_layers)} | {f"b{i}" for i in range(n_layers)}
-        if n_layers == 0 or names != expected:
-            raise ArtifactError(f"arrays {sorted(names)}; expected W0, b0, … in layer order", path=npz_path)
-        weights = [(npz[f"W{i}"].astype(np.float64), npz[f"b{i}"].astype(np.float64)) for i in range(n_layers)]
+    gamma = meta.get("gamma")
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not math.isfinite(gamma) or gamma < 0:
+        raise ArtifactError(f"expected a finite number >= 0 (0: no spectral normalization), got {gamma!r}",
+                            path=meta_path, field="gamma")
+    weights = _read_weights(npz_path)
     sizes = [weights[0][0].shape[1]]
     for i, (w, b) in enumerate(weights):
         if w.ndim != 2 or w.shape[1] != sizes[-1] or b.shape != (w.shape[0],):
             raise ArtifactError(f"layer {i} shapes W{w.shape} b{b.shape} do not chain", path=npz_path, field=f"W{i}")
         sizes.append(w.shape[0])
-    if "sizes" in meta and list(meta["sizes"]) != sizes:
+    for i, (w, b) in enumerate(weights):
+        for name, a in ((f"W{i}", w), (f"b{i}", b)):
+            bad = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
+            if bad:
+                raise ArtifactError(f"{bad} non-finite value(s) of {a.size}; expected finite weights "
+                                    "(a diverged or damaged training run)", path=npz_path, field=name)
+    if "sizes" in meta and (not isinstance(meta["sizes"], list) or list(meta["sizes"]) != sizes):
         raise ArtifactError(f"sizes {meta['sizes']} but the weights give {sizes}", path=meta_path, field="sizes")
+    for key, width in (("inputs", sizes[0]), ("outputs", sizes[-1])):
+        if key not in meta:
+            continue
+        cols = meta[key]
+        if not isinstance(cols, list) or not all(isinstance(c, dict) and isinstance(c.get("name"), str)
+                                                 for c in cols):
+            raise ArtifactError("expected a list of {\"name\": ..., \"unit\": ...} entries", path=meta_path,
+                                field=key)
+        if len(cols) != width:
+            raise ArtifactError(f"{len(cols)} column(s) but the network has {width} {key}", path=meta_path,
+                                field=key)
     return Bundle(path, weights, meta)
 
+
+def _read_weights(npz_path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(W0, b0), …]`` as float64 from ``model.npz``; an unreadable or odd file is an ArtifactError."""
+    import zipfile
+
+    try:
+        with np.load(npz_path, allow_pickle=False) as npz:
+            names = set(npz.files)
+            n_layers = len([n for n in names if n.startswith("W")])
+            expected = {f"W{i}" for i in range(n_layers)} | {f"b{i}" for i in range(n_layers)}
+            if n_layers == 0 or names != expected:
+                raise ArtifactError(f"arrays {sorted(names)}; expected W0, b0, … in layer order", path=npz_path)
+            arrays = {n: npz[n] for n in sorted(names)}
+    except ArtifactError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ArtifactError(f"unreadable ({type(exc).__name__}); expected the model.npz of 'ndp train'",
+                            path=npz_path) from exc
+    for name, a in arrays.items():
+        if a.dtype.kind not in "fiu":
+            raise ArtifactError(f"dtype {a.dtype}; expected numbers", path=npz_path, field=name)
+    return [(arrays[f"W{i}"].astype(np.float64), arrays[f"b{i}"].astype(np.float64))
+            for i in range(len(arrays) // 2)]

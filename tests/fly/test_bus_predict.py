@@ -94,3 +94,25 @@ def test_predictor_refuses_a_bundle_with_other_features(tmp_path, constant_bundl
 
     with pytest.raises(ArtifactError, match="field 'inputs'"):
         DownwashPredictor(constant_bundle)
+
+
+def test_fly_refuses_a_bundle_with_a_nan_weight_before_arming(short_plan, tmp_path, constant_bundle, monkeypatch):
+    """One NaN weight: a one-line error naming the file, exit 2, before any vehicle is armed; nothing written."""
+    from typer.testing import CliRunner
+
+    import ndp_cli.fly.links as links_mod
+    from ndp_cli.cli import app
+
+    with np.load(constant_bundle / "model.npz") as npz:
+        arrays = {k: npz[k].copy() for k in npz.files}
+    arrays["W1"][2, 1] = np.nan
+    np.savez(constant_bundle / "model.npz", **arrays)
+    armed = []
+    real_arm = links_mod.InProcessLink.arm
+    monkeypatch.setattr(links_mod.InProcessLink, "arm", lambda self: (armed.append(self.index), real_arm(self))[1])
+    r = CliRunner().invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--controller", "ndp-nmpc",
+                                 "--model", str(constant_bundle), "--out", str(tmp_path / "new")])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"ERROR: {constant_bundle / 'model.npz'}: field 'W1'")
+    assert "non-finite" in lines[0] and armed == [] and not (tmp_path / "new").exists()

@@ -115,3 +115,58 @@ def test_load_weights_round_trip():
     w = [(a + 1.0, b - 1.0) for a, b in weights_numpy(model)]
     load_weights_(model, w)
     assert all(np.array_equal(a, c) for (a, _), (c, _) in zip(w, weights_numpy(model), strict=True))
+
+
+def _small_bundle(tmp_path, name="c", **meta_changes):
+    model = build_mlp(NetworkSpec(hidden=(8,)), seed=0)
+    from ndp_cli.learn.network import weights_numpy
+    from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+
+    meta = dict(META, sizes=[6, 8, 3], inputs=[{"name": n} for n in LABEL_FEATURES],
+                outputs=[{"name": n} for n in LABEL_TARGETS])
+    meta.update(meta_changes)
+    return write_bundle(tmp_path / name, weights_numpy(model), meta), weights_numpy(model)
+
+
+@pytest.mark.parametrize("layer,array,value", [(1, "W", np.nan), (0, "b", np.inf), (0, "W", -np.inf)])
+def test_loader_refuses_non_finite_weights(tmp_path, layer, array, value):
+    p, w = _small_bundle(tmp_path)
+    w = [(a.copy(), b.copy()) for a, b in w]
+    target = w[layer][0] if array == "W" else w[layer][1]
+    target.flat[3] = value
+    arrays = {f"{k}{i}": v for i, (a, b) in enumerate(w) for k, v in (("W", a), ("b", b))}
+    np.savez(p / "model.npz", **arrays)
+    with pytest.raises(ArtifactError) as exc:
+        load_bundle(p)
+    msg = str(exc.value)
+    assert msg.startswith(str(p / "model.npz")) and f"field '{array}{layer}'" in msg and "non-finite" in msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"gamma": float("nan")}, "gamma"), ({"gamma": -1.0}, "gamma"), ({"gamma": "4"}, "gamma"),
+    ({"inputs": [{"name": "dpx_m"}]}, "inputs"), ({"outputs": ["fdx_n", "fdy_n", "fdz_n"]}, "outputs"),
+    ({"sizes": "6-8-3"}, "sizes"),
+])
+def test_loader_refuses_inconsistent_meta(tmp_path, changes, field):
+    p, _ = _small_bundle(tmp_path)
+    meta = json.loads((p / "meta.json").read_text())
+    (p / "meta.json").write_text(json.dumps(dict(meta, **changes)))
+    with pytest.raises(ArtifactError, match=f"meta.json: field '{field}'"):
+        load_bundle(p)
+
+
+def test_loader_refuses_damaged_files(tmp_path):
+    p, _ = _small_bundle(tmp_path)
+    (p / "model.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(ArtifactError, match="model.npz: unreadable"):
+        load_bundle(p)
+    np.savez(p / "model.npz", W0=np.array([["a", "b"]]), b0=np.zeros(1))
+    with pytest.raises(ArtifactError, match="field 'W0': dtype"):
+        load_bundle(p)
+    (p / "meta.json").write_text("[1, 2]")
+    with pytest.raises(ArtifactError, match="meta.json: a JSON list"):
+        load_bundle(p)
+    (p / "meta.json").write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ArtifactError, match="meta.json: unreadable"):
+        load_bundle(p)
