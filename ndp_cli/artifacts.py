@@ -196,13 +196,46 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
 
 # --- output folders are owned ----------------------------------------------------------------------
 
-# Files that mark a folder as written by ndp, and the stage each names (None: read it from the file).
+# Every folder written through :func:`atomic_dir` holds OWNER_NAME: the stage and the files it wrote,
+# so that a later run replaces the folder only when nothing else has been put in it. Folders from before
+# it are recognised by their manifest (or the train sweep's metrics, a bundle's meta, a task's record).
+OWNER_NAME = ".ndp-owned.json"
 _OWNER_FILES = (MANIFEST_NAME, "metrics.json", "meta.json", "task.json")
+
+
+def _owner_record(folder: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads((folder / OWNER_NAME).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) and isinstance(doc.get("files"), list) else None
+
+
+def _files_under(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if not p.is_dir() or p.is_symlink())
+
+
+def _write_owner(staging: Path, stage: str | None) -> None:
+    files = [f for f in _files_under(staging) if f != OWNER_NAME]
+    (staging / OWNER_NAME).write_text(json_text({"tool": "ndp", "stage": stage, "files": files}))
+
+
+def foreign_files(folder: str | Path) -> list[str]:
+    """Files in an ndp output folder that the stage did not write there (empty when it keeps no record)."""
+    folder = Path(folder)
+    record = _owner_record(folder)
+    if record is None:
+        return []
+    owned = set(record["files"]) | {OWNER_NAME}
+    return [f for f in _files_under(folder) if f not in owned]
 
 
 def written_by(folder: str | Path) -> str | None:
     """The ndp stage that wrote ``folder`` ("task" for an executor task), or None when ndp did not."""
     folder = Path(folder)
+    record = _owner_record(folder)
+    if record is not None and record.get("tool") == "ndp":
+        return str(record.get("stage") or "ndp")
     for name in _OWNER_FILES:
         path = folder / name
         if not path.is_file():
@@ -278,6 +311,14 @@ def check_output_dir(
             "or pass --overwrite to replace it",
             path=target,
         )
+    foreign = foreign_files(target)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+        raise ArtifactError(
+            f"holds files that ndp did not write ({shown}); move them out, or pass --overwrite to replace "
+            "the folder and them",
+            path=target,
+        )
     return target
 
 
@@ -295,6 +336,7 @@ def atomic_dir(
     with atomic_path(target) as staging:
         staging.mkdir()
         yield staging
+        _write_owner(staging, stage)
         check_output_dir(target, inputs, stage=stage, overwrite=overwrite)  # nothing changed meanwhile
 
 

@@ -8,14 +8,52 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import sys
+from typing import Any
 
 import typer
+from typer.core import TyperGroup
 
 from ndp_cli import __version__, commands
 from ndp_cli.commands._common import set_debug
 
+
+def _usage_exceptions() -> Any:
+    """The click exception classes typer raises (typer >= 0.2x vendors click as ``typer._click``)."""
+    try:
+        from typer._click import exceptions
+    except ImportError:
+        from click import exceptions
+    return exceptions
+
+
+class NdpGroup(TyperGroup):
+    """The root command: a usage error (unknown option, bad value, stray argument) is one ``ERROR:`` line, exit 2."""
+
+    def main(self, args: Any = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        exc_types = _usage_exceptions()
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except exc_types.NoArgsIsHelpError as exc:
+            typer.echo(exc.ctx.get_help() if exc.ctx is not None else exc.format_message())
+            sys.exit(exc.exit_code)
+        except exc_types.ClickException as exc:
+            hint = f" (see '{exc.ctx.command_path} --help')" if getattr(exc, "ctx", None) is not None else ""
+            message = " ".join(line.strip() for line in exc.format_message().splitlines() if line.strip())
+            typer.echo(f"ERROR: {message}{hint}", err=True)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
 app = typer.Typer(
     name="ndp",
+    cls=NdpGroup,
     help="Data and experiment pipeline for quadrotor close-proximity flight (NDP-NMPC).",
     no_args_is_help=True,
     add_completion=False,

@@ -30,6 +30,49 @@ def debug_enabled() -> bool:
     return _cli_state["debug"]
 
 
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def expand_variadic(args: list[str], names: tuple[str, ...]) -> list[str]:
+    """``--gamma 0 2 4`` -> ``--gamma 0 --gamma 2 --gamma 4`` for the options ``names``; other tokens as given.
+
+    Only numbers directly after such an option are taken as its values, so a stray
+    number anywhere else stays an unexpected argument (an error), not a silent value.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(args):
+        token = args[i]
+        out.append(token)
+        i += 1
+        if token == "--":
+            out.extend(args[i:])
+            break
+        if token in names and i < len(args):
+            out.append(args[i])
+            i += 1
+            while i < len(args) and _is_number(args[i]):
+                out.extend([token, args[i]])
+                i += 1
+    return out
+
+
+def variadic_command(*names: str) -> type:
+    """A typer command class whose options ``names`` take several numbers in a row (see :func:`expand_variadic`)."""
+    from typer.core import TyperCommand
+
+    class VariadicCommand(TyperCommand):
+        def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+            return super().parse_args(ctx, expand_variadic(list(args), names))
+
+    return VariadicCommand
+
+
 def overwrite_option() -> Any:
     """The ``--overwrite`` option of every command that writes an output folder."""
     return typer.Option(

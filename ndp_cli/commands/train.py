@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, err_console, stage_errors
+from ndp_cli.commands._common import console, err_console, overwrite_option, stage_errors, variadic_command
 from ndp_cli.errors import NdpError
 
 
-def _parse_gammas(first: list[float], extra: list[str]) -> tuple[float, ...]:
-    values = list(first)
-    for token in extra:
-        try:
-            values.append(float(token))
-        except ValueError:
-            raise NdpError(f"unexpected argument {token!r}; γ values are numbers, e.g. --gamma 0 2 4 8") from None
+def _parse_gammas(values: list[float]) -> tuple[float, ...]:
     from ndp_cli.learn.network import check_gamma
 
     return tuple(check_gamma(v) for v in values)
@@ -42,13 +37,9 @@ def _table(rows: list[dict]) -> list[str]:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command(
-        "train",
-        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-    )
+    @app.command("train", cls=variadic_command("--gamma"))
     @stage_errors
     def train(
-        ctx: typer.Context,
         labels: Path = typer.Argument(..., help="Label folder from 'ndp label', or its parquet table."),
         gamma: list[float] = typer.Option(
             [0.0, 2.0, 4.0, 8.0], "--gamma", help="Spectral-norm limits to sweep: --gamma 0 2 4 8 (0 = off)."
@@ -60,7 +51,8 @@ def register(app: typer.Typer) -> None:
         ),
         hidden: str = typer.Option("128,64,128", "--hidden", help="Hidden layer sizes, comma separated."),
         seed: list[int] = typer.Option(
-            [0], "--seed", help="Seed of the initial weights and minibatch order; repeat for a γ x seed grid."
+            [0], "--seed", help="Seed of the initial weights and minibatch order; repeat the option for a γ x seed "
+            "grid (--seed 0 --seed 1)."
         ),
         executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
         ray_address: str | None = typer.Option(
@@ -71,12 +63,13 @@ def register(app: typer.Typer) -> None:
         max_wall_s: float | None = typer.Option(
             None, "--max-wall-s", help="Wall budget per γ of the training loop (fast schedule default 45 s)."
         ),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Train the downwash network for every γ and compare them (table, Fig. 6 maps, out-of-support check)."""
         from ndp_cli.learn.schedules import FAST, PAPER
         from ndp_cli.learn.sweep import TrainOptions, run_sweep
 
-        gammas = _parse_gammas(gamma, ctx.args)
+        gammas = _parse_gammas(gamma)
         try:
             hidden_sizes = tuple(int(v) for v in hidden.split(",") if v.strip())
         except ValueError:
@@ -89,7 +82,11 @@ def register(app: typer.Typer) -> None:
                 raise NdpError(f"--epochs {epochs}: expected at least 1")
             schedule = schedule.with_epochs(epochs)
         if max_wall_s is not None:
+            if not (math.isfinite(max_wall_s) and max_wall_s > 0):
+                raise NdpError(f"--max-wall-s {max_wall_s}: expected a positive number of seconds")
             schedule = schedule.replace(max_wall_s=max_wall_s)
+        if workers is not None and workers < 1:
+            raise NdpError(f"--workers {workers}: expected at least 1")
         options = TrainOptions(
             gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed[0],
             seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
@@ -103,7 +100,7 @@ def register(app: typer.Typer) -> None:
                 err_console.print(f"γ = {g:g} failed: {error}")
 
         console.print(f"training γ = {', '.join(f'{g:g}' for g in gammas)} with the {schedule.name} schedule")
-        result = run_sweep(labels, out, options, on_done=on_done)
+        result = run_sweep(labels, out, options, on_done=on_done, overwrite=overwrite)
         for line in _table(result.rows):
             console.print(line, soft_wrap=True)
         rec = result.recommendation

@@ -1,8 +1,10 @@
 """The γ sweep: train one bundle per γ (parallel processes where cores allow), then the table and figure.
 
-Outputs in ``out``: ``gamma_<γ>/`` bundles (each written atomically by the
-process that trained it, so a finished γ survives a later failure),
-``metrics.json`` (the results table) and ``fz_maps.png`` (the Fig. 6 analogue).
+Outputs in ``out``, one artifact written as a whole (staged beside ``out`` and
+swapped in, see :func:`ndp_cli.artifacts.atomic_dir`): ``gamma_<γ>/`` bundles,
+``metrics.json`` (the results table, listing exactly those bundles),
+``fz_maps.png`` (the Fig. 6 analogue) and ``manifest.json``. Finished bundles of
+the earlier run for the same labels and options are carried over, not retrained.
 
 Recommendation rule (a suggestion; the user picks γ): among the γ whose
 out-of-support check passes, the lowest test MSE; on a tie the smaller γ. No
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import json
 import os
 import time
 from collections.abc import Callable
@@ -20,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ndp_cli import __version__
-from ndp_cli.artifacts import write_json_atomic
+from ndp_cli.artifacts import MANIFEST_NAME, atomic_dir, check_output_dir, make_manifest, write_json_atomic
 from ndp_cli.errors import NdpError
 from ndp_cli.learn.dataset import FEATURE_UNITS, TARGET_UNITS, LabelData, load_labels
 from ndp_cli.learn.figures import DEFAULT_HEIGHTS_M
@@ -28,6 +31,7 @@ from ndp_cli.learn.schedules import FAST, Schedule
 from ndp_cli.learn.support import SupportOptions
 from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
 
+STAGE = "train"
 METRICS_JSON = "metrics.json"
 FIGURE_PNG = "fz_maps.png"
 SWEEP_SCHEMA_VERSION = 1
@@ -179,16 +183,50 @@ def train_gamma(
     return row
 
 
+def _complete_run(out: Path) -> bool:
+    """True when ``out`` holds a train run in which every γ finished (a run not to be replaced by a failed one)."""
+    try:
+        metrics = json.loads((out / METRICS_JSON).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(metrics, dict) and bool(metrics.get("results")) and not metrics.get("failures")
+
+
+def _reuse_finished(tasks: list[Any], old: Path, staging: Path) -> None:
+    """Bring finished bundles of the same inputs from the earlier run ``old`` into ``staging`` (hard links)."""
+    import shutil
+
+    from ndp_cli.execution.executor import TASK_RECORD, finished_record
+
+    for task in tasks:
+        src = old / task.artifact_dir.name
+        if not (src / TASK_RECORD).is_file():
+            continue
+        if finished_record(dataclasses.replace(task, artifact_dir=src)) is None:
+            continue
+        try:
+            shutil.copytree(src, task.artifact_dir, copy_function=os.link)
+        except OSError:
+            shutil.rmtree(task.artifact_dir, ignore_errors=True)
+            shutil.copytree(src, task.artifact_dir)
+
+
 def run_sweep(
     labels: str | Path,
     out: str | Path,
     options: TrainOptions = TrainOptions(),
     on_done: Callable[[float, dict[str, Any] | None, str | None], None] | None = None,
+    *,
+    overwrite: bool = False,
 ) -> SweepResult:
     """Train every γ (x seed) of ``options`` on ``labels``; write bundles, ``metrics.json`` and the figure.
 
-    Each (γ, seed) is one task on the executor ``options.executor``; a bundle
-    already in ``out`` for the same labels and options is kept, not retrained.
+    The run is one artifact: it is staged beside ``out`` and swapped in whole, so
+    ``metrics.json`` always lists exactly the bundles beside it. A bundle of the
+    earlier run in ``out`` for the same labels and options is kept, not retrained.
+    A run in which every γ failed writes nothing; one in which some failed does
+    not replace an earlier run where none did (its finished bundles are then lost).
+    Each (γ, seed) is one task on the executor ``options.executor``;
     ``on_done(γ, row, error)`` is called as each task finishes.
     """
     from ndp_cli.execution import Task, make_executor
@@ -204,49 +242,74 @@ def run_sweep(
     seeds = options.seed_grid
     if len(set(seeds)) != len(seeds):
         raise NdpError(f"seeds repeat: {list(seeds)}", field="seed")
+    out = Path(out)
+    check_output_dir(out, [labels], stage=STAGE, overwrite=overwrite)
     data = load_labels(labels)
+    inputs = [labels, data.path]
+    check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
     device = resolve_device(options.device)
     options = dataclasses.replace(options, gammas=gammas, device=device)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     grid = [(g, s) for g in gammas for s in seeds]
     n_proc, threads = plan_workers(len(grid), options.workers, device)
     executor = make_executor(options.executor, workers=n_proc, ray_address=options.ray_address,
                              retries=options.retries)
-    # How the tasks run does not change what they compute: keep it out of their inputs hash.
+    # How the tasks run, and which other (γ, seed) run beside them, does not change what each computes:
+    # keep it out of their inputs hash (a task's own γ and seed are its arguments).
     plain = {k: v for k, v in options_to_dict(options).items()
-             if k not in ("workers", "executor", "ray_address", "retries", "seeds")}
-    tasks = {}
-    for g, s in grid:
-        name = bundle_name(g, None if len(seeds) == 1 else s)
-        kwargs = {"labels": str(data.path), "gamma": g, "seed": s, "options": plain, "threads": threads}
-        tasks[name] = (g, s, Task(name, "ndp_cli.learn.tasks:train_bundle", kwargs, out / name))
-    rows: dict[tuple[float, int], dict] = {}
-    failures: list[dict[str, Any]] = []
+             if k not in ("workers", "executor", "ray_address", "retries", "seeds", "gammas", "seed")}
+    replace_complete = _complete_run(out)
+    with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
+        tasks = {}
+        for g, s in grid:
+            name = bundle_name(g, None if len(seeds) == 1 else s)
+            kwargs = {"labels": str(data.path), "gamma": g, "seed": s, "options": plain, "threads": threads}
+            tasks[name] = (g, s, Task(name, "ndp_cli.learn.tasks:train_bundle", kwargs, staging / name))
+        _reuse_finished([t for _, _, t in tasks.values()], out, staging)
+        rows: dict[tuple[float, int], dict] = {}
+        failures: list[dict[str, Any]] = []
 
-    def done(result: Any) -> None:
-        g, s, _ = tasks[result.key]
-        if result.status != "failed":
-            rows[(g, s)] = dict(result.value)
-        else:
-            failures.append({"gamma": g, "error": result.error} | ({"seed": s} if len(seeds) > 1 else {}))
-        if on_done is not None:
-            on_done(g, rows.get((g, s)), result.error or None)
+        def done(result: Any) -> None:
+            g, s, _ = tasks[result.key]
+            if result.status != "failed":
+                rows[(g, s)] = dict(result.value)
+            else:
+                failures.append({"gamma": g, "error": result.error} | ({"seed": s} if len(seeds) > 1 else {}))
+            if on_done is not None:
+                on_done(g, rows.get((g, s)), result.error or None)
 
-    t0 = time.perf_counter()
-    executor.run([t for _, _, t in tasks.values()], progress=done)
-    ordered = [rows[(g, s)] for g, s in grid if (g, s) in rows]
-    recommendation = recommend(ordered)
-    figure_path = None
-    if ordered:
+        t0 = time.perf_counter()
+        executor.run([t for _, _, t in tasks.values()], progress=done)
+        ordered = [rows[(g, s)] for g, s in grid if (g, s) in rows]
+        if not ordered:
+            failed = "; ".join(f"γ = {f['gamma']:g}: {f['error']}" for f in failures)
+            raise NdpError(f"every γ failed ({failed}); nothing written, {out} is as it was")
+        if failures and replace_complete:
+            failed = "; ".join(f"γ = {f['gamma']:g}: {f['error']}" for f in failures)
+            raise NdpError(f"{len(failures)} γ failed ({failed}); the complete earlier run in {out} is kept "
+                           "and this run's bundles are not written")
+        recommendation = recommend(ordered)
         from ndp_cli.learn.bundle import load_bundle
         from ndp_cli.learn.figures import write_fz_figure
 
         first_seed = [r for r in ordered if r.get("seed", seeds[0]) == seeds[0]]
-        predictors = [(r["gamma"], load_bundle(out / r["bundle"]).predict) for r in first_seed]
-        figure_path = write_fz_figure(out / FIGURE_PNG, predictors, data.x_train, options.heights_m)
-    metrics = {
-        "stage": "train",
+        predictors = [(r["gamma"], load_bundle(staging / r["bundle"]).predict) for r in first_seed]
+        write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train, options.heights_m)
+        metrics = _metrics(data, options, seeds, n_proc, threads, time.perf_counter() - t0, ordered, failures,
+                           recommendation)
+        write_json_atomic(staging / METRICS_JSON, metrics)
+        write_json_atomic(staging / MANIFEST_NAME, make_manifest(
+            STAGE, SWEEP_SCHEMA_VERSION, inputs=[data.path],
+            parameters=plain | {"gammas": list(gammas), "seeds": list(seeds)},
+            metrics=METRICS_JSON, bundles=[r["bundle"] for r in ordered], complete=not failures,
+        ))
+    return SweepResult(out, ordered, failures, recommendation, out / METRICS_JSON, out / FIGURE_PNG)
+
+
+def _metrics(data: LabelData, options: TrainOptions, seeds: tuple[int, ...], n_proc: int, threads: int,
+             wall_s: float, ordered: list[dict], failures: list[dict], recommendation: dict) -> dict[str, Any]:
+    """The run's ``metrics.json``: the results table, with what produced it."""
+    return {
+        "stage": STAGE,
         "schema_version": SWEEP_SCHEMA_VERSION,
         "tool_version": __version__,
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -263,15 +326,14 @@ def run_sweep(
         "schedule": dataclasses.asdict(options.schedule),
         "network": {"sizes": [len(LABEL_FEATURES), *options.hidden, len(LABEL_TARGETS)], "activation": "relu"},
         "seeds": list(seeds),
-        "device": device,
+        "device": options.device,
         "executor": options.executor,
         "processes": n_proc,
         "threads_per_process": threads,
-        "sweep_wall_s": time.perf_counter() - t0,
+        "sweep_wall_s": wall_s,
         "results": ordered,
         "failures": failures,
+        "complete": not failures,
         "recommendation": recommendation,
-        "figure": None if figure_path is None else figure_path.name,
+        "figure": FIGURE_PNG,
     }
-    metrics_path = write_json_atomic(out / METRICS_JSON, metrics)
-    return SweepResult(out, ordered, failures, recommendation, metrics_path, figure_path)

@@ -61,7 +61,8 @@ def test_cli_end_to_end(small_labels, tmp_path):
     "args, text",
     [
         (["--gamma", "0", "-2"], "γ must be a finite number ≥ 0"),
-        (["--gamma", "0", "four"], "unexpected argument 'four'"),
+        (["--gamma", "0", "four"], "unexpected extra argument(s) (four)"),
+        (["--seed", "1", "3"], "unexpected extra argument(s) (3)"),  # trained γ = 3 before
         (["--hidden", "32,x"], "--hidden"),
     ],
 )
@@ -96,7 +97,8 @@ def test_finished_gamma_survives_a_later_failure(small_labels, tmp_path, monkeyp
     assert result.failures == [{"gamma": 4.0, "error": "simulated crash while training γ = 4"}]
     load_bundle(tmp_path / "gamma_2")
     assert not (tmp_path / "gamma_4").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fz_maps.png", "gamma_2", "metrics.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".ndp-owned.json", "fz_maps.png", "gamma_2", "manifest.json", "metrics.json"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["failures"][0]["gamma"] == 4.0
 
