@@ -15,13 +15,24 @@ def register(app: typer.Typer) -> None:
     def ingest_command(
         logs: list[Path] = typer.Argument(..., help="Log files or ROS2 bag folders (format detected from content)."),
         out: Path = typer.Option(..., "--out", help="Output folder (flight.parquet + manifest.json)."),
-        vehicle: Path | None = typer.Option(None, "--vehicle", help="Vehicle TOML file recorded in the manifest."),
+        vehicle: Path | None = typer.Option(
+            None, "--vehicle", help="Vehicle TOML file (its thrust curve turns motor commands into thrust)."
+        ),
+        vehicle_name: str | None = typer.Option(
+            None, "--vehicle-name", help="Name the vehicle of every single-vehicle log (ULog, CSV) this."
+        ),
+        flight_per_log: bool = typer.Option(
+            False, "--flight-per-log", help="Every log its own flight (default: logs overlapping in time share one)."
+        ),
         topics: Path | None = typer.Option(None, "--topics", help="TOML file overriding the MAVROS topic names."),
         csv_map: Path | None = typer.Option(None, "--csv-map", help="TOML column map for CSV logs."),
         rate_hz: float = typer.Option(100.0, "--rate-hz", help="Common time base rate (Hz)."),
         max_gap_periods: float = typer.Option(3.0, "--max-gap", help="Split into segments at gaps above this."),
         refine_clock: bool = typer.Option(
-            False, "--refine-clock", help="Refine vehicle clock offsets by cross-correlating their velocities."
+            False, "--refine-clock", help="Refine vehicle clock offsets by cross-correlating their speeds."
+        ),
+        max_clock_lag_s: float = typer.Option(
+            0.5, "--max-clock-lag", help="Largest clock shift --refine-clock tries (s)."
         ),
         overwrite: bool = overwrite_option(),
     ) -> None:
@@ -35,15 +46,28 @@ def register(app: typer.Typer) -> None:
             topics_file=topics,
             csv_map=csv_map,
             vehicle_file=vehicle,
+            vehicle_name=vehicle_name,
+            flight_per_log=flight_per_log,
+            max_clock_lag_s=max_clock_lag_s,
         )
         result = ingest(logs, out, options, overwrite=overwrite)
         m = result.manifest
-        console.print(f"wrote {result.out} ({len(result.flight.table)} rows)")
+        n_flights = len(m["flights"])
+        console.print(f"wrote {result.out} ({len(result.flight.table)} rows, {n_flights} flight(s))")
         for ns, info in m["vehicles"].items():
+            flights = f", flights {info['flights']}" if n_flights > 1 else ""
             console.print(
-                f"  {ns}: {info['rows']} rows, {info['segments']} segment(s), streams {', '.join(info['streams'])},"
-                f" clock offset {info['clock_offset_s']:+.4f} s"
+                f"  {ns}: {info['rows']} rows, {info['segments']} segment(s){flights}, streams "
+                f"{', '.join(info['streams'])}, clock offset {info['clock_offset_s']:+.4f} s; "
+                f"thrust from {info['thrust_source']}"
             )
+        for f in m["flights"]:
+            for ns, c in f["clock_refinement"].items():
+                if not c.get("reference"):
+                    console.print(
+                        f"  clock {ns} (flight {f['flight']}): {c['note']}, lag {c['lag_s']:+.4f} s, speed correlation "
+                        f"{c['correlation_before']:.3f} -> {c['correlation_after']:.3f}"
+                    )
         dropped = {k: v for k, v in m["dropped_total"].items() if v}
         console.print(f"  time {m['time_range_s'][0]:.3f} .. {m['time_range_s'][1]:.3f} s; dropped {dropped or 'none'}")
         for src in result.sources:

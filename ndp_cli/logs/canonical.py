@@ -7,9 +7,14 @@ world ENU with the sample's attitude; all streams are interpolated onto one
 grid (default 100 Hz over the vehicles' overlap) -- linearly, quaternions by
 slerp -- and never across a gap longer than ``max_gap_periods`` sample
 periods: the table is split into ``segment``s there (odometry gaps) or holds
-NaN (gaps of the optional streams). Clocks are aligned by the header stamps;
-an optional refinement shifts each vehicle's clock by the lag that maximizes
-the cross-correlation of its world velocity with the first vehicle's.
+NaN (gaps of the optional streams); setpoints are held from one command to
+the next (zero-order hold), as the autopilot holds them. Clocks are aligned by
+the header stamps; an optional refinement (:func:`refine_clock_offset`) shifts
+each vehicle's clock by the lag that maximizes the correlation of its speed
+(the norm of its world velocity: it does not anti-correlate when two vehicles
+move in opposite directions) with the first vehicle's, reports the correlation
+before and after, keeps no shift that does not raise it, and refuses a lag at
+the bound.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from ndp_cli.logs.streams import (
     EscStream,
     ImuStream,
     OdometryStream,
+    RotorThrustStream,
     VehicleStreams,
 )
 from ndp_cli.model.frames import quat_normalize, quat_rotate, quat_slerp
@@ -61,6 +67,8 @@ class FlightTable:
     t_start_s: float
     t_end_s: float
     segments: dict[str, int]  # vehicle -> number of segments
+    clock: dict[str, dict] = dataclasses.field(default_factory=dict)  # vehicle -> clock refinement report
+    thrust_sources: dict[str, str] = dataclasses.field(default_factory=dict)  # vehicle -> rotor thrust source
 
 
 # --- cleaning ---------------------------------------------------------------------------------
@@ -132,7 +140,13 @@ def _streams_columns(vs: VehicleStreams) -> dict[str, tuple[np.ndarray, dict[str
         out["imu"] = (i.t_s, {"f": i.specific_force_B_mps2})
     if vs.setpoint is not None:
         s: AttitudeSetpointStream = vs.setpoint
-        out["setpoint"] = (s.t_s, {"rate": s.body_rate_B_radps, "thrust": s.thrust_normalized})
+        parts = {"rate": np.asarray(s.body_rate_B_radps, float), "thrust": np.asarray(s.thrust_normalized, float)}
+        parts = {k: v for k, v in parts.items() if np.isfinite(v).any()}  # a log may hold only one of them
+        if parts:
+            out["setpoint"] = (s.t_s, parts)
+    if vs.thrust is not None:
+        r: RotorThrustStream = vs.thrust
+        out["thrust"] = (r.t_s, {"thrust": r.thrust_n})
     if vs.battery is not None:
         b: BatteryStream = vs.battery
         out["battery"] = (b.t_s, {"v": b.voltage_v})
@@ -179,10 +193,10 @@ def _world_velocity(odo: _Clean) -> np.ndarray:
 # --- clock refinement -------------------------------------------------------------------------
 
 
-def cross_correlation_lag(
+def _correlation_by_lag(
     t_a: np.ndarray, x_a: np.ndarray, t_b: np.ndarray, x_b: np.ndarray, rate_hz: float, max_lag_s: float
-) -> float:
-    """Lag ``L`` (s) maximizing the correlation of ``x_a(t)`` with ``x_b(t + L)`` (multi-column, summed)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lags (s) and the Pearson correlation of ``x_a(t)`` with ``x_b(t + lag)`` at each (columns summed)."""
     t0, t1 = max(t_a[0], t_b[0]), min(t_a[-1], t_b[-1])
     if t1 - t0 <= 2 * max_lag_s:
         raise InputDataError(f"clock refinement needs more than {2 * max_lag_s:g} s of overlap")
@@ -198,13 +212,56 @@ def cross_correlation_lag(
         x = x - x.mean(axis=0)
         y = y - y.mean(axis=0)
         score[j] = np.sum(x * y) / max(np.sqrt(np.sum(x * x) * np.sum(y * y)), 1e-300)  # Pearson per lag
+    return lags / rate_hz, score
+
+
+def cross_correlation_lag(
+    t_a: np.ndarray, x_a: np.ndarray, t_b: np.ndarray, x_b: np.ndarray, rate_hz: float, max_lag_s: float
+) -> float:
+    """Lag ``L`` (s) maximizing the correlation of ``x_a(t)`` with ``x_b(t + L)`` (parabolic refinement)."""
+    lags, score = _correlation_by_lag(t_a, x_a, t_b, x_b, rate_hz, max_lag_s)
     j = int(np.argmax(score))
     frac = 0.0
     if 0 < j < len(lags) - 1:
         y0, y1, y2 = score[j - 1], score[j], score[j + 1]
         den = y0 - 2 * y1 + y2
         frac = 0.5 * (y0 - y2) / den if den != 0 else 0.0
-    return float((lags[j] + frac) / rate_hz)
+    return float(lags[j] + frac / rate_hz)
+
+
+def _speed(odo: _Clean) -> np.ndarray:
+    """Speed (m/s, the norm of the velocity): the clock cue, the same for vehicles moving oppositely."""
+    return np.linalg.norm(odo.columns["v_B"], axis=1)[:, None]
+
+
+def refine_clock_offset(ref: _Clean, odo: _Clean, ns: str, rate_hz: float, max_lag_s: float) -> dict[str, Any]:
+    """The lag of ``odo``'s clock against ``ref``'s from their speeds, and whether to apply it.
+
+    The lag maximizes the correlation of the speeds; it is applied only when that correlation
+    exceeds the one at zero lag (so the alignment can only get better), and a lag at the bound
+    is refused: the true offset is beyond ``max_lag_s``, or the flight holds too little common motion.
+    """
+    lags, score = _correlation_by_lag(ref.t_s, _speed(ref), odo.t_s, _speed(odo), rate_hz, max_lag_s)
+    j = int(np.argmax(score))
+    before = float(score[len(lags) // 2])
+    if j in (0, len(lags) - 1):
+        raise InputDataError(
+            f"clock refinement of vehicle '{ns}': the best lag is at the bound ({lags[j]:+.3f} s, speed correlation "
+            f"{score[j]:.3f} against {before:.3f} unshifted); its clock is off by more than {max_lag_s:g} s or the "
+            "flight has too little common motion; ingest without --refine-clock, or allow a larger lag"
+        )
+    lag = cross_correlation_lag(ref.t_s, _speed(ref), odo.t_s, _speed(odo), rate_hz, max_lag_s)
+    after = float(np.interp(lag, lags, score))
+    applied = after > before
+    return {
+        "cue": "speed (norm of the world velocity)",
+        "lag_s": lag if applied else 0.0,
+        "best_lag_s": lag,
+        "correlation_before": before,
+        "correlation_after": after if applied else before,
+        "applied": applied,
+        "note": "shifted" if applied else "kept unshifted: the best lag does not raise the correlation",
+    }
 
 
 # --- the table ---------------------------------------------------------------------------------
@@ -229,15 +286,17 @@ def build_flight_table(streams: list[VehicleStreams], options: CanonicalOptions 
             raise InputDataError(f"vehicle '{vs.ns}': fewer than 2 valid odometry samples")
 
     offsets = {ns: 0.0 for ns in names}
+    clock: dict[str, dict] = {}
     if options.refine_clock and len(names) > 1:
         ref = cleaned[names[0]]["odometry"]
+        clock[names[0]] = {"reference": True}
         for ns in names[1:]:
-            odo = cleaned[ns]["odometry"]
-            lag = cross_correlation_lag(
-                ref.t_s, _world_velocity(ref), odo.t_s, _world_velocity(odo), options.rate_hz, options.max_clock_lag_s
-            )
+            report = refine_clock_offset(ref, cleaned[ns]["odometry"], ns, options.rate_hz, options.max_clock_lag_s)
+            clock[ns] = report
+            lag = report["lag_s"]
             offsets[ns] = -lag
-            cleaned[ns] = {k: dataclasses.replace(c, t_s=c.t_s - lag) for k, c in cleaned[ns].items()}
+            if lag:
+                cleaned[ns] = {k: dataclasses.replace(c, t_s=c.t_s - lag) for k, c in cleaned[ns].items()}
 
     ranges = {ns: (c["odometry"].t_s[0], c["odometry"].t_s[-1]) for ns, c in cleaned.items()}
     t0 = max(r[0] for r in ranges.values())
@@ -277,14 +336,20 @@ def build_flight_table(streams: list[VehicleStreams], options: CanonicalOptions 
             data[name] = col
         optional = (
             ("esc", "rpm", tables.ROTOR_SPEED, 1e-3),
+            ("thrust", "thrust", tables.ROTOR_THRUST, 1.0),
             ("imu", "f", tables.SPECIFIC_FORCE, 1.0),
             ("battery", "v", tables.BATTERY, 1.0),
+            ("setpoint", "thrust", tables.SETPOINT[:1], 1.0),
+            ("setpoint", "rate", tables.SETPOINT[1:], 1.0),
         )
         for stream, key, cols, scale in optional:
-            if stream not in c or len(c[stream].t_s) == 0:
+            if stream not in c or len(c[stream].t_s) == 0 or key not in c[stream].columns:
                 continue
             st = c[stream]
             j, u, ok = _bracket(st.t_s, g, _max_gap(st.t_s, period, options.max_gap_periods))
+            if stream == "setpoint":  # a command holds until the next one
+                held = u >= 1.0 - 1e-9
+                j, u = np.where(held, np.minimum(j + 1, len(st.t_s) - 1), j), np.zeros_like(u)
             vals = np.atleast_2d(_lerp(st.columns[key], j, u).T).T * scale
             vals[~ok] = np.nan
             for k, name in enumerate(cols):
@@ -296,4 +361,12 @@ def build_flight_table(streams: list[VehicleStreams], options: CanonicalOptions 
     order = list(tables.FLIGHT_REQUIRED) + [c for c in tables.FLIGHT_OPTIONAL if c in present_optional]
     table = table.reindex(columns=order)
     reports = tuple(c.report for ns in names for c in cleaned[ns].values())
-    return FlightTable(table, reports, offsets, float(grid[0]), float(grid[-1]), segments)
+    thrust_sources = {}
+    for vs in streams:  # the labels use rotor thrust where given, else k_t Omega^2 of the rotor speed
+        if vs.thrust is not None:
+            thrust_sources[vs.ns] = f"rotor thrust ({vs.thrust.source})"
+        elif vs.esc is not None:
+            thrust_sources[vs.ns] = "rotor speed (ESC telemetry; thrust k_t Omega^2 from the vehicle file)"
+        else:
+            thrust_sources[vs.ns] = "none (no rotor speed, rotor thrust or motor command)"
+    return FlightTable(table, reports, offsets, float(grid[0]), float(grid[-1]), segments, clock, thrust_sources)

@@ -1,14 +1,20 @@
 """CSV logs from other stacks, read through a TOML column map.
 
 The map names, for each canonical field (the flight-table column names), the
-CSV column, its unit and its frame, and the time column's unit::
+CSV column or derived quantity, its unit and its frame; the README's "CSV logs"
+section is the full reference and ``datasets/csv/`` ships examples::
 
     [time]
     column = "time"
     unit = "ms"                     # s, ms, us, ns
 
-    [vehicle]
-    name = "uav0"                   # or: column = "id" (one vehicle per value)
+    [vehicle]                       # one of (default: the file name's stem)
+    name = "uav0"                   #   every file is this vehicle (several files: several flights)
+    column = "id"                   #   one vehicle per value of a column
+    file_pattern = "^(cf\\d+)_"     #   the first group of a regular expression on the file name
+
+    [derived]                       # named arithmetic over columns (pandas eval), in order
+    thrust1 = "0.16 * ((1 - 0.3) * (m1 / 65535) + 0.3 * (m1 / 65535) ** 2) * (`pm.vbat` / 4.2) ** 2"
 
     [fields]
     px_m = { column = "north", unit = "mm", frame = "ned" }  # position: enu | ned
@@ -16,18 +22,29 @@ CSV column, its unit and its frame, and the time column's unit::
     qw = { column = "qw", frame = "ned_frd" }             # attitude: enu_flu | ned_frd
     wx_radps = { column = "p", unit = "deg/s", frame = "frd" }
     rotor1_krpm = { column = "m1", unit = "rpm" }           # rpm | krpm | rad/s
-    ax_mps2 = { column = "ax", unit = "g", frame = "frd" }  # IMU specific force: flu | frd
+    rotor1_thrust_n = { column = "thrust1", unit = "N" }    # N | mN | gf | kgf, instead of rotor speed
+    ax_mps2 = { column = "ax", unit = "g", frame = "frd" }  # flu | frd (body) | enu | ned (world)
+    az_mps2 = { column = "az", unit = "g", frame = "enu", gravity = "removed" }
     vbat_v = { column = "vbat", unit = "mV" }
+    cmd_thrust = { column = "thr" }                         # commanded collective thrust in [0, 1]
+    cmd_wx_radps = { column = "p_sp", unit = "rad/s", frame = "frd" }
 
-Position, velocity, attitude and body rate are required; the three (four)
-components of a vector share one frame, and the ``x, y, z`` keys name that
-frame's axes: with ``frame = "ned"``, ``px_m`` is the north column, ``py_m``
-east, ``pz_m`` down (converted to ENU on reading).
+Position, velocity, attitude and body rate are required; the components of a
+vector share one frame, and the ``x, y, z`` keys name that frame's axes: with
+``frame = "ned"``, ``px_m`` is the north column, ``py_m`` east, ``pz_m`` down.
+Accelerations in a world frame must state ``gravity``: ``"included"`` (specific
+force, as an accelerometer reads it: +1 g up at rest) or ``"removed"`` (the
+kinematic acceleration, 0 at rest); they become body specific force with the
+sample's attitude. A column that is empty where its topic has no sample (a
+union of topic time bases, as PX4 CSV exports write) is fine: each stream takes
+its own rows, and the odometry parts are interpolated onto the position's rows.
+A median odometry sample period outside 0.5 ms .. 1 s is refused as a wrong time unit.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -36,14 +53,31 @@ import numpy as np
 from ndp_cli import tables
 from ndp_cli.errors import InputDataError
 from ndp_cli.logs.source import LogSource, TopicUse
-from ndp_cli.logs.streams import BatteryStream, EscStream, ImuStream, OdometryStream, VehicleStreams
-from ndp_cli.model.frames import frd_to_flu, ned_to_enu, quat_conjugate, quat_ned_frd_to_enu_flu, quat_rotate
+from ndp_cli.logs.streams import (
+    AttitudeSetpointStream,
+    BatteryStream,
+    EscStream,
+    ImuStream,
+    OdometryStream,
+    RotorThrustStream,
+    VehicleStreams,
+)
+from ndp_cli.model.frames import (
+    GRAVITY_MPS2,
+    frd_to_flu,
+    ned_to_enu,
+    quat_conjugate,
+    quat_ned_frd_to_enu_flu,
+    quat_rotate,
+)
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+PERIOD_RANGE_S = (0.5e-3, 1.0)  # a median sample period outside this is a wrong time unit
 _LENGTH = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 _SPEED = {"m/s": 1.0, "mps": 1.0, "cm/s": 1e-2, "mm/s": 1e-3}
 _RATE = {"rad/s": 1.0, "radps": 1.0, "deg/s": math.pi / 180.0}
 _ROTOR = {"rpm": 1.0, "krpm": 1000.0, "rad/s": 60.0 / (2.0 * math.pi)}  # to rpm
+_FORCE = {"N": 1.0, "mN": 1e-3, "gf": 9.80665e-3, "kgf": 9.80665}
 _ACCEL = {"m/s^2": 1.0, "m/s2": 1.0, "mps2": 1.0, "g": 9.80665}
 _VOLT = {"v": 1.0, "mv": 1e-3}
 _UNITLESS = {"": 1.0, "1": 1.0}
@@ -55,11 +89,18 @@ GROUPS: dict[str, tuple[tuple[str, ...], dict[str, float], tuple[str, ...], str,
     "quaternion": (tables.QUATERNION, _UNITLESS, ("enu_flu", "ned_frd"), "", "enu_flu"),
     "body_rate": (tables.BODY_RATE, _RATE, ("flu", "frd"), "rad/s", "flu"),
     "rotor": (tables.ROTOR_SPEED, _ROTOR, ("",), "krpm", ""),
-    "specific_force": (tables.SPECIFIC_FORCE, _ACCEL, ("flu", "frd"), "m/s^2", "flu"),
+    "rotor_thrust": (tables.ROTOR_THRUST, _FORCE, ("",), "N", ""),
+    "specific_force": (tables.SPECIFIC_FORCE, _ACCEL, ("flu", "frd", "enu", "ned"), "m/s^2", "flu"),
     "battery": (tables.BATTERY, _VOLT, ("",), "v", ""),
+    "setpoint_thrust": (tables.SETPOINT[:1], _UNITLESS, ("",), "", ""),
+    "setpoint_rate": (tables.SETPOINT[1:], _RATE, ("flu", "frd"), "rad/s", "flu"),
 }
 REQUIRED_GROUPS = ("position", "velocity", "quaternion", "body_rate")
 _FIELD_GROUP = {c: g for g, (cols, *_rest) in GROUPS.items() for c in cols}
+_FIELD_KEYS = ("column", "unit", "frame", "gravity")
+_GRAVITY = ("included", "removed")
+_STREAM_OF = {"rotor": "esc", "rotor_thrust": "thrust", "specific_force": "imu", "battery": "battery",
+              "setpoint_thrust": "setpoint", "setpoint_rate": "setpoint"}
 
 
 def _load_map(map_path: Path) -> dict[str, Any]:
@@ -67,8 +108,10 @@ def _load_map(map_path: Path) -> dict[str, Any]:
 
     doc = read_toml(map_path, InputDataError)
     for key in doc:
-        if key not in ("time", "vehicle", "fields"):
-            raise InputDataError(f"unknown table '{key}'; expected time, vehicle, fields", path=map_path, field=key)
+        if key not in ("time", "vehicle", "derived", "fields"):
+            raise InputDataError(
+                f"unknown table '{key}'; expected time, vehicle, derived, fields", path=map_path, field=key
+            )
     if "time" not in doc or "column" not in doc["time"]:
         raise InputDataError("missing the time column ([time] column = ...)", path=map_path, field="time.column")
     unit = str(doc["time"].get("unit", "s"))
@@ -76,6 +119,29 @@ def _load_map(map_path: Path) -> dict[str, Any]:
         raise InputDataError(
             f"unit '{unit}' not known; expected one of {list(TIME_UNITS)}", path=map_path, field="time.unit"
         )
+    vcfg = doc.get("vehicle", {})
+    if not isinstance(vcfg, dict):
+        raise InputDataError("expected a table", path=map_path, field="vehicle")
+    given = [k for k in vcfg if k in ("name", "column", "file_pattern")]
+    unknown = [k for k in vcfg if k not in ("name", "column", "file_pattern")]
+    if unknown:
+        raise InputDataError("unknown key; expected one of name, column, file_pattern", path=map_path,
+                             field=f"vehicle.{unknown[0]}")
+    if len(given) > 1:
+        raise InputDataError(f"give one of name, column, file_pattern, not {given}", path=map_path,
+                             field=f"vehicle.{given[1]}")
+    if "file_pattern" in vcfg:
+        try:
+            pattern = re.compile(str(vcfg["file_pattern"]))
+        except re.error as exc:
+            raise InputDataError(f"not a regular expression ({exc})", path=map_path,
+                                 field="vehicle.file_pattern") from None
+        if pattern.groups < 1:
+            raise InputDataError("needs a group, e.g. '^(cf\\d+)_': the group is the vehicle name", path=map_path,
+                                 field="vehicle.file_pattern")
+    derived = doc.get("derived", {})
+    if not isinstance(derived, dict) or not all(isinstance(v, str) for v in derived.values()):
+        raise InputDataError("expected name = \"expression\" entries", path=map_path, field="derived")
     fields = doc.get("fields", {})
     for name, spec in fields.items():
         if name not in _FIELD_GROUP:
@@ -85,8 +151,10 @@ def _load_map(map_path: Path) -> dict[str, Any]:
         if not isinstance(spec, dict) or "column" not in spec:
             raise InputDataError("expected a table with a 'column' key", path=map_path, field=f"fields.{name}")
         for key in spec:
-            if key not in ("column", "unit", "frame"):
-                raise InputDataError(f"unknown key '{key}'; expected column, unit, frame", path=map_path, field=name)
+            if key not in _FIELD_KEYS:
+                raise InputDataError(
+                    f"unknown key '{key}'; expected {', '.join(_FIELD_KEYS)}", path=map_path, field=name
+                )
     for group in REQUIRED_GROUPS:
         cols = GROUPS[group][0]
         missing = [c for c in cols if c not in fields]
@@ -95,7 +163,46 @@ def _load_map(map_path: Path) -> dict[str, Any]:
     return doc
 
 
-def _group_values(frame: Any, fields: dict, group: str, map_path: Path) -> tuple[np.ndarray, str] | None:
+def _evaluate_derived(frame: Any, derived: dict[str, str], map_path: Path) -> Any:
+    """The frame with each ``[derived]`` quantity added as a column, in the map's order."""
+    import pandas as pd
+
+    frame = frame.copy()
+    for name, expr in derived.items():
+        key = f"derived.{name}"
+        if name in frame.columns:
+            raise InputDataError(f"'{name}' is already a column of the CSV; pick another name", path=map_path,
+                                 field=key)
+        quoted = re.findall(r"`([^`]*)`", expr)
+        missing = [q for q in quoted if q not in frame.columns]
+        if not missing:
+            try:
+                value = frame.eval(expr, engine="numexpr" if _has_numexpr() else "python")
+            except pd.errors.UndefinedVariableError as exc:
+                found = re.search(r"name '([^']+)' is not defined", str(exc))
+                missing = [found.group(1) if found else str(exc)]
+            except Exception as exc:  # noqa: BLE001 - syntax and type errors of many kinds
+                raise InputDataError(f"cannot evaluate {expr!r} ({type(exc).__name__}: {exc})", path=map_path,
+                                     field=key) from None
+        if missing:
+            raise InputDataError(
+                f"expression refers to unknown column '{missing[0]}'; columns present: {list(frame.columns)}",
+                path=map_path,
+                field=key,
+            )
+        values = np.broadcast_to(np.asarray(value, dtype=np.float64), (len(frame),))
+        frame[name] = values
+    return frame
+
+
+def _has_numexpr() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("numexpr") is not None
+
+
+def _group_values(frame: Any, fields: dict, group: str, map_path: Path) -> tuple[np.ndarray, str, str] | None:
+    """(values (n, k) in SI, frame name, gravity convention) of one field group, or None when absent."""
     cols, units, frames, unit0, frame0 = GROUPS[group]
     present = [c for c in cols if c in fields]
     if not present:
@@ -111,6 +218,25 @@ def _group_values(frame: Any, fields: dict, group: str, map_path: Path) -> tuple
         raise InputDataError(
             f"frame '{frame_name}' not known for {group}; expected one of {list(frames)}", path=map_path, field=cols[0]
         )
+    gravity = ""
+    if group == "specific_force":
+        conventions = {str(s.get("gravity", "")) for s in specs}
+        gravity = conventions.pop() if len(conventions) == 1 else "mixed"
+        if gravity not in ("", *_GRAVITY):
+            raise InputDataError(f"gravity must be one of {list(_GRAVITY)} for all three components",
+                                 path=map_path, field=f"fields.{cols[0]}.gravity")
+        if frame_name in ("enu", "ned") and not gravity:
+            raise InputDataError(
+                f"a world-frame ({frame_name}) acceleration must state gravity = \"included\" (specific force, "
+                "+1 g up at rest) or \"removed\" (kinematic, 0 at rest)",
+                path=map_path,
+                field=f"fields.{cols[0]}.gravity",
+            )
+        if frame_name in ("flu", "frd") and gravity == "removed":
+            raise InputDataError("a body-frame accelerometer reads specific force: gravity = \"included\"",
+                                 path=map_path, field=f"fields.{cols[0]}.gravity")
+    elif any("gravity" in s for s in specs):
+        raise InputDataError("'gravity' applies to accelerations only", path=map_path, field=f"fields.{cols[0]}")
     out = []
     for c, s in zip(cols, specs, strict=True):
         unit = str(s.get("unit", unit0))
@@ -121,9 +247,71 @@ def _group_values(frame: Any, fields: dict, group: str, map_path: Path) -> tuple
                 path=map_path,
                 field=f"fields.{c}.unit",
             )
-        column = s["column"]
-        out.append(frame[column].to_numpy(dtype=np.float64) * units[key])
-    return np.stack(out, axis=1), frame_name
+        try:
+            out.append(frame[s["column"]].to_numpy(dtype=np.float64) * units[key])
+        except (TypeError, ValueError):
+            raise InputDataError(f"expected numbers in column '{s['column']}'", path=map_path,
+                                 field=f"fields.{c}") from None
+    return np.stack(out, axis=1), frame_name, gravity
+
+
+def _vehicle_groups(frame: Any, vcfg: dict, path: Path, map_path: Path) -> list[tuple[str, Any]]:
+    if "column" in vcfg:
+        return [(str(k), g) for k, g in frame.groupby(vcfg["column"], sort=True)]
+    if "file_pattern" in vcfg:
+        found = re.search(str(vcfg["file_pattern"]), path.name)
+        if found is None:
+            raise InputDataError(f"file name '{path.name}' does not match vehicle.file_pattern "
+                                 f"{vcfg['file_pattern']!r}", path=map_path, field="vehicle.file_pattern")
+        return [(found.group(1), frame)]
+    return [(str(vcfg.get("name", path.stem)), frame)]
+
+
+def _check_rate(t_s: np.ndarray, unit: str, map_path: Path, ns: str) -> None:
+    """Refuse a median sample period outside :data:`PERIOD_RANGE_S`: the time unit is wrong."""
+    if len(t_s) < 2:
+        return
+    period = float(np.median(np.diff(t_s)))
+    lo, hi = PERIOD_RANGE_S
+    if lo <= period <= hi:
+        return
+    raw = period / TIME_UNITS[unit]
+    fits = [u for u, s in TIME_UNITS.items() if lo <= raw * s <= hi]
+    best = min(fits, key=lambda u: abs(math.log10(raw * TIME_UNITS[u] / 0.01))) if fits else None
+    hint = f"; with unit = \"{best}\" it would be {raw * TIME_UNITS[best]:.4g} s" if best else ""
+    raise InputDataError(
+        f"vehicle '{ns}': median sample period {raw:.4g} {unit} = {period:.4g} s, outside {lo * 1e3:g} ms .. "
+        f"{hi:g} s: is the time column really in '{unit}'?{hint}",
+        path=map_path,
+        field="time.unit",
+    )
+
+
+def _rows(values: np.ndarray) -> np.ndarray:
+    """Rows where every component is finite."""
+    return np.all(np.isfinite(values), axis=1)
+
+
+def _logged(values: np.ndarray) -> np.ndarray:
+    """Rows where the group was logged (some component present); a partly missing row is dropped and counted
+    later, by the canonical table's cleaning."""
+    return np.any(np.isfinite(values), axis=1)
+
+
+def _onto(t_src: np.ndarray, values: np.ndarray, t_dst: np.ndarray, quaternion: bool = False) -> np.ndarray:
+    """``values`` (on their finite rows) interpolated linearly onto ``t_dst``; NaN outside their range."""
+    ok = _rows(values)
+    t, v = t_src[ok], values[ok]
+    if len(t) == 0:
+        return np.full((len(t_dst), values.shape[1]), np.nan)
+    if quaternion:  # one hemisphere, so that the linear interpolation takes the short way
+        flip = np.cumprod(np.where(np.sum(v[1:] * v[:-1], axis=1) < 0, -1.0, 1.0))
+        v = v * np.concatenate([[1.0], flip])[:, None]
+    out = np.stack([np.interp(t_dst, t, v[:, k]) for k in range(v.shape[1])], axis=1)
+    out[(t_dst < t[0]) | (t_dst > t[-1])] = np.nan
+    if quaternion:
+        out = out / np.linalg.norm(out, axis=1, keepdims=True)
+    return out
 
 
 def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
@@ -143,56 +331,99 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
     named = [doc["time"]["column"]] + [s["column"] for s in fields.values()]
     if "column" in vcfg:
         named.append(vcfg["column"])
+    csv_columns = list(frame.columns)
+    frame = _evaluate_derived(frame, doc.get("derived", {}), map_path)
     unknown = [c for c in named if c not in frame.columns]
     if unknown:
         raise InputDataError(
-            f"columns {unknown} named in {map_path} are not in the CSV; columns present: {list(frame.columns)}",
+            f"columns {unknown} named in {map_path} are not in the CSV; columns present: {csv_columns}",
             path=path,
         )
-    if "column" in vcfg:
-        groups = [(str(k), g) for k, g in frame.groupby(vcfg["column"], sort=True)]
-    else:
-        groups = [(str(vcfg.get("name", path.stem)), frame)]
-    scale = TIME_UNITS[str(doc["time"].get("unit", "s"))]
+    unit = str(doc["time"].get("unit", "s"))
+    scale = TIME_UNITS[unit]
     streams, used, notes = [], [], []
-    for ns, g in groups:
+    for ns, g in _vehicle_groups(frame, vcfg, path, map_path):
         g, unsorted = _time_sorted(g, doc["time"]["column"], path)
         if unsorted:
             notes.append(f"vehicle '{ns}': {unsorted} of {len(g)} rows out of time order, sorted by time")
-        t = g[doc["time"]["column"]].to_numpy(dtype=np.float64) * scale
+        t_all = g[doc["time"]["column"]].to_numpy(dtype=np.float64) * scale
         values = {grp: _group_values(g, fields, grp, map_path) for grp in GROUPS}
-        p, pf = values["position"]
-        if pf == "ned":
-            p = ned_to_enu(p)
-        q, qf = values["quaternion"]
-        if qf == "ned_frd":
-            q = quat_ned_frd_to_enu_flu(q)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        v, vf = values["velocity"]
-        if vf == "ned":
-            v = ned_to_enu(v)
-        if vf in ("enu", "ned"):
-            v = quat_rotate(quat_conjugate(q), v)  # world -> body FLU, the odometry stream's frame
-        elif vf == "frd":
-            v = frd_to_flu(v)
-        w, wf = values["body_rate"]
-        if wf == "frd":
-            w = frd_to_flu(w)
-        esc = imu = battery = None
-        if values["rotor"] is not None:
-            esc = EscStream(t, values["rotor"][0])
-        if values["specific_force"] is not None:
-            f, ff = values["specific_force"]
-            imu = ImuStream(t, q, w, frd_to_flu(f) if ff == "frd" else f)
-        if values["battery"] is not None:
-            battery = BatteryStream(t, values["battery"][0][:, 0])
-        streams.append(VehicleStreams(ns, OdometryStream(t, p, q, v, w), esc=esc, imu=imu, battery=battery))
+        streams.append(_vehicle_streams(ns, t_all, values, unit, map_path))
         for grp, val in values.items():
             if val is not None:
-                stream = {"rotor": "esc", "specific_force": "imu", "battery": "battery"}.get(grp, "odometry")
+                stream = _STREAM_OF.get(grp, "odometry")
                 cols = [fields[c]["column"] for c in GROUPS[grp][0]]
-                used.append(TopicUse(",".join(cols), f"csv:{grp}", ns, stream, len(t)))
-    return LogSource(path, "csv", tuple(streams), tuple(used), tuple(frame.columns), tuple(notes))
+                used.append(TopicUse(",".join(cols), f"csv:{grp}", ns, stream, int(_rows(val[0]).sum())))
+    return LogSource(path, "csv", tuple(streams), tuple(used), tuple(csv_columns), tuple(notes))
+
+
+def _vehicle_streams(ns: str, t_all: np.ndarray, values: dict, unit: str, map_path: Path) -> VehicleStreams:
+    """One vehicle's streams from its rows: odometry on the position's rows, the others on their own."""
+    p, pf, _ = values["position"]
+    base = _logged(p)
+    t = t_all[base]
+    _check_rate(t[np.isfinite(t)], unit, map_path, ns)
+    p = p[base]
+    if pf == "ned":
+        p = ned_to_enu(p)
+
+    def odo(group: str, quaternion: bool = False) -> tuple[np.ndarray, str]:
+        v, f, _ = values[group]
+        if np.mean(_logged(v[base])) >= 0.5:  # logged with the position (a few missing: dropped, counted)
+            return v[base], f
+        return _onto(t_all, v, t, quaternion), f  # another topic's rows: interpolated onto the position's
+
+    q, qf = odo("quaternion", quaternion=True)
+    if qf == "ned_frd":
+        q = quat_ned_frd_to_enu_flu(q)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    v, vf = odo("velocity")
+    if vf == "ned":
+        v = ned_to_enu(v)
+    if vf in ("enu", "ned"):
+        v = quat_rotate(quat_conjugate(q), v)  # world -> body FLU, the odometry stream's frame
+    elif vf == "frd":
+        v = frd_to_flu(v)
+    w, wf = odo("body_rate")
+    if wf == "frd":
+        w = frd_to_flu(w)
+
+    def own(group: str) -> tuple[np.ndarray, np.ndarray, str, str] | None:
+        if values[group] is None:
+            return None
+        x, f, grav = values[group]
+        rows = _logged(x)
+        return t_all[rows], x[rows], f, grav
+
+    esc = imu = battery = setpoint = thrust = None
+    if (r := own("rotor")) is not None:
+        esc = EscStream(r[0], r[1])
+    if (r := own("rotor_thrust")) is not None:
+        thrust = RotorThrustStream(r[0], r[1], "csv")
+    if (r := own("specific_force")) is not None:
+        t_f, f, ff, grav = r
+        if ff in ("frd", "ned"):
+            f = frd_to_flu(f) if ff == "frd" else ned_to_enu(f)
+        q_f = _onto(t, q, t_f, quaternion=True)
+        if ff in ("enu", "ned"):
+            if grav == "removed":
+                f = f + np.array([0.0, 0.0, GRAVITY_MPS2])
+            f = quat_rotate(quat_conjugate(np.nan_to_num(q_f)), f)
+            f[~_rows(q_f)] = np.nan
+        w_f = _onto(t, w, t_f)
+        imu = ImuStream(t_f, q_f, w_f, f)
+    if (r := own("battery")) is not None:
+        battery = BatteryStream(r[0], r[1][:, 0])
+    thrust_sp, rate_sp = own("setpoint_thrust"), own("setpoint_rate")
+    if thrust_sp is not None or rate_sp is not None:
+        t_sp = (rate_sp or thrust_sp)[0]
+        rates = np.full((len(t_sp), 3), np.nan)
+        if rate_sp is not None:
+            rates = frd_to_flu(rate_sp[1]) if rate_sp[2] == "frd" else rate_sp[1]
+        cmd = np.full(len(t_sp), np.nan) if thrust_sp is None else _onto(thrust_sp[0], thrust_sp[1], t_sp)[:, 0]
+        setpoint = AttitudeSetpointStream(t_sp, rates, cmd)
+    return VehicleStreams(ns, OdometryStream(t, p, q, v, w), esc=esc, imu=imu, setpoint=setpoint,
+                          battery=battery, thrust=thrust)
 
 
 def _time_sorted(rows: Any, column: str, path: Path) -> tuple[Any, int]:

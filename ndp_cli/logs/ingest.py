@@ -13,6 +13,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from ndp_cli import tables
@@ -43,15 +44,101 @@ class IngestOptions:
     max_clock_lag_s: float = 0.5
     topics_file: Path | None = None  # TOML overriding MAVROS topic names
     csv_map: Path | None = None  # TOML column map for CSV logs
-    vehicle_file: Path | None = None  # recorded in the manifest (None: the default vehicle)
+    vehicle_file: Path | None = None  # thrust curve for motor commands; recorded in the manifest (None: default)
+    vehicle_name: str | None = None  # name for the vehicle of every single-vehicle log (ULog, CSV)
+    flight_per_log: bool = False  # every log its own flight (default: logs that overlap in time share one)
 
 
 @dataclasses.dataclass(frozen=True)
 class IngestResult:
     out: Path
-    flight: FlightTable
+    flight: FlightTable  # all flights in one table (a ``flight`` column when there are several)
     sources: tuple[LogSource, ...]
     manifest: dict[str, Any]
+    flights: tuple[FlightTable, ...] = ()  # each flight's own table
+
+
+def _time_span(src: LogSource) -> tuple[float, float]:
+    t0 = min(float(np.nanmin(vs.odometry.t_s)) for vs in src.streams)
+    t1 = max(float(np.nanmax(vs.odometry.t_s)) for vs in src.streams)
+    return t0, t1
+
+
+def assign_flights(sources: list[LogSource], per_log: bool = False) -> list[list[int]]:
+    """Group logs (indices into ``sources``) into flights.
+
+    In the order given, a log joins the flight it overlaps most in time among those that hold
+    none of its vehicles; otherwise (or with ``per_log``) it starts a new flight. So the logs of
+    one flight's vehicles (one ULog per vehicle) share a flight, and the same vehicle in several
+    logs makes several flights, even when each log's clock starts at zero.
+    """
+    flights: list[list[int]] = []
+    spans: list[tuple[float, float]] = []
+    names: list[set[str]] = []
+    for k, src in enumerate(sources):
+        mine = {vs.ns for vs in src.streams}
+        if len(mine) != len(src.streams):
+            raise InputDataError(f"vehicles appear more than once in one log: {[v.ns for v in src.streams]}",
+                                 path=src.path)
+        a, b = _time_span(src)
+        best, best_overlap = None, 0.0
+        if not per_log:
+            for j, (c, d) in enumerate(spans):
+                overlap = min(b, d) - max(a, c)
+                if not (names[j] & mine) and overlap > best_overlap:
+                    best, best_overlap = j, overlap
+        if best is None:
+            flights.append([k])
+            spans.append((a, b))
+            names.append(set(mine))
+        else:
+            flights[best].append(k)
+            spans[best] = (min(a, spans[best][0]), max(b, spans[best][1]))
+            names[best] |= mine
+    return flights
+
+
+def _rename(src: LogSource, name: str | None) -> LogSource:
+    """``src`` with its one vehicle named ``name`` (a multi-vehicle log is refused)."""
+    if name is None:
+        return src
+    if len(src.streams) != 1:
+        raise InputDataError(
+            f"--vehicle-name names the vehicle of a single-vehicle log; this log holds {[v.ns for v in src.streams]}",
+            path=src.path,
+        )
+    streams = (dataclasses.replace(src.streams[0], ns=name),)
+    used = tuple(dataclasses.replace(u, vehicle=name) for u in src.topics_used)
+    return dataclasses.replace(src, streams=streams, topics_used=used)
+
+
+def _merge(flights: list[FlightTable]) -> FlightTable:
+    """One table for every flight; the ``flight`` column (first) only when there are several."""
+    if len(flights) == 1:
+        return flights[0]
+    parts = []
+    for k, f in enumerate(flights):
+        t = f.table.copy()
+        t.insert(0, tables.FLIGHT, np.int64(k))
+        parts.append(t)
+    table = pd.concat(parts, ignore_index=True)
+    cols = [tables.FLIGHT, *tables.FLIGHT_REQUIRED] + [c for c in tables.FLIGHT_OPTIONAL if c in table.columns]
+    segments: dict[str, int] = {}
+    for f in flights:
+        for ns, n in f.segments.items():
+            segments[ns] = segments.get(ns, 0) + n
+    first = {}
+    for f in flights:
+        for ns, off in f.clock_offsets_s.items():
+            first.setdefault(ns, off)
+    sources: dict[str, str] = {}
+    for f in flights:
+        for ns, src in f.thrust_sources.items():
+            sources.setdefault(ns, src)
+    return FlightTable(
+        table.reindex(columns=cols), tuple(r for f in flights for r in f.streams), first,
+        min(f.t_start_s for f in flights), max(f.t_end_s for f in flights), segments, {}, sources,
+    )
 
 
 def read_log(path: str | Path, layout: TopicLayout | None = None, csv_map: Path | None = None) -> LogSource:
@@ -93,17 +180,20 @@ def ingest(
     check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
     vehicle = _vehicle_entry(options.vehicle_file)
     layout = load_topic_layout(options.topics_file)
-    sources = [read_log(p, layout, options.csv_map) for p in logs]
-    seen: dict[str, Path] = {}
-    streams = []
-    for src in sources:
-        for vs in src.streams:
-            if vs.ns in seen:
-                raise InputDataError(f"vehicle '{vs.ns}' is also in {seen[vs.ns]}", path=src.path)
-            seen[vs.ns] = src.path
-            streams.append(vs)
+    sources = [_rename(read_log(p, layout, options.csv_map), options.vehicle_name) for p in logs]
+    groups = assign_flights(sources, options.flight_per_log)
     canon = CanonicalOptions(options.rate_hz, options.max_gap_periods, options.refine_clock, options.max_clock_lag_s)
-    flight = build_flight_table(streams, canon)
+    per_flight = []
+    for members in groups:
+        streams = [vs for k in members for vs in sources[k].streams]
+        try:
+            per_flight.append(build_flight_table(streams, canon))
+        except InputDataError as exc:
+            if len(groups) == 1:
+                raise
+            listed = ", ".join(str(sources[k].path) for k in members)
+            raise InputDataError(f"flight {len(per_flight)} ({listed}): {exc}") from None
+    flight = _merge(per_flight)
 
     manifest = make_manifest(
         STAGE,
@@ -116,6 +206,8 @@ def ingest(
             "max_clock_lag_s": options.max_clock_lag_s,
             "topics_file": None if options.topics_file is None else str(options.topics_file),
             "csv_map": None if options.csv_map is None else str(options.csv_map),
+            "vehicle_name": options.vehicle_name,
+            "flight_per_log": options.flight_per_log,
         },
         table=FLIGHT_TABLE_NAME,
         columns=list(flight.table.columns),
@@ -137,12 +229,25 @@ def ingest(
             for reason in sorted({k for r in flight.streams for k in r.dropped})
         },
         time_range_s=[flight.t_start_s, flight.t_end_s],
+        flights=[
+            {
+                "flight": k,
+                "sources": [str(sources[j].path) for j in members],
+                "vehicles": sorted(f.segments),
+                "time_range_s": [f.t_start_s, f.t_end_s],
+                "clock_offsets_s": f.clock_offsets_s,
+                "clock_refinement": f.clock,
+            }
+            for k, (members, f) in enumerate(zip(groups, per_flight, strict=True))
+        ],
         vehicles={
             ns: {
                 "rows": int((flight.table["vehicle"] == ns).sum()),
                 "segments": flight.segments[ns],
+                "flights": [k for k, f in enumerate(per_flight) if ns in f.segments],
                 "clock_offset_s": flight.clock_offsets_s[ns],
-                "streams": sorted(r.stream for r in flight.streams if r.vehicle == ns),
+                "streams": sorted({r.stream for r in flight.streams if r.vehicle == ns}),
+                "thrust_source": flight.thrust_sources.get(ns),
             }
             for ns in flight.segments
         },
@@ -150,7 +255,7 @@ def ingest(
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as tmp:
         flight.table.to_parquet(tmp / FLIGHT_TABLE_NAME, index=False)
         write_json_atomic(tmp / MANIFEST_NAME, manifest)
-    return IngestResult(out, flight, tuple(sources), manifest)
+    return IngestResult(out, flight, tuple(sources), manifest, tuple(per_flight))
 
 
 def read_flight_table(folder: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:

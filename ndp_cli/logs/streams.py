@@ -25,7 +25,16 @@ class OdometryStream:
 @dataclasses.dataclass(frozen=True)
 class EscStream:
     t_s: np.ndarray  # (n,)
-    rpm: np.ndarray  # (n, 4) integer rpm, PX4 rotor order
+    rpm: np.ndarray  # (n, 4) rpm, ESC index order (the vehicle file's rotor order)
+
+
+@dataclasses.dataclass(frozen=True)
+class RotorThrustStream:
+    """Thrust per rotor (N) in ESC index order: from a log's own thrust, or commands through a thrust curve."""
+
+    t_s: np.ndarray  # (n,)
+    thrust_n: np.ndarray  # (n, 4)
+    source: str = "log"  # where the thrust came from (for the manifest)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,3 +68,4 @@ class VehicleStreams:
     imu: ImuStream | None = None
     setpoint: AttitudeSetpointStream | None = None
     battery: BatteryStream | None = None
+    thrust: RotorThrustStream | None = None

@@ -130,7 +130,9 @@ def test_all_formats_ingest_to_the_same_table(tmp_path, two_vehicles):
         for name, paths in logs.items()
     }
     ref = result["bag"]
-    assert list(ref.columns) == list(tables.FLIGHT_COLUMNS)
+    assert list(ref.columns) == list(
+        tables.FLIGHT_REQUIRED + tables.ROTOR_SPEED + tables.SPECIFIC_FORCE + tables.BATTERY
+    )
     assert sorted(ref.vehicle.unique()) == ["uav0", "uav1"]
     assert ref.t_s.min() == pytest.approx(2.05) and ref.t_s.max() == pytest.approx(2.0 + 3.99)
     for name, table in result.items():

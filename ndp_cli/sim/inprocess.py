@@ -1,6 +1,6 @@
 """Test helper: fly the in-process SITL (``ndp_cli.sim.world.World``) and record what a log would hold.
 
-Each vehicle follows a reference (a function of time) with :class:`ndp_cli.link.pilot.PositionPilot`,
+Each vehicle follows a reference (a function of time) with :class:`ndp_cli.fly.pilot.PositionPilot`,
 sending body rates and thrust as an offboard client does. The recording is the sensors' reading
 per frame (odometry, ESC rpm, IMU, battery) and the setpoints sent; ``truth`` is the SITL's
 truth table, for scoring only.
@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pandas as pd
 
+from ndp_cli.fly.pilot import PositionPilot, Reference
 from ndp_cli.link import px4
-from ndp_cli.link.pilot import PositionPilot, Reference
 from ndp_cli.logs.streams import (
     AttitudeSetpointStream,
     BatteryStream,
@@ -39,8 +39,9 @@ class _State:
 @dataclasses.dataclass(frozen=True)
 class Flown:
     streams: list[VehicleStreams]
-    truth: pd.DataFrame
+    truth: pd.DataFrame  # scoring only
     world: World
+    rotor_krpm_true: np.ndarray  # (frames, vehicles, 4), the true rotor speeds at the reading times
 
 
 def lissajous(center, amplitude_m=(1.0, 0.8, 0.3), period_s=(7.0, 5.0, 9.0), start_s=4.0, yaw_rad=0.0,
@@ -65,17 +66,19 @@ def lissajous(center, amplitude_m=(1.0, 0.8, 0.3), period_s=(7.0, 5.0, 9.0), sta
 
 
 def fly(scenario: Scenario, references: Sequence[Callable[[float], Reference]], duration_s: float,
-        control_hz: float = 50.0, names: Sequence[str] | None = None) -> Flown:
+        control_hz: float = 50.0, names: Sequence[str] | None = None, pilot=None) -> Flown:
+    """Fly ``scenario``'s vehicles along ``references`` for ``duration_s`` (sensor latency: as configured)."""
     world = World(scenario)
     n = scenario.vehicles
     names = list(names or [f"uav{i}" for i in range(n)])
-    pilots = [PositionPilot() for _ in range(n)]
+    pilots = [PositionPilot() if pilot is None else PositionPilot(pilot) for _ in range(n)]
     for i in range(n):
         world.set_attitude_target(i, px4.TYPE_MASK_BODY_RATES, [0, 0, 0, 0], [0, 0, 0], 0.0)
         world.set_mode(i, px4.MAIN_OFFBOARD)
         world.arm(i)
     step = max(1, int(round(1.0 / (control_hz * world.dt_s))))
-    rec: dict[str, list] = {k: [] for k in ("t", "p", "v", "q", "w", "rpm", "f", "vb", "sp_t", "sp_w", "sp_f")}
+    keys = ("t", "p", "v", "q", "w", "rpm", "f", "vb", "sp_t", "sp_w", "sp_f", "krpm")
+    rec: dict[str, list] = {k: [] for k in keys}
     rates = np.zeros((n, 3))
     thrust = np.zeros(n)
     frames = int(round(duration_s / world.dt_s))
@@ -97,6 +100,7 @@ def fly(scenario: Scenario, references: Sequence[Callable[[float], Reference]], 
         rec["rpm"].append(r.rpm.copy())
         rec["f"].append(r.specific_force_B_mps2.copy())
         rec["vb"].append(r.battery_v.copy())
+        rec["krpm"].append(world.state[:, 13:17].copy())
         world.step()
     t = np.asarray(rec["t"])
     arr = {k: np.asarray(v) for k, v in rec.items()}
@@ -110,4 +114,4 @@ def fly(scenario: Scenario, references: Sequence[Callable[[float], Reference]], 
             setpoint=AttitudeSetpointStream(arr["sp_t"], arr["sp_w"][:, i], arr["sp_f"][:, i]),
             battery=BatteryStream(t, arr["vb"][:, i]),
         ))
-    return Flown(streams, world.truth.to_frame(), world)
+    return Flown(streams, world.truth.to_frame(), world, arr["krpm"])
