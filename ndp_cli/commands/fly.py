@@ -55,6 +55,8 @@ def register(app: typer.Typer) -> None:
         connect: list[str] = typer.Option(None, "--connect", help="MAVLink URL per plan vehicle, e.g. "
                                           "udpin:0.0.0.0:14540 (repeat in plan order)."),
         arm: bool = typer.Option(False, "--arm", help="Allow arming vehicles that are not the built-in SITL."),
+        yes: bool = typer.Option(False, "--yes", help="With --connect --arm: arm without asking at the terminal "
+                                 "(for scripts)."),
         rate_hz: float = typer.Option(None, "--rate-hz", help="Control rate (default: the plan's; 60 as in "
                                       "the paper)."),
         gating_m: float = typer.Option(None, "--gating-m", help="Horizontal gating radius of the prediction (m)."),
@@ -85,6 +87,19 @@ def register(app: typer.Typer) -> None:
         )
         if not (sitl or connect):
             raise typer.BadParameter("choose --sitl [--lockstep] or --connect URL")
+        confirm_arm = None
+        if connect and arm and not yes:
+            import sys
+
+            from ndp_cli.errors import NdpError
+
+            if not sys.stdin.isatty():
+                raise NdpError("arming hardware needs a confirmation at a terminal; pass --yes to arm from a script",
+                               field="yes")
+
+            def confirm_arm(description: str) -> bool:
+                console.print(description)
+                return typer.confirm(f"Arm {len(connect)} vehicle(s) and fly {plan.name}?", default=False)
 
         def on_round(r: int, rm: dict) -> None:
             lower = rm.get("lower_vehicle")
@@ -102,7 +117,7 @@ def register(app: typer.Typer) -> None:
                 runner = make_executor(executor, workers=workers, ray_address=ray_address)
                 result = fly_rounds_on(runner, plan, out, options, on_round=on_round, overwrite=overwrite)
             else:
-                result = run_fly(plan, out, options, on_round=on_round, overwrite=overwrite)
+                result = run_fly(plan, out, options, on_round=on_round, overwrite=overwrite, confirm_arm=confirm_arm)
         except FlyInterrupted as exc:
             console.print(f"interrupted: vehicles landed; {exc.result.summary['rounds']} round(s) kept in "
                           f"{exc.result.out}")

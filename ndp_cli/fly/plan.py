@@ -21,6 +21,8 @@ A plan is a TOML file, world ENU, SI units::
     max_tilt_deg = 45.0
     link_timeout_s = 0.5
     max_nmpc_failures = 10          # consecutive failed solves before the failsafe
+    max_start_offset_m = 0.3        # pre-arm: every vehicle within this of its start_m
+    min_separation_m = 0.5          # starts (and, pre-arm, the vehicles) at least this far apart
 
     [gating]
     horizontal_radius_m = 1.0       # the authors' gating of the predicted downwash
@@ -92,6 +94,8 @@ class SafetyLimits:
     max_tilt_deg: float = 45.0
     link_timeout_s: float = 0.5
     max_nmpc_failures: int = 10
+    max_start_offset_m: float = 0.3  # pre-arm: each vehicle at most this far from its plan start (3-D)
+    min_separation_m: float = 0.5  # plan starts and, pre-arm, the vehicles at least this far apart (3-D)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +217,8 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
         raise _fail(p, "room.max_m", "a box larger than room.min_m by more than twice the margin", room.max_m)
 
     safety_d = _table(data, "safety", p)
-    _check_keys(safety_d, {"max_tilt_deg", "link_timeout_s", "max_nmpc_failures"}, p, "safety.")
+    _check_keys(safety_d, {"max_tilt_deg", "link_timeout_s", "max_nmpc_failures", "max_start_offset_m",
+                           "min_separation_m"}, p, "safety.")
     tilt = _number(safety_d, "max_tilt_deg", SafetyLimits.max_tilt_deg, p, "safety.")
     if tilt >= 90:
         raise _fail(p, "safety.max_tilt_deg", "a tilt limit below 90 deg", tilt)
@@ -221,7 +226,9 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
     if isinstance(failures, bool) or not isinstance(failures, int) or failures < 1:
         raise _fail(p, "safety.max_nmpc_failures", "an integer >= 1", failures)
     safety = SafetyLimits(tilt, _number(safety_d, "link_timeout_s", SafetyLimits.link_timeout_s, p, "safety."),
-                          failures)
+                          failures,
+                          _number(safety_d, "max_start_offset_m", SafetyLimits.max_start_offset_m, p, "safety."),
+                          _number(safety_d, "min_separation_m", SafetyLimits.min_separation_m, p, "safety."))
 
     gating_d = _table(data, "gating", p)
     _check_keys(gating_d, {"horizontal_radius_m", "above_only", "min_height_m"}, p, "gating.")
@@ -262,6 +269,13 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
     names = [v.name for v in vehicles]
     if len(set(names)) != len(names):
         raise _fail(p, "vehicles", "distinct vehicle names", names)
+    for j, b in enumerate(vehicles):
+        for i, a in enumerate(vehicles[:j]):
+            gap = float(np.linalg.norm(np.subtract(b.start_m, a.start_m)))
+            if gap < safety.min_separation_m:
+                raise PlanError(f"expected a start at least safety.min_separation_m = {safety.min_separation_m:g} m "
+                                f"from vehicles[{i}] ({a.name}), got {gap:.2f} m away", path=p,
+                                field=f"vehicles[{j}].start_m")
     legs = {len(v.waypoints_m) for v in vehicles}
     if len(legs) != 1:
         raise _fail(p, "vehicles", "the same number of waypoints for every vehicle (they fly in step)",

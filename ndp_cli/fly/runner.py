@@ -93,8 +93,14 @@ def fly_round(
     *,
     connect_timeout_s: float = 10.0,
     on_step: Callable[[float], None] | None = None,
+    confirm_arm: Callable[[str], bool] | None = None,
 ) -> RoundRecord:
-    """Fly ``plan`` once with the given links and controllers (one per vehicle, in plan order)."""
+    """Fly ``plan`` once with the given links and controllers (one per vehicle, in plan order).
+
+    Before the first setpoint: the pre-arm checks (:func:`~ndp_cli.fly.safety.prearm_problems`; a
+    failure raises :class:`~ndp_cli.fly.safety.PreArmError`), then ``confirm_arm`` (when given) with
+    a description of the vehicles; False raises :class:`~ndp_cli.fly.safety.PreArmError` too.
+    """
     wall0 = time.perf_counter()
     period = driver.period_s
     events: list[dict] = []
@@ -107,6 +113,7 @@ def fly_round(
         refused = [k for k, v in configure_streams(link).items() if v != 0]
         if refused:
             _event(events, driver.now_s(), name, "stream_rates_refused", ", ".join(refused))
+    _prearm(plan, names, links, confirm_arm)
     # PX4 accepts OFFBOARD once a setpoint has arrived: stream idle setpoints, arm, switch.
     for _ in range(max(1, int(math.ceil(PREFLIGHT_S / period)))):
         for link in links:
@@ -205,6 +212,20 @@ def fly_round(
     _land_all(plan, names, links, driver, active, events, t_start)
     record.wall_s = time.perf_counter() - wall0
     return record
+
+
+def _prearm(plan: FlightPlan, names: list[str], links: list, confirm_arm: Callable[[str], bool] | None) -> None:
+    """Refuse to arm on a failed pre-arm check or a declined confirmation (nothing sent yet)."""
+    problems = sf.prearm_problems(plan, [link.state for link in links])
+    if problems:
+        raise sf.PreArmError("pre-arm check failed, nothing armed: " + "; ".join(m for _, m in problems),
+                             path=plan.source, field=problems[0][0])
+    if confirm_arm is not None:
+        lines = [f"{name} at {getattr(link, 'url', '')}: position {np.round(link.state.position_W_m, 2).tolist()} m "
+                 f"(start {list(v.start_m)} m), mode {link.state.mode_name}"
+                 for name, link, v in zip(names, links, plan.vehicles, strict=True)]
+        if not confirm_arm("\n".join(lines)):
+            raise sf.PreArmError("arming not confirmed; nothing armed", path=plan.source)
 
 
 class InterruptedRound(KeyboardInterrupt):

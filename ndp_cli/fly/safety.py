@@ -16,7 +16,8 @@ import math
 
 import numpy as np
 
-from ndp_cli.fly.plan import Room, SafetyLimits
+from ndp_cli.errors import NdpError
+from ndp_cli.fly.plan import FlightPlan, Room, SafetyLimits
 from ndp_cli.model.dynamics import thrust_axis_world
 
 OK = "ok"
@@ -55,6 +56,50 @@ def tilt_deg_of(q_WB) -> float:
     q = np.asarray(q_WB, dtype=float)
     cos_tilt = float(thrust_axis_world(q / np.linalg.norm(q))[2])
     return math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0)))
+
+
+class PreArmError(NdpError):
+    """A vehicle failed a pre-arm check: nothing was armed."""
+
+
+def prearm_problems(plan: FlightPlan, states: list) -> list[tuple[str, str]]:
+    """``(plan field, what is wrong)`` for every reason not to arm the plan's vehicles; empty: arm.
+
+    ``states`` are the vehicles' latest telemetry in plan order (``position_W_m``, ``q_WB``, ``armed``, ENU).
+    Each vehicle must report usable telemetry, stand within ``safety.max_start_offset_m`` of its plan
+    start, inside the fence, level within ``safety.max_tilt_deg``, disarmed, and at least
+    ``safety.min_separation_m`` from every other vehicle.
+    """
+    lim = plan.safety
+    problems: list[tuple[str, str]] = []
+    usable = []
+    for k, (v, s) in enumerate(zip(plan.vehicles, states, strict=True)):
+        p = np.asarray(s.position_W_m, dtype=float)
+        where = np.round(p, 2).tolist()
+        bad = telemetry_problem(p, s.q_WB)
+        if bad:
+            problems.append((f"vehicles[{k}]", f"{v.name} reports unusable telemetry ({bad})"))
+            continue
+        usable.append((k, v, p))
+        offset = float(np.linalg.norm(p - np.asarray(v.start_m, dtype=float)))
+        if offset > lim.max_start_offset_m:
+            problems.append(("safety.max_start_offset_m",
+                             f"{v.name} stands at {where} m, {offset:.2f} m from its start {list(v.start_m)} m "
+                             f"(at most {lim.max_start_offset_m:g} m)"))
+        if not plan.room.inside(p):
+            problems.append(("room", f"{v.name} stands at {where} m, outside the fence"))
+        tilt = tilt_deg_of(s.q_WB)
+        if tilt > lim.max_tilt_deg:
+            problems.append(("safety.max_tilt_deg", f"{v.name} is tilted {tilt:.1f} deg"))
+        if getattr(s, "armed", False):
+            problems.append((f"vehicles[{k}]", f"{v.name} is already armed"))
+    for j, (_, b, pb) in enumerate(usable):
+        for _, a, pa in usable[:j]:
+            gap = float(np.linalg.norm(pb - pa))
+            if gap < lim.min_separation_m:
+                problems.append(("safety.min_separation_m", f"{a.name} and {b.name} stand {gap:.2f} m apart "
+                                 f"(at least {lim.min_separation_m:g} m)"))
+    return problems
 
 
 class SafetyMonitor:

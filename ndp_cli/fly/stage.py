@@ -291,8 +291,13 @@ def fly(
     session_hook: Callable[[Any, list], None] | None = None,
     *,
     overwrite: bool = False,
+    confirm_arm: Callable[[str], bool] | None = None,
 ) -> FlyResult:
-    """Fly every round of the plan with ``options.controller``; write the run folder ``out``."""
+    """Fly every round of the plan with ``options.controller``; write the run folder ``out``.
+
+    ``confirm_arm`` is asked before each round's arming, after the pre-arm checks passed, with a
+    description of the vehicles (the CLI asks at the terminal when it arms hardware).
+    """
     check_output_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite)
     plan = plan_path if isinstance(plan_path, FlightPlan) else load_plan(plan_path)
     plan = effective_plan(plan, options)
@@ -322,7 +327,8 @@ def fly(
                     session_hook(session, controllers)
                 try:
                     record: RoundRecord = fly_round(plan, [v.name for v in plan.vehicles], session.links,
-                                                    session.driver, controllers, bus, on_step=on_step)
+                                                    session.driver, controllers, bus, on_step=on_step,
+                                                    confirm_arm=confirm_arm)
                 except InterruptedRound as exc:
                     record = exc.record
                     interrupted = True
