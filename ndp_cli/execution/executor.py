@@ -79,9 +79,30 @@ def finished_record(task: Task) -> Mapping[str, Any] | None:
     return data if data.get("inputs_hash") == task.inputs_hash else None
 
 
+class TaskAbandoned(RuntimeError):
+    """The job that asked for a task is gone (its parent process or its folder): the result is not written."""
+
+
+# Set in pool workers (see _init_worker): the pid of the process whose job they serve.
+_job_parent: int | None = None
+
+
+def _check_job(task: Task) -> None:
+    """In a pool worker: refuse to write for a job whose parent process or folder has gone."""
+    if _job_parent is None:
+        return
+    from ndp_cli.execution.lifetime import parent_alive
+
+    if not parent_alive(_job_parent):
+        raise TaskAbandoned(f"{task.key}: the process that asked for it (pid {_job_parent}) is gone")
+    if not Path(task.artifact_dir).parent.is_dir():
+        raise TaskAbandoned(f"{task.key}: its job folder {Path(task.artifact_dir).parent} is gone")
+
+
 def run_task(task: Task, attempt: int = 1) -> dict[str, Any]:
     """Run one task in this process and write its artifact atomically; returns its record."""
     start = time.perf_counter()
+    _check_job(task)
     with atomic_path(task.artifact_dir) as staging:
         staging.mkdir(parents=True)
         value = dict(_resolve(task.fn)(out_dir=staging, **task.kwargs) or {})
@@ -96,6 +117,7 @@ def run_task(task: Task, attempt: int = 1) -> dict[str, Any]:
             "attempts": attempt,
         }
         (staging / TASK_RECORD).write_text(json.dumps(record, indent=2, sort_keys=True, default=str))
+        _check_job(task)  # the last moment before the rename: never into a folder whose job is gone
     return record
 
 
@@ -131,10 +153,24 @@ def _error_line(exc: BaseException) -> str:
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _limit_threads(threads: int) -> None:
-    """Pool initializer: each worker's BLAS and OpenMP get their share of the cores (set before numpy loads)."""
+def _init_worker(threads: int, parent_pid: int) -> None:
+    """Pool initializer: the worker dies with its parent, and its BLAS and OpenMP get their share of the cores.
+
+    (The thread variables are set before numpy loads.)
+    """
+    global _job_parent
+    from ndp_cli.execution.lifetime import die_with_parent
+
+    die_with_parent(parent_pid)
+    _job_parent = parent_pid
     for name in _THREAD_VARIABLES:
         os.environ[name] = str(threads)
+
+
+def _make_job_folders(tasks: Sequence[Task]) -> None:
+    """Create the folders the tasks write into, so that a worker can tell a job whose folder has gone."""
+    for task in tasks:
+        Path(task.artifact_dir).parent.mkdir(parents=True, exist_ok=True)
 
 
 class _Attempts:
@@ -174,7 +210,8 @@ class LocalExecutor:
 
     A task that raises, or whose worker process dies, is tried again up to
     ``retries`` times; a dead worker takes the tasks running beside it down too,
-    and those are tried again as well.
+    and those are tried again as well. Workers die with this process
+    (:mod:`ndp_cli.execution.lifetime`) and never write for a job that is gone.
     """
 
     workers: int = max(1, os.cpu_count() or 1)
@@ -184,6 +221,7 @@ class LocalExecutor:
     def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
         results, todo = _skip_finished(tasks, progress)
         book = _Attempts(todo, self.retries, results, progress)
+        _make_job_folders(todo)
         if self.in_process or (self.in_process is None and self.workers <= 1):
             for task in todo:
                 while True:
@@ -203,8 +241,8 @@ class LocalExecutor:
             retry: list[Task] = []
             n = min(self.workers, len(pending))
             share = max(1, (os.cpu_count() or 1) // n)
-            with cf.ProcessPoolExecutor(max_workers=n, mp_context=context, initializer=_limit_threads,
-                                        initargs=(share,)) as pool:
+            with cf.ProcessPoolExecutor(max_workers=n, mp_context=context, initializer=_init_worker,
+                                        initargs=(share, os.getpid())) as pool:
                 futures = {pool.submit(run_task, t, book.next_try(t)): t for t in pending}
                 for future in cf.as_completed(futures):
                     task = futures[future]

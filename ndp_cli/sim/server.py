@@ -241,9 +241,14 @@ class SitlServer:
 # --- the server in its own process (no GIL shared with the clients) -----------------------------
 
 
-def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path, realtime_priority=None) -> None:
+def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path, realtime_priority=None,
+                 parent_pid=None) -> None:
     import json
 
+    if parent_pid is not None:  # never outlive the process that started it (ports, SCHED_FIFO)
+        from ndp_cli.execution.lifetime import die_with_parent
+
+        die_with_parent(parent_pid)
     world = World(scenario, record_truth=truth_path is not None)
     server = SitlServer(world, lockstep=lockstep, ports=ports, realtime_priority=realtime_priority)
     server._stop = stop
@@ -281,7 +286,10 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
 
 
 class SitlProcess:
-    """A :class:`SitlServer` in a child process; truth (and a JSON report) are written when it stops."""
+    """A :class:`SitlServer` in a child process; truth (and a JSON report) are written when it stops.
+
+    The child dies with the process that started it, also when that one is killed.
+    """
 
     def __init__(self, scenario, *, lockstep: bool, ports: Ports = Ports(), truth_path=None, report_path=None,
                  realtime_priority: int | None = None):
@@ -293,7 +301,7 @@ class SitlProcess:
         self.process = ctx.Process(
             target=_serve_child,
             args=(scenario, lockstep, ports, None if truth_path is None else str(truth_path), self._ready, self._stop,
-                  None if report_path is None else str(report_path), realtime_priority),
+                  None if report_path is None else str(report_path), realtime_priority, os.getpid()),
             name="ndp-sitl",
             daemon=True,
         )
