@@ -44,12 +44,85 @@ def _time(data: dict) -> np.ndarray:
     return np.asarray(data[key], dtype=np.float64) * 1e-6
 
 
+# pyulog steps over a damaged message one byte at a time, and in the definitions section it can seek
+# back before a message whose size runs past the end of the file and parse the same bytes forever. A
+# healthy log is read about once; the reader refuses to read more than this many times the file's size.
+READ_BUDGET_FILE_SIZES = 16
+READ_BUDGET_MIN_BYTES = 16 << 20
+
+
+class _Stalled(Exception):
+    """pyulog read past the budget: the parser is going round a damaged part of the file."""
+
+    def __init__(self, furthest: int):
+        super().__init__(furthest)
+        self.furthest = furthest
+
+
+class _BoundedFile:
+    """A read-only file that raises :class:`_Stalled` once ``budget`` bytes have been read from it in all."""
+
+    def __init__(self, path: Path, budget: int):
+        self._fh = open(path, "rb")  # noqa: SIM115 - pyulog closes it
+        self._budget = budget
+        self._read = 0
+        self._furthest = 0
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._fh.read(n)
+        self._read += len(data)
+        self._furthest = max(self._furthest, self._fh.tell())
+        if self._read > self._budget:
+            raise _Stalled(self._furthest)
+        return data
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._fh.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _parse(path: Path) -> tuple[object, list[str]]:
+    """The pyulog ``ULog`` of ``path`` (read with a progress bound) and notes on what it skipped."""
+    import contextlib
+    import io
+
+    from pyulog import ULog
+
+    size = path.stat().st_size
+    budget = max(READ_BUDGET_FILE_SIZES * size, READ_BUDGET_MIN_BYTES)
+    printed = io.StringIO()  # pyulog prints its corruption warnings; they become a note
+    handle = _BoundedFile(path, budget)
+    try:
+        with contextlib.redirect_stdout(printed):
+            ulog = ULog(handle, message_name_filter_list=list(MESSAGES))
+    except _Stalled as stall:
+        where = f" (it got no further than byte {stall.furthest})" if stall.furthest < size else ""
+        raise InputDataError(
+            f"damaged ULog: the parser read the {size}-byte file {READ_BUDGET_FILE_SIZES} times over without "
+            f"finishing{where}; cut the log before the damage or copy it again",
+            path=path,
+        ) from None
+    finally:
+        handle.close()
+    notes = []
+    if getattr(ulog, "file_corruption", False) or "corruption" in printed.getvalue():
+        notes.append("file corruption detected: damaged messages were skipped")
+    return ulog, notes
+
+
 def read_ulog(path: str | Path) -> LogSource:
     path = Path(path)
     try:
-        from pyulog import ULog
-
-        ulog = ULog(str(path), message_name_filter_list=list(MESSAGES))
+        ulog, notes = _parse(path)
+    except InputDataError:
+        raise
+    except OSError as exc:
+        raise InputDataError(f"cannot open ULog ({exc.strerror or type(exc).__name__})", path=path) from exc
     except Exception as exc:  # noqa: BLE001 - pyulog raises many kinds on corrupt files
         raise InputDataError(f"cannot read ULog ({type(exc).__name__}: {exc})", path=path) from exc
     present = {}
@@ -126,4 +199,4 @@ def read_ulog(path: str | Path) -> LogSource:
         battery = BatteryStream(_time(d), np.asarray(d["voltage_v"], dtype=np.float64))
         use("battery_status", "battery")
     streams = (VehicleStreams(ns, odometry, esc=esc, imu=imu, battery=battery),)
-    return LogSource(path, "ulog", streams, tuple(used), tuple(sorted(present)))
+    return LogSource(path, "ulog", streams, tuple(used), tuple(sorted(present)), tuple(notes))
