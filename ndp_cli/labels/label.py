@@ -1,19 +1,28 @@
-"""The label stage: flight tables + vehicle to disturbance labels for each ordered vehicle pair.
+"""The label stage: flight tables + vehicle to disturbance labels, per vehicle and per ordered vehicle pair.
 
-Per vehicle and segment: ``f_d = m dv/dt - f_n`` (:mod:`ndp_cli.labels.forces`),
-the first ``settle_taus`` time constants of each segment (and the last, for the
-zero-phase filter) dropped while the filter settles. Bias: the mean ``f_d``
-over hover samples (speed below ``hover_speed_mps``, at least ``hover_min_height_m``
-above the floor, i.e. clear of ground effect) with no neighbour inside
-the interaction region (horizontal distance below ``interaction_radius_m`` and
-height difference below ``interaction_height_m``) is subtracted per vehicle.
-Samples in ground contact (:func:`ndp_cli.labels.contact.ground_contact`, the
-rule ``ndp diagnose`` uses too) are not labelled: the floor's reaction is no
-disturbance to learn.
-Pairs: for each ordered (ego, neighbour), features ``[p_n - p_e, v_n - v_e]``
-(world ENU) and the ego's ``f_d``; both directions are kept (the paper's
-doubling). Splits: contiguous time blocks (default; the same blocks for every
-pair, so the doubled samples never straddle train and test) or the paper's
+Input: one or more ``ndp ingest`` folders, or a folder of them (:mod:`ndp_cli.logs.flights`); every
+flight is labelled on its own, so no filter, pairing or block runs across two flights.
+Per flight, vehicle and segment: ``f_d = m dv/dt - f_n`` (:mod:`ndp_cli.labels.forces`; rotor
+thrust from the table's per-rotor thrust, else ``k_t Omega^2`` of its rotor speeds), the first
+``settle_taus`` time constants of each segment (and the last, for the zero-phase filter) dropped
+while the filter settles. Samples in ground contact (:func:`ndp_cli.labels.contact.ground_contact`,
+the rule ``ndp diagnose`` uses too) are not labelled: the floor's reaction is no disturbance to learn.
+
+Bias: the mean ``f_d`` over hover samples is subtracted per vehicle and flight (the vehicle's
+hover samples of all flights when a flight has none). A hover sample is slow (below ``hover_speed_arms_per_s``
+arm lengths per second, or four times the velocity noise of the data when that is larger), its
+thrust within ``hover_thrust_fraction`` of the weight, at least ``hover_min_height_arms`` arm
+lengths above the floor (clear of ground effect) and with no neighbour inside the interaction
+region (horizontal distance below ``interaction_radius_arms``, height difference below
+``interaction_height_arms`` arm lengths). Every threshold scales with the vehicle; metres
+given explicitly override. The manifest says how many samples each criterion kept, and why
+none was found when none was.
+
+Output: with neighbours, for each ordered (ego, neighbour) of a flight, features ``[p_n - p_e,
+v_n - v_e]`` (world ENU) and the ego's ``f_d``; both directions are kept (the paper's doubling).
+Without (one vehicle in every flight), ``f_d`` per sample with the ego's own state and no pair
+features. Splits: contiguous time blocks within each flight (default; the same blocks for every
+pair, so the doubled samples never straddle train and test), whole flights, or the paper's
 per-sample random 75/25.
 """
 
@@ -21,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,17 +48,24 @@ from ndp_cli.artifacts import (
 )
 from ndp_cli.errors import InputDataError
 from ndp_cli.labels.contact import ContactOptions, ground_contact
-from ndp_cli.labels.forces import disturbance_tustin, nominal_force_W_n
-from ndp_cli.logs.ingest import FLIGHT_TABLE_NAME, read_flight_table
+from ndp_cli.labels.forces import (
+    THRUST_SOURCES,
+    disturbance_tustin,
+    nominal_force_from_thrusts_W_n,
+    rotor_thrusts_n,
+    thrust_source,
+)
+from ndp_cli.logs.flights import FlightDataset, load_flights
 from ndp_cli.model.effects import GROUND_HEIGHT_M
 from ndp_cli.model.vehicle import Vehicle, load_vehicle
 
 STAGE = "label"
 LABEL_TABLE_NAME = "labels.parquet"
-SPLITS = ("blocks", "random")
+SPLITS = ("blocks", "flights", "random")
 # Label filter time constant in sample periods: 10 keeps the velocity noise (sigma 0.01 m/s) in the causal
 # label near 0.1 N; the differentiator's own default (4) is for low-noise signals.
 LABEL_TAU_SAMPLES = 10.0
+HOVER_NOISE_FACTOR = 4.0  # a hover sample's speed may reach this many velocity-noise sigmas
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,11 +76,16 @@ class LabelOptions:
     test_fraction: float = 0.25
     block_s: float = 10.0
     seed: int = 0
-    hover_speed_mps: float = 0.1
-    hover_min_height_m: float = 0.5
+    hover_speed_mps: float | None = None  # None: hover_speed_arms_per_s (or the data's noise, when larger)
+    hover_speed_arms_per_s: float = 1.0
+    hover_thrust_fraction: float = 0.2  # collective thrust within this fraction of the weight
+    hover_min_height_m: float | None = None  # None: hover_min_height_arms
+    hover_min_height_arms: float = 4.0  # ground effect has faded to a fraction of a percent (4 rotor radii and more)
     contact: ContactOptions = ContactOptions()
-    interaction_radius_m: float = 0.8
-    interaction_height_m: float = 2.0
+    interaction_radius_m: float | None = None  # None: interaction_radius_arms
+    interaction_radius_arms: float = 6.0  # 0.8 m on the paper's vehicle
+    interaction_height_m: float | None = None  # None: interaction_height_arms
+    interaction_height_arms: float = 15.0  # 2 m on the paper's vehicle
     settle_taus: float = 5.0
     plots: bool = True
 
@@ -73,36 +95,71 @@ class LabelResult:
     out: Path
     labels: pd.DataFrame
     manifest: dict[str, Any]
-    forces: pd.DataFrame  # per vehicle sample: vehicle, t_s, fdx_n.. (bias removed)
+    forces: pd.DataFrame  # per vehicle sample: vehicle, flight, t_s, fdx_n.. (bias removed), p, v
 
 
-def _interaction(dp: np.ndarray, o: LabelOptions) -> np.ndarray:
-    return (np.hypot(dp[:, 0], dp[:, 1]) < o.interaction_radius_m) & (np.abs(dp[:, 2]) < o.interaction_height_m)
+@dataclasses.dataclass(frozen=True)
+class _Scale:
+    """The options' thresholds in metres for one vehicle."""
+
+    hover_speed_mps: float | None
+    hover_min_height_m: float
+    interaction_radius_m: float
+    interaction_height_m: float
+
+    @classmethod
+    def of(cls, o: LabelOptions, v: Vehicle) -> _Scale:
+        arm = v.arm_length_m
+        return cls(
+            o.hover_speed_mps,
+            o.hover_min_height_m if o.hover_min_height_m is not None else o.hover_min_height_arms * arm,
+            o.interaction_radius_m if o.interaction_radius_m is not None else o.interaction_radius_arms * arm,
+            o.interaction_height_m if o.interaction_height_m is not None else o.interaction_height_arms * arm,
+        )
+
+
+def _interaction(dp: np.ndarray, sc: _Scale) -> np.ndarray:
+    return (np.hypot(dp[:, 0], dp[:, 1]) < sc.interaction_radius_m) & (np.abs(dp[:, 2]) < sc.interaction_height_m)
+
+
+def _velocity_noise_mps(rows: pd.DataFrame) -> float:
+    """White-noise sigma of the velocity (m/s), from its sample-to-sample differences (largest axis)."""
+    v = rows[list(tables.VELOCITY)].to_numpy(float)
+    dv = np.diff(v, axis=0)
+    dv = dv[np.all(np.isfinite(dv), axis=1)]
+    if len(dv) < 10:
+        return 0.0
+    # second differences remove the smooth motion; their sigma is sqrt(6) times the noise sigma
+    d2 = np.diff(dv, axis=0)
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) * 1.4826
+    return float(np.max(mad) / np.sqrt(6.0))
 
 
 def _vehicle_forces(
-    table: pd.DataFrame, ns: str, vehicle: Vehicle, o: LabelOptions, source: Path
+    rows: pd.DataFrame, ns: str, vehicle: Vehicle, o: LabelOptions, source: Path
 ) -> tuple[pd.DataFrame, float, float]:
-    """Disturbance (bias not yet removed) of one vehicle; returns it, tau and the removed delay."""
-    rows = table[table["vehicle"] == ns].sort_values("t_s")
-    missing = [c for c in tables.ROTOR_SPEED if c not in rows.columns or rows[c].isna().all()]
-    if missing:
+    """Disturbance (bias not yet removed) of one vehicle in one flight; returns it, tau and the removed delay."""
+    rows = rows.sort_values("t_s").drop_duplicates("t_s")
+    src = thrust_source(rows)
+    if src is None:
         raise InputDataError(
-            f"vehicle '{ns}' has no rotor speeds ({', '.join(missing)}): the log had no ESC data "
-            f"(mavros esc_status / PX4 esc_status); the nominal thrust needs them",
+            f"vehicle '{ns}' has no rotor speeds or rotor thrusts (rotor1_krpm.. / rotor1_thrust_n..): the log had "
+            "no ESC data (mavros esc_status / PX4 esc_status), no per-rotor thrust, and no motor commands with a "
+            "[thrust_curve] in the vehicle file given to 'ndp ingest'; the nominal thrust needs one of them",
             path=source,
         )
-    out = []
-    tau = removed = 0.0
-    rows = rows.drop_duplicates("t_s")
+    thrusts_all = rotor_thrusts_n(rows, vehicle)
     contact = ground_contact(
         rows["t_s"].to_numpy(), rows[list(tables.POSITION)].to_numpy(), rows[list(tables.VELOCITY)].to_numpy(),
-        np.nansum(vehicle.rotor_thrusts_n(rows[list(tables.ROTOR_SPEED)].to_numpy()), axis=1), vehicle, o.contact,
+        np.nansum(thrusts_all, axis=1), vehicle, o.contact,
     )
     in_contact = pd.Series(contact != 0, index=rows["t_s"].to_numpy())
+    rows = rows.assign(_thrust=np.nansum(thrusts_all, axis=1), _ok=np.all(np.isfinite(thrusts_all), axis=1))
+    out = []
+    tau = removed = 0.0
     for _, seg in rows.groupby("segment", sort=True):
-        seg = seg[seg[list(tables.ROTOR_SPEED)].notna().all(axis=1)]
-        # ESC gaps leave NaN rows: split there too so every piece is evenly sampled
+        seg = seg[seg["_ok"].to_numpy()]
+        # thrust gaps leave NaN rows: split there too so every piece is evenly sampled
         t = seg["t_s"].to_numpy()
         if len(t) < 3:
             continue
@@ -115,7 +172,7 @@ def _vehicle_forces(
             if len(part) <= 2 * settle + 3:
                 continue
             q = part[list(tables.QUATERNION)].to_numpy()
-            f_n = nominal_force_W_n(q, part[list(tables.ROTOR_SPEED)].to_numpy(), vehicle)
+            f_n = nominal_force_from_thrusts_W_n(q, rotor_thrusts_n(part, vehicle), vehicle)
             d = disturbance_tustin(
                 part["t_s"].to_numpy(), part[list(tables.VELOCITY)].to_numpy(), f_n, vehicle, tau_s, o.zero_phase
             )
@@ -126,6 +183,7 @@ def _vehicle_forces(
             for c in tables.POSITION + tables.VELOCITY:
                 frame[c] = part[c].to_numpy()[keep]
             frame["height_m"] = frame["pz_m"] - GROUND_HEIGHT_M
+            frame["thrust_n"] = part["_thrust"].to_numpy()[keep]
             out.append(frame)
     if not out:
         raise InputDataError(f"vehicle '{ns}': no segment long enough to label", path=source)
@@ -134,6 +192,8 @@ def _vehicle_forces(
     on_ground = in_contact.reindex(frame["t_s"].to_numpy(), fill_value=False).to_numpy(dtype=bool)
     frame = frame[~on_ground].reset_index(drop=True)
     frame.attrs["on_ground_samples"] = int(on_ground.sum())
+    frame.attrs["thrust_source"] = src
+    frame.attrs["velocity_noise_mps"] = _velocity_noise_mps(rows)
     return frame, tau, removed
 
 
@@ -151,55 +211,208 @@ def _check_columns(table: pd.DataFrame, source: Path) -> None:
             )
 
 
-def _assign_split(t_s: np.ndarray, o: LabelOptions, t0: float) -> tuple[np.ndarray, dict[str, Any]]:
+def _hover(f: pd.DataFrame, others: list[pd.DataFrame], vehicle: Vehicle, o: LabelOptions,
+           sc: _Scale) -> tuple[np.ndarray, dict[str, Any]]:
+    """Which labelled samples of one vehicle in one flight are hover samples, with the count each criterion kept."""
+    noise = f.attrs.get("velocity_noise_mps", 0.0)
+    v_max = sc.hover_speed_mps if sc.hover_speed_mps is not None else max(
+        o.hover_speed_arms_per_s * vehicle.arm_length_m, HOVER_NOISE_FACTOR * noise)
+    speed = np.linalg.norm(f[list(tables.VELOCITY)].to_numpy(), axis=1)
+    criteria = [
+        (f"slower than {v_max:.3g} m/s", speed < v_max),
+        (f"thrust within {o.hover_thrust_fraction:.0%} of the weight",
+         np.abs(f["thrust_n"].to_numpy() / vehicle.weight_n - 1.0) < o.hover_thrust_fraction),
+        (f"at least {sc.hover_min_height_m:.3g} m above the floor", f["height_m"].to_numpy() >= sc.hover_min_height_m),
+    ]
+    isolated = np.ones(len(f), dtype=bool)
+    p = f.set_index("t_s")[list(tables.POSITION)]
+    for other in others:
+        q = other.set_index("t_s")[list(tables.POSITION)].reindex(p.index)
+        dp = (q - p).to_numpy()
+        near = _interaction(np.nan_to_num(dp, nan=np.inf), sc)
+        isolated &= ~near & np.all(np.isfinite(dp), axis=1)  # the neighbour's place must be known
+    if others:
+        criteria.append((f"no neighbour within {sc.interaction_radius_m:.3g} m horizontally and "
+                         f"{sc.interaction_height_m:.3g} m vertically", isolated))
+    keep = np.ones(len(f), dtype=bool)
+    counts = []
+    for name, mask in criteria:
+        keep &= mask
+        counts.append({"criterion": name, "alone": int(mask.sum()), "together": int(keep.sum())})
+    info = {"labelled_samples": len(f), "hover_speed_mps": v_max, "velocity_noise_mps": noise, "criteria": counts}
+    if not keep.any():
+        if len(f) == 0:
+            info["why_none"] = "no labelled sample"
+        else:
+            first = next(c for c in counts if c["together"] == 0)
+            prior = counts.index(first)
+            before = counts[prior - 1]["together"] if prior else len(f)
+            info["why_none"] = (f"of {len(f)} labelled samples, {before} passed the earlier criteria and none of them "
+                                f"was {first['criterion']} ({first['alone']} samples alone were)")
+    return keep, info
+
+
+def _assign_split(keys: pd.DataFrame, o: LabelOptions, starts: dict[int, float]) -> tuple[np.ndarray, dict[str, Any]]:
+    """Train/test per row of ``keys`` (columns ``flight``, ``t_s``); blocks never span two flights."""
     rng = np.random.default_rng(o.seed)
+    flight = keys[tables.FLIGHT].to_numpy()
     if o.split == "random":
-        test = rng.random(len(t_s)) < o.test_fraction
+        test = rng.random(len(keys)) < o.test_fraction
         return np.where(test, "test", "train"), {"method": "random", "test_fraction": o.test_fraction, "seed": o.seed}
-    block = np.floor((t_s - t0) / o.block_s).astype(np.int64)
-    blocks = np.unique(block)
+    if o.split == "flights":
+        flights = np.unique(flight)
+        n_test = max(1, int(round(o.test_fraction * len(flights)))) if len(flights) > 1 else 0
+        test_flights = rng.choice(flights, size=n_test, replace=False) if n_test else np.array([], dtype=np.int64)
+        info = {"method": "flights", "test_fraction": o.test_fraction, "seed": o.seed, "flights": int(len(flights)),
+                "test_flights": sorted(int(f) for f in test_flights)}
+        return np.where(np.isin(flight, test_flights), "test", "train"), info
+    t0 = np.array([starts[int(k)] for k in flight]) if len(flight) else np.zeros(0)
+    block = np.floor((keys["t_s"].to_numpy() - t0) / o.block_s).astype(np.int64)
+    pairs = np.stack([flight.astype(np.int64), block], axis=1)
+    blocks = np.unique(pairs, axis=0) if len(pairs) else np.zeros((0, 2), np.int64)
     n_test = max(1, int(round(o.test_fraction * len(blocks)))) if len(blocks) > 1 else 0
-    test_blocks = rng.choice(blocks, size=n_test, replace=False) if n_test else np.array([], dtype=np.int64)
-    test = np.isin(block, test_blocks)
+    chosen = blocks[rng.choice(len(blocks), size=n_test, replace=False)] if n_test else np.zeros((0, 2), np.int64)
+    code = pairs[:, 0] * 1_000_000_007 + pairs[:, 1]
+    test = np.isin(code, chosen[:, 0] * 1_000_000_007 + chosen[:, 1])
     info = {
         "method": "blocks",
         "block_s": o.block_s,
         "test_fraction": o.test_fraction,
         "seed": o.seed,
         "blocks": int(len(blocks)),
-        "test_blocks": sorted(int(b) for b in test_blocks),
+        "test_blocks": sorted([int(f), int(b)] for f, b in chosen) if len(starts) > 1 else sorted(
+            int(b) for b in chosen[:, 1]),
     }
     return np.where(test, "test", "train"), info
 
 
-def _plot(path: Path, pair: pd.DataFrame, ego: str, nb: str) -> None:
+def _plot(path: Path, rows: pd.DataFrame, ego: str, nb: str | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(10, 4))
-    ax.plot(pair["t_s"], pair["fdz_n"], lw=0.8, color="tab:blue", label=f"f_d,z on {ego}")
+    if nb is None:
+        for c, colour in zip(tables.DISTURBANCE_FORCE, ("tab:red", "tab:green", "tab:blue"), strict=True):
+            ax.plot(rows["t_s"], rows[c], lw=0.8, color=colour, label=c)
+        ax.set_ylabel("f_d (N, world ENU)")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(f"disturbance on {ego}")
+    else:
+        ax.plot(rows["t_s"], rows["fdz_n"], lw=0.8, color="tab:blue", label=f"f_d,z on {ego}")
+        ax.set_ylabel("f_d,z (N)", color="tab:blue")
+        ax2 = ax.twinx()
+        ax2.plot(rows["t_s"], rows["dpz_m"], lw=0.8, color="tab:orange", label=f"{nb} height above {ego}")
+        ax2.set_ylabel(f"z_{nb} - z_{ego} (m)", color="tab:orange")
+        ax.set_title(f"disturbance on {ego} with neighbour {nb}")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("f_d,z (N)", color="tab:blue")
-    ax2 = ax.twinx()
-    ax2.plot(pair["t_s"], pair["dpz_m"], lw=0.8, color="tab:orange", label=f"{nb} height above {ego}")
-    ax2.set_ylabel(f"z_{nb} - z_{ego} (m)", color="tab:orange")
-    ax.set_title(f"disturbance on {ego} with neighbour {nb}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
+def _remove_bias(forces: dict[tuple[int, str], pd.DataFrame], vehicle: Vehicle, o: LabelOptions,
+                 sc: _Scale) -> dict[str, dict[str, Any]]:
+    """Subtract the hover bias per vehicle and flight (the vehicle's pooled hover when a flight has none)."""
+    masks, infos = {}, {}
+    for (flight, ns), f in forces.items():
+        others = [g for (fl, other), g in forces.items() if fl == flight and other != ns]
+        masks[(flight, ns)], infos[(flight, ns)] = _hover(f, others, vehicle, o, sc)
+    cols = list(tables.DISTURBANCE_FORCE)
+    out: dict[str, dict[str, Any]] = {}
+    for ns in sorted({k[1] for k in forces}):
+        keys = sorted(k for k in forces if k[1] == ns)
+        pooled = [forces[k].loc[masks[k], cols].to_numpy() for k in keys]
+        pooled_all = np.concatenate(pooled) if pooled else np.zeros((0, 3))
+        per_flight = {}
+        for k in keys:
+            f, mask, info = forces[k], masks[k], infos[k]
+            if mask.any():
+                b, how = f.loc[mask, cols].mean().to_numpy(), "from this flight's hover samples"
+            elif len(pooled_all):
+                b, how = pooled_all.mean(axis=0), "from the vehicle's hover samples in its other flights"
+            else:
+                b, how = np.zeros(3), "none removed: no hover sample in any flight"
+            forces[k].loc[:, cols] = f[cols].to_numpy() - b
+            per_flight[str(k[0])] = {"bias_n": b.tolist(), "samples": int(mask.sum()), "source": how,
+                                     "on_ground_samples_dropped": f.attrs.get("on_ground_samples", 0), "hover": info}
+        first = per_flight[str(keys[0][0])]
+        out[ns] = {
+            "bias_n": first["bias_n"],
+            "samples": int(sum(v["samples"] for v in per_flight.values())),
+            "removed": bool(len(pooled_all)),
+            "on_ground_samples_dropped": int(sum(v["on_ground_samples_dropped"] for v in per_flight.values())),
+            "thrust_source": THRUST_SOURCES[forces[keys[0]].attrs["thrust_source"]],
+            "flights": per_flight,
+        }
+        if not len(pooled_all):
+            out[ns]["why_no_hover"] = "; ".join(
+                f"flight {fl}: {v['hover'].get('why_none', '')}" for fl, v in per_flight.items())
+    return out
+
+
+def _pairs(forces: dict[tuple[int, str], pd.DataFrame], flights: list[int]) -> list[pd.DataFrame]:
+    rows = []
+    for flight in flights:
+        names = sorted(ns for fl, ns in forces if fl == flight)
+        if len(names) < 2:
+            continue
+        for ego, nb in itertools.permutations(names, 2):
+            e = forces[(flight, ego)].set_index("t_s")
+            n = forces[(flight, nb)].set_index("t_s")
+            joined = e.join(n[list(tables.POSITION + tables.VELOCITY)].add_suffix("_nb"), how="inner")
+            if joined.empty:
+                continue
+            pair = pd.DataFrame({"t_s": joined.index.to_numpy(), "vehicle": ego, "neighbor": nb})
+            pair[tables.FLIGHT] = np.int64(flight)
+            for rel, col in zip(tables.REL_POSITION + tables.REL_VELOCITY, tables.POSITION + tables.VELOCITY,
+                                strict=True):
+                pair[rel] = joined[f"{col}_nb"].to_numpy() - joined[col].to_numpy()
+            for col in tables.LABEL_EGO_STATE + tables.DISTURBANCE_FORCE:
+                pair[col] = joined[col].to_numpy()
+            rows.append(pair)
+    return rows
+
+
+def _singles(forces: dict[tuple[int, str], pd.DataFrame], flights: list[int], with_pairs: bool) -> list[pd.DataFrame]:
+    """Rows of the vehicles that fly alone (every vehicle when no flight has two)."""
+    rows = []
+    for flight in flights:
+        names = sorted(ns for fl, ns in forces if fl == flight)
+        if with_pairs and len(names) > 1:
+            continue
+        for ns in names:
+            f = forces[(flight, ns)]
+            one = pd.DataFrame({"t_s": f["t_s"].to_numpy(), "vehicle": ns})
+            one[tables.FLIGHT] = np.int64(flight)
+            if with_pairs:  # alone in this flight, in a table of pairs: no neighbour, no pair features
+                one["neighbor"] = ""
+                for c in tables.LABEL_FEATURES:
+                    one[c] = np.nan
+            for c in tables.LABEL_EGO_STATE + tables.DISTURBANCE_FORCE:
+                one[c] = f[c].to_numpy()
+            rows.append(one)
+    return rows
+
+
+def _columns(with_pairs: bool, several_flights: bool) -> list[str]:
+    flight = [tables.FLIGHT] if several_flights else []
+    if with_pairs:
+        return (["t_s", "vehicle", "neighbor", *flight] + list(tables.LABEL_FEATURES) + list(tables.LABEL_EGO_STATE)
+                + list(tables.LABEL_TARGETS) + ["split"])
+    return (["t_s", "vehicle", *flight] + list(tables.LABEL_EGO_STATE) + list(tables.LABEL_TARGETS) + ["split"])
+
+
 def label(
-    flight_dir: str | Path,
+    flight_dir: str | Path | Sequence[str | Path],
     out: str | Path,
     vehicle_file: str | Path | None = None,
     options: LabelOptions = LabelOptions(),
     *,
     overwrite: bool = False,
 ) -> LabelResult:
-    """Label the flight tables in ``flight_dir``; write ``out/`` (labels, manifest, plots) atomically."""
+    """Label the flights in ``flight_dir`` (one or more ingest folders, or a folder of them); write ``out/``."""
     o = options
     if o.split not in SPLITS:
         raise InputDataError(f"unknown split '{o.split}'; expected one of {list(SPLITS)}", field="split")
@@ -210,84 +423,82 @@ def label(
     if o.tau_s is not None and not (np.isfinite(o.tau_s) and o.tau_s >= 0):
         raise InputDataError(f"time constant must be a number of seconds >= 0 (0: central differences), "
                              f"got {o.tau_s}", field="tau_s")
-    flight_dir, out = Path(flight_dir), Path(out)
-    check_output_dir(out, [flight_dir, vehicle_file], stage=STAGE, overwrite=overwrite)
+    paths = [Path(flight_dir)] if isinstance(flight_dir, (str, Path)) else [Path(p) for p in flight_dir]
+    if not paths:
+        raise InputDataError("no flight folders given")
+    out = Path(out)
+    check_output_dir(out, [*paths, vehicle_file], stage=STAGE, overwrite=overwrite)
     vehicle = load_vehicle(vehicle_file)
-    table, flight_manifest = read_flight_table(flight_dir)
-    _check_columns(table, flight_dir / flight_manifest.get("table", FLIGHT_TABLE_NAME))
-    names = sorted(table["vehicle"].unique())
-    if len(names) < 2:
-        raise InputDataError(f"labels need at least two vehicles, the flight table has {names}", path=flight_dir)
+    data: FlightDataset = load_flights(paths)
+    table = data.table
+    source = paths[0] if len(paths) == 1 else Path(data.flights[0]["table"])
+    _check_columns(table, source)
+    sc = _Scale.of(o, vehicle)
 
-    forces, taus, removed = {}, {}, {}
-    for ns in names:
-        forces[ns], taus[ns], removed[ns] = _vehicle_forces(table, ns, vehicle, o, flight_dir)
+    forces: dict[tuple[int, str], pd.DataFrame] = {}
+    taus: dict[str, float] = {}
+    removed: dict[str, float] = {}
+    flights = sorted(int(f) for f in table[tables.FLIGHT].unique())
+    for flight in flights:
+        rows_f = table[table[tables.FLIGHT] == flight]
+        src = Path(data.flights[flight]["table"])
+        for ns in sorted(rows_f["vehicle"].unique()):
+            f, taus[ns], removed[ns] = _vehicle_forces(rows_f[rows_f["vehicle"] == ns], ns, vehicle, o, src)
+            f.insert(1, tables.FLIGHT, np.int64(flight))
+            forces[(flight, ns)] = f
+    bias = _remove_bias(forces, vehicle, o, sc)
 
-    # bias: hover samples with no neighbour inside the interaction region
-    bias: dict[str, dict[str, Any]] = {}
-    for ns in names:
-        f = forces[ns]
-        free = np.sqrt(np.sum(f[list(tables.VELOCITY)].to_numpy() ** 2, axis=1)) < o.hover_speed_mps
-        free &= f["height_m"].to_numpy() >= o.hover_min_height_m
-        p = f.set_index("t_s")[list(tables.POSITION)]
-        for other in names:
-            if other == ns:
-                continue
-            q = forces[other].set_index("t_s")[list(tables.POSITION)].reindex(p.index)
-            dp = (q - p).to_numpy()
-            near = _interaction(np.nan_to_num(dp, nan=np.inf), o)
-            free &= ~near & np.all(np.isfinite(dp), axis=1)
-        if free.any():
-            b = f.loc[free, list(tables.DISTURBANCE_FORCE)].mean().to_numpy()
-        else:
-            b = np.zeros(3)
-        forces[ns].loc[:, list(tables.DISTURBANCE_FORCE)] = f[list(tables.DISTURBANCE_FORCE)].to_numpy() - b
-        bias[ns] = {"bias_n": b.tolist(), "samples": int(free.sum()), "removed": bool(free.any()),
-                    "on_ground_samples_dropped": forces[ns].attrs.get("on_ground_samples", 0)}
-
-    pairs = []
-    for ego, nb in itertools.permutations(names, 2):
-        e = forces[ego].set_index("t_s")
-        n = forces[nb].set_index("t_s")
-        joined = e.join(n[list(tables.POSITION + tables.VELOCITY)].add_suffix("_nb"), how="inner")
-        if joined.empty:
-            continue
-        pair = pd.DataFrame({"t_s": joined.index.to_numpy(), "vehicle": ego, "neighbor": nb})
-        for rel, col in zip(tables.REL_POSITION + tables.REL_VELOCITY, tables.POSITION + tables.VELOCITY, strict=True):
-            pair[rel] = joined[f"{col}_nb"].to_numpy() - joined[col].to_numpy()
-        for col in tables.DISTURBANCE_FORCE:
-            pair[col] = joined[col].to_numpy()
-        pairs.append(pair)
-    if not pairs:
-        raise InputDataError("no pair of vehicles has labelled samples at the same times", path=flight_dir)
-    labels = pd.concat(pairs, ignore_index=True)
-    labels = labels[np.all(np.isfinite(labels[list(tables.LABEL_FEATURES + tables.LABEL_TARGETS)]), axis=1)]
+    with_pairs = any(len({ns for fl, ns in forces if fl == flight}) > 1 for flight in flights)
+    parts = _pairs(forces, flights) + _singles(forces, flights, with_pairs)
+    if not parts:
+        raise InputDataError("no vehicle has labelled samples", path=source)
+    labels = pd.concat(parts, ignore_index=True)
+    ok = np.all(np.isfinite(labels[list(tables.LABEL_TARGETS)].to_numpy(float)), axis=1)
+    if with_pairs:
+        paired = labels["neighbor"].to_numpy() != ""
+        ok &= ~paired | np.all(np.isfinite(labels[list(tables.LABEL_FEATURES)].to_numpy(float)), axis=1)
+    labels = labels[ok]
     if labels.empty:
-        raise InputDataError("no finite labelled sample: every pair's features or forces are NaN", path=flight_dir)
-    split, split_info = _assign_split(labels["t_s"].to_numpy(), o, float(table["t_s"].min()))
-    labels = labels.assign(split=split).reset_index(drop=True)[list(tables.LABEL_COLUMNS)]
+        what = "pair's features or forces" if with_pairs else "sample's forces"
+        raise InputDataError(f"no finite labelled sample: every {what} are NaN", path=source)
+    starts = {k: float(table.loc[table[tables.FLIGHT] == k, "t_s"].min()) for k in flights}
+    split, split_info = _assign_split(labels[[tables.FLIGHT, "t_s"]], o, starts)
+    labels = labels.assign(split=split).reset_index(drop=True)
+    labels = labels[_columns(with_pairs, len(flights) > 1)]
     for part in ("train", "test"):
         if not (labels.split == part).any():
             raise InputDataError(
                 f"the {o.split} split leaves no {part} rows ({len(labels)} samples"
                 + (f", {split_info['blocks']} block(s) of {o.block_s:g} s" if o.split == "blocks" else "")
+                + (f", {split_info['flights']} flight(s)" if o.split == "flights" else "")
                 + "); use a shorter --block-s, another --test-fraction or a longer flight",
-                path=flight_dir,
+                path=source,
             )
 
-    flight_path = flight_dir / flight_manifest.get("table", FLIGHT_TABLE_NAME)
+    if with_pairs:
+        rows = {f"{e}->{n}": int(((labels.vehicle == e) & (labels.neighbor == n)).sum())
+                for e, n in sorted({(e, n) for e, n in zip(labels.vehicle, labels.neighbor, strict=True) if n})}
+        rows |= {f"{ns} (alone)": int(((labels.vehicle == ns) & (labels.neighbor == "")).sum())
+                 for ns in sorted(set(labels.vehicle[labels.neighbor == ""]))}
+    else:
+        rows = {ns: int((labels.vehicle == ns).sum()) for ns in sorted(labels.vehicle.unique())}
     manifest = make_manifest(
         STAGE,
         tables.LABEL_TABLE_SCHEMA_VERSION,
-        inputs=[flight_path] + ([Path(vehicle_file)] if vehicle_file else []),
+        inputs=list(data.table_files) + ([Path(vehicle_file)] if vehicle_file else []),
         parameters={k: v for k, v in dataclasses.asdict(o).items()},
+        thresholds=dataclasses.asdict(sc) | {"contact": o.contact.resolved(vehicle)},
         table=LABEL_TABLE_NAME,
-        columns=list(tables.LABEL_COLUMNS),
-        features=list(tables.LABEL_FEATURES),
+        columns=list(labels.columns),
+        kind="pairs" if with_pairs else "single-vehicle",
+        features=list(tables.LABEL_FEATURES) if with_pairs else [],
         targets=list(tables.LABEL_TARGETS),
-        units={"dp": "m", "dv": "m/s", "fd": "N", "frame": "world ENU, neighbour minus ego"},
-        flight_dir=str(flight_dir),
-        flight_table_sha256=sha256_file(flight_path),
+        units={"dp": "m", "dv": "m/s", "fd": "N", "p": "m", "v": "m/s",
+               "frame": "world ENU; dp, dv neighbour minus ego; p, v the ego's"},
+        flight_dir=str(paths[0]) if len(paths) == 1 else [str(p) for p in paths],
+        flight_table_sha256=sha256_file(data.table_files[0]) if len(data.table_files) == 1 else [
+            sha256_file(p) for p in data.table_files],
+        flights=list(data.flights),
         vehicle_file=None if vehicle_file is None else {"path": str(vehicle_file), "sha256": sha256_file(vehicle_file)},
         differentiator={
             "method": "tustin s/(tau s + 1)" + (" zero-phase (forward-backward)" if o.zero_phase else " causal"),
@@ -296,18 +507,20 @@ def label(
         },
         bias=bias,
         split=split_info,
-        rows={
-            f"{e}->{n}": int(((labels.vehicle == e) & (labels.neighbor == n)).sum())
-            for e, n in itertools.permutations(names, 2)
-        },
+        rows=rows,
         rows_by_split={s: int((labels.split == s).sum()) for s in ("train", "test")},
     )
-    with atomic_dir(out, [flight_dir, vehicle_file], stage=STAGE, overwrite=overwrite) as tmp:
+    with atomic_dir(out, [*paths, vehicle_file], stage=STAGE, overwrite=overwrite) as tmp:
         labels.to_parquet(tmp / LABEL_TABLE_NAME, index=False)
         if o.plots:
             (tmp / "plots").mkdir()
-            for (ego, nb), pair in labels.groupby(["vehicle", "neighbor"]):
-                _plot(tmp / "plots" / f"{ego}_{nb}.png", pair, ego, nb)
+            several = len(flights) > 1
+            with_flight = labels if several else labels.assign(**{tables.FLIGHT: 0})
+            neighbor = with_flight["neighbor"] if with_pairs else ""
+            for (flight, ego, nb), rows_k in with_flight.assign(neighbor=neighbor).groupby(
+                    [tables.FLIGHT, "vehicle", "neighbor"]):
+                name = (f"flight{flight}_" if several else "") + ego + (f"_{nb}" if nb else "")
+                _plot(tmp / "plots" / f"{name}.png", rows_k, ego, nb or None)
         write_json_atomic(tmp / MANIFEST_NAME, manifest)
     all_forces = pd.concat(forces.values(), ignore_index=True)
     return LabelResult(out, labels, manifest, all_forces)
