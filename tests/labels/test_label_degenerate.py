@@ -65,7 +65,7 @@ def test_all_nan_velocity_is_an_error_not_zero_samples(flights):
     (["--block-s", "-3"], "block length must be a positive number"),
     (["--block-s", "nan"], "block length must be a positive number"),
     (["--block-s", "100"], "the blocks split leaves no test rows"),  # one block: no test rows, exit 0
-    (["--tau", "0"], "field 'tau_s'"),
+    (["--tau", "-0.1"], "field 'tau_s'"),
     (["--tau", "inf"], "field 'tau_s'"),
 ])
 def test_bad_splits_are_errors(flights, args, text):
