@@ -74,10 +74,11 @@ class VehicleController:
         self.last_throttle = 0.0
         self.last_fd_z_n = 0.0
 
-    def spinup_throttle(self, fraction: float) -> float:
-        """The ground spin-up ramp: from 0.1 to 45 % of the prior hover throttle (never lifts off)."""
-        top = 0.45 * self.options.initial_hover_throttle
-        return 0.1 + (top - 0.1) * min(max(fraction, 0.0), 1.0)
+    def spinup_throttle(self, fraction: float, margin: float) -> float:
+        """The ground spin-up ramp at ``fraction`` in [0, 1]: from 40 % to 100 % of ``margin`` times the
+        estimated hover throttle (the rotor map's once it is fitted, else the estimator's prior)."""
+        top = margin * self.hover_throttle()
+        return top * (0.4 + 0.6 * min(max(fraction, 0.0), 1.0))
 
     def throttle(self, thrust_n: float) -> float:
         """Normalized throttle in [0, 1] for a collective thrust (N): rotor map, else estimator, else the prior."""

@@ -7,13 +7,29 @@ under offboard control: the safety verdict on its latest telemetry, the
 controller step, ``SET_ATTITUDE_TARGET``, the shared plan on the bus, and a
 record of everything for the tracking table and the flight log.
 
-Safety: telemetry that is not finite (or an attitude that is not a unit
-quaternion), a fence breach or a tilt beyond the limit lands the vehicle and stops
-its stream; every setpoint passes the link's guard (a refused one is replaced by
-a level hold and logged as ``setpoint_refused``); repeated NMPC failures switch it to Hold and stop the stream; a
-single NMPC failure sends a hover command; lost telemetry stops the stream and
-leaves the vehicle to its offboard-loss failsafe; a KeyboardInterrupt lands
-every vehicle, waits for the landing, and is raised again.
+Before the first setpoint: the pre-arm checks (nothing is sent when they fail).
+From the first setpoint to the last disarm everything runs in one protected
+block under the safety monitor: the idle stream, arming, the OFFBOARD switch,
+the ground spin-up and the flight. Any exception there (a refused arm, a
+``LinkError``, a bug, Ctrl-C) lands every vehicle that may be armed (one still
+on the ground is disarmed), waits for them, and is raised again as
+:class:`InterruptedRound` (Ctrl-C) or :class:`FailedRound`, carrying what was
+recorded.
+
+In flight: telemetry that is not finite (or an attitude that is not a unit
+quaternion), a fence breach or a tilt beyond the limit lands the vehicle and
+stops its stream; every setpoint passes the link's guard (a refused one is
+replaced by a level hold and logged as ``setpoint_refused``); repeated NMPC
+failures switch it to Hold and stop the stream; a single NMPC failure sends a
+hover command; lost telemetry stops the stream and leaves the vehicle to its
+offboard-loss failsafe. At the end every vehicle still armed is landed (those
+in Hold too) and disarmed once down.
+
+The ground spin-up ramps the throttle towards :data:`SPINUP_MARGIN` of the
+estimated hover throttle (the rotor map's once it has been fitted, else the
+prior), holds it once the rotors' measured thrust reaches
+:data:`SPINUP_THRUST_FRACTION` of the weight, and aborts the round if a
+vehicle leaves the ground.
 """
 
 from __future__ import annotations
@@ -30,10 +46,13 @@ from ndp_cli.fly.controller import VehicleController, state_vector
 from ndp_cli.fly.links import configure_streams
 from ndp_cli.fly.plan import FlightPlan
 from ndp_cli.fly.safety import SafetyMonitor
-from ndp_cli.link.client import LinkError
+from ndp_cli.link.dialect import mavlink
 
 PREFLIGHT_S = 0.3  # setpoints streamed before arming and the OFFBOARD switch
 SPINUP_S = 1.5  # on the ground after the switch: a throttle ramp that fits the rotor map before take-off
+SPINUP_MARGIN = 0.5  # spin-up ceiling: this fraction of the estimated hover throttle
+SPINUP_THRUST_FRACTION = 0.6  # and no higher once the rotors' thrust (ESC rpm, k_t) reaches this share of the weight
+SPINUP_LIFTOFF_M = 0.1  # a vehicle this far above where it stood during the spin-up has lifted off
 LANDING_TIMEOUT_S = 15.0
 
 
@@ -68,6 +87,8 @@ class RoundRecord:
     interrupted: bool = False
     wall_s: float = 0.0
     control_period_s: float = 0.02
+    error: str = ""  # the exception that ended the round early ("" when it ran to its end)
+    still_armed: tuple[str, ...] = ()  # vehicles armed when the round ended
 
 
 def _event(events: list[dict], t_s: float, vehicle: str, event: str, reason: str = "") -> None:
@@ -75,11 +96,12 @@ def _event(events: list[dict], t_s: float, vehicle: str, event: str, reason: str
 
 
 def _safe(events: list[dict], t_s: float, name: str, what: str, fn: Callable[[], None]) -> bool:
+    """Send one command; a failure of any kind is recorded, not raised (landing must go on)."""
     try:
         fn()
         return True
-    except LinkError as exc:
-        _event(events, t_s, name, f"{what}_failed", str(exc))
+    except Exception as exc:  # noqa: BLE001 - a failed land or disarm must not stop the others
+        _event(events, t_s, name, f"{what}_failed", _describe(exc))
         return False
 
 
@@ -114,69 +136,162 @@ def fly_round(
         if refused:
             _event(events, driver.now_s(), name, "stream_rates_refused", ", ".join(refused))
     _prearm(plan, names, links, confirm_arm)
-    # PX4 accepts OFFBOARD once a setpoint has arrived: stream idle setpoints, arm, switch.
-    for _ in range(max(1, int(math.ceil(PREFLIGHT_S / period)))):
-        for link in links:
+    f = _Flight(plan, names, links, driver, controllers, bus, record, on_step)
+    try:  # the protected block: from the first setpoint to the last disarm
+        f.preflight()
+        f.arm_and_switch()
+        f.spin_up()
+        f.fly()
+    except BaseException as exc:
+        record.error = _describe(exc)
+        record.interrupted = isinstance(exc, KeyboardInterrupt)
+        _event(events, driver.now_s() - f.t_start, "*", "interrupted" if record.interrupted else "aborted",
+               f"{record.error}; landing every vehicle")
+        f.land_all()
+        record.wall_s = time.perf_counter() - wall0
+        if record.interrupted:
+            raise InterruptedRound(record) from None
+        raise FailedRound(record, exc) from exc
+    f.land_all()
+    record.wall_s = time.perf_counter() - wall0
+    return record
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class SpinUpError(RuntimeError):
+    """A vehicle failed the safety monitor (or lifted off) before take-off: the round is aborted."""
+
+
+class _Flight:
+    """The phases of one round inside the protected block, and the landing that ends every round."""
+
+    def __init__(self, plan, names, links, driver, controllers, bus, record: RoundRecord, on_step):
+        self.plan, self.names, self.links, self.driver = plan, names, links, driver
+        self.controllers, self.bus, self.record, self.on_step = controllers, bus, record, on_step
+        self.events = record.events
+        self.n = len(names)
+        self.monitors = [SafetyMonitor(plan.room, plan.safety) for _ in names]
+        self.arm_sent = [False] * self.n  # an arm command went out: the vehicle may be armed
+        self.active = [False] * self.n  # under offboard control, streaming
+        self.last_rx = [driver.now_s()] * self.n
+        self.last_t = [link.state.t_s for link in links]
+        self.ground_z = [float(link.state.position_W_m[2]) for link in links]
+        self.t_start = driver.now_s()
+
+    # --- monitoring -----------------------------------------------------------------------------
+    def _fresh(self, i: int, now: float) -> None:
+        s = self.links[i].state
+        if s.t_s != self.last_t[i]:
+            self.last_t[i], self.last_rx[i] = s.t_s, now
+
+    def _ground_check(self, phase: str, now: float) -> None:
+        """Before take-off: every vehicle's telemetry through its monitor; any verdict but OK aborts."""
+        for i, (name, link) in enumerate(zip(self.names, self.links, strict=True)):
+            self._fresh(i, now)
+            s = link.state
+            v = self.monitors[i].check(now, self.last_rx[i], s.position_W_m, s.q_WB, None, s.velocity_W_mps)
+            if v.action != sf.OK:
+                _event(self.events, now, name, f"{phase}_{v.action}", v.reason)
+                raise SpinUpError(f"{name} during {phase}: {v.reason}")
+            lifted = s.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_TAKEOFF) or (
+                float(s.position_W_m[2]) > self.ground_z[i] + SPINUP_LIFTOFF_M)
+            if lifted:
+                _event(self.events, now, name, f"{phase}_lifted_off", f"z {float(s.position_W_m[2]):.2f} m")
+                raise SpinUpError(f"{name} lifted off during {phase} (z {float(s.position_W_m[2]):.2f} m)")
+
+    # --- phases ---------------------------------------------------------------------------------
+    def preflight(self) -> None:
+        """PX4 accepts OFFBOARD once a setpoint has arrived: stream idle setpoints before arming."""
+        for _ in range(max(1, int(math.ceil(PREFLIGHT_S / self.driver.period_s)))):
+            for link in self.links:
+                link.set_body_rates(np.zeros(3), 0.0)
+            self._ground_check("preflight", self.driver.advance(self.links))
+
+    def arm_and_switch(self) -> None:
+        """Arm every vehicle, then switch each to OFFBOARD (a setpoint just before); a refusal raises."""
+        for i, link in enumerate(self.links):
+            self.arm_sent[i] = True
+            link.arm()
             link.set_body_rates(np.zeros(3), 0.0)
-        driver.advance(links)
-    for name, link in zip(names, links, strict=True):
-        link.arm()
-        link.set_body_rates(np.zeros(3), 0.0)
-        link.start_offboard()
-        _event(events, driver.now_s(), name, "offboard")
-    # Spin-up on the ground: a throttle ramp well below the take-off throttle fits throttle -> rotor speed.
-    steps = max(1, int(round(SPINUP_S / period)))
-    for k in range(steps):
-        for link, ctl in zip(links, controllers, strict=True):
-            thr = ctl.spinup_throttle(k / steps)
-            link.set_body_rates(np.zeros(3), thr)
-            ctl.last_throttle = thr
-        driver.advance(links)
-        for link, ctl in zip(links, controllers, strict=True):
-            ctl.update_estimator(float(link.state.velocity_W_mps[2]), link.state.q_WB, False, link.state.rpm)
-    for name, ctl in zip(names, controllers, strict=True):
-        ready = ctl.rotor_map is None or ctl.rotor_map.ready
-        _event(events, driver.now_s(), name, "spun_up", "rotor map fitted" if ready else "rotor map not fitted")
-    monitors = [SafetyMonitor(plan.room, plan.safety) for _ in names]
-    active = [True] * len(names)
-    last_rx = [driver.now_s()] * len(names)
-    last_t = [link.state.t_s for link in links]
-    t_start = driver.now_s()
-    flight_s = plan.flight_s
-    try:
+        for i, (name, link) in enumerate(zip(self.names, self.links, strict=True)):
+            link.set_body_rates(np.zeros(3), 0.0)
+            link.start_offboard()
+            self.active[i] = True
+            _event(self.events, self.driver.now_s(), name, "offboard")
+
+    def spin_up(self) -> None:
+        """On the ground: a throttle ramp well below the hover throttle fits throttle -> rotor speed."""
+        steps = max(1, int(round(SPINUP_S / self.driver.period_s)))
+        held = [False] * self.n
+        for k in range(steps):
+            for i, (link, ctl) in enumerate(zip(self.links, self.controllers, strict=True)):
+                thr = min(ctl.spinup_throttle(k / steps, SPINUP_MARGIN), 1.0)
+                if held[i] or self._rotor_thrust_n(i) >= SPINUP_THRUST_FRACTION * ctl.vehicle.weight_n:
+                    held[i] = True  # the rotors carry enough of the weight: no higher
+                    thr = min(thr, ctl.last_throttle)
+                link.guard.hover_throttle = ctl.hover_throttle()
+                link.set_body_rates(np.zeros(3), thr)
+                ctl.last_throttle = thr
+            now = self.driver.advance(self.links)
+            for link, ctl in zip(self.links, self.controllers, strict=True):
+                s = link.state
+                ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, False, s.rpm)
+            self._ground_check("spin-up", now)
+        for i, (name, ctl) in enumerate(zip(self.names, self.controllers, strict=True)):
+            ready = ctl.rotor_map is None or ctl.rotor_map.ready
+            _event(self.events, self.driver.now_s(), name, "spun_up",
+                   f"{'rotor map fitted' if ready else 'rotor map not fitted'}; throttle {ctl.last_throttle:.3f} "
+                   f"(hover estimate {ctl.hover_throttle():.3f}{', held by rotor thrust' if held[i] else ''})")
+
+    def _rotor_thrust_n(self, i: int) -> float:
+        """Collective thrust from the ESC rpm and the vehicle file's k_t (0 without rpm telemetry)."""
+        rpm = np.asarray(self.links[i].state.rpm, dtype=float)
+        if rpm.size == 0 or not np.all(np.isfinite(rpm)):
+            return 0.0
+        return float(self.controllers[i].vehicle.k_t_n_per_krpm2 * np.sum((rpm * 1e-3) ** 2))
+
+    def fly(self) -> None:
+        plan, names, links, driver, bus, logs = self.plan, self.names, self.links, self.driver, self.bus, \
+            self.record.logs
+        events, period = self.events, driver.period_s
+        self.t_start = driver.now_s()
+        flight_s = plan.flight_s
         while True:
             now = driver.advance(links)
             tick = time.perf_counter()
-            t = now - t_start
-            if t > flight_s + 1e-9 or not any(active):
+            t = now - self.t_start
+            if t > flight_s + 1e-9 or not any(self.active):
                 break
-            if on_step is not None:
-                on_step(t)
+            if self.on_step is not None:
+                self.on_step(t)
             late_s = getattr(driver, "late_s", 0.0)
-            for i, (name, link, ctl) in enumerate(zip(names, links, controllers, strict=True)):
-                if not active[i]:
+            for i, (name, link, ctl) in enumerate(zip(names, links, self.controllers, strict=True)):
+                if not self.active[i]:
                     continue
                 s = link.state
-                if s.t_s != last_t[i]:
-                    last_t[i], last_rx[i] = s.t_s, now
-                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, None, s.velocity_W_mps)
+                self._fresh(i, now)
+                monitor = self.monitors[i]
+                verdict = monitor.check(now, self.last_rx[i], s.position_W_m, s.q_WB, None, s.velocity_W_mps)
                 if verdict.action == sf.LINK_LOST:
-                    active[i] = False
+                    self.active[i] = False
                     _event(events, t, name, sf.LINK_LOST, verdict.reason)
                     continue
                 if verdict.action == sf.FAILSAFE:
-                    active[i] = False
+                    self.active[i] = False
                     _event(events, t, name, "failsafe_land", verdict.reason)
                     _safe(events, t, name, "land", link.land)
                     continue
                 ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
                 x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
                 cmd = ctl.step(t, x, bus.neighbours(name))
-                nmpc_failed = cmd.result.fallback
-                verdict = monitors[i].check(now, last_rx[i], s.position_W_m, s.q_WB, nmpc_failed)
+                verdict = monitor.check(now, self.last_rx[i], s.position_W_m, s.q_WB, cmd.result.fallback)
                 rates, thrust = cmd.rate_B_radps, cmd.thrust_normalized
                 if verdict.action == sf.FAILSAFE:
-                    active[i] = False
+                    self.active[i] = False
                     _event(events, t, name, "failsafe_hold", verdict.reason)
                     _safe(events, t, name, "hold", link.hold)
                     continue
@@ -203,15 +318,47 @@ def fly_round(
                     solver_status=res.status if verdict.action != sf.HOVER else "hover_command",
                     throttle_scale_n=ctl.estimator.scale_n, verdict=verdict.action,
                 )
-    except KeyboardInterrupt:
-        record.interrupted = True
-        _event(events, driver.now_s() - t_start, "*", "interrupted", "landing every vehicle")
-        _land_all(plan, names, links, driver, active, events, t_start)
-        record.wall_s = time.perf_counter() - wall0
-        raise InterruptedRound(record) from None
-    _land_all(plan, names, links, driver, active, events, t_start)
-    record.wall_s = time.perf_counter() - wall0
-    return record
+
+    # --- the end of every round -----------------------------------------------------------------
+    def land_all(self) -> None:
+        """Stop streaming; land every vehicle that may be armed (disarm one on the ground), wait, disarm.
+
+        Never raises: a command that fails is recorded, a driver that fails or a second Ctrl-C ends the wait.
+        """
+        events, driver = self.events, self.driver
+
+        def t() -> float:
+            try:
+                return driver.now_s() - self.t_start
+            except Exception:  # noqa: BLE001 - the clock of a broken driver
+                return math.nan
+
+        self.active = [False] * self.n
+        for i, (name, link) in enumerate(zip(self.names, self.links, strict=True)):
+            if not self.arm_sent[i]:
+                continue
+            if link.state.on_ground and not self.record.logs[name].rows["t_s"]:
+                _safe(events, t(), name, "disarm", link.disarm)  # never took off: stop the rotors
+            elif _safe(events, t(), name, "land", link.land):
+                _event(events, t(), name, "land")
+        if any(self.arm_sent):
+            try:
+                deadline = driver.now_s() + LANDING_TIMEOUT_S
+                while driver.now_s() < deadline:
+                    driver.wait(self.links, 0.25)
+                    if all(not link.state.armed for link in self.links):
+                        break
+            except BaseException as exc:  # noqa: BLE001 - keep going: what can still be sent is sent below
+                _event(events, t(), "*", "landing_wait_failed", _describe(exc))
+        still = []
+        for i, (name, link) in enumerate(zip(self.names, self.links, strict=True)):
+            s = link.state
+            if self.arm_sent[i] and s.armed and s.on_ground:
+                _safe(events, t(), name, "disarm", link.disarm)
+            if self.arm_sent[i] and s.armed:
+                still.append(name)
+            _event(events, t(), name, "landed" if s.on_ground else "not_landed", f"armed={s.armed}")
+        self.record.still_armed = tuple(still)
 
 
 def _prearm(plan: FlightPlan, names: list[str], links: list, confirm_arm: Callable[[str], bool] | None) -> None:
@@ -236,21 +383,10 @@ class InterruptedRound(KeyboardInterrupt):
         self.record = record
 
 
-def _land_all(plan, names, links, driver, active, events, t_start) -> None:
-    """Stop streaming, land the vehicles still under offboard control, wait until all are down and disarmed."""
-    for i, (name, link) in enumerate(zip(names, links, strict=True)):
-        if active[i]:
-            active[i] = False
-            if _safe(events, driver.now_s() - t_start, name, "land", link.land):
-                _event(events, driver.now_s() - t_start, name, "land")
-    deadline = driver.now_s() + LANDING_TIMEOUT_S
-    while driver.now_s() < deadline:
-        driver.wait(links, 0.25)
-        if all((not link.state.armed) for link in links):
-            break
-    for name, link in zip(names, links, strict=True):
-        s = link.state
-        if s.armed and s.on_ground:
-            _safe(events, driver.now_s() - t_start, name, "disarm", link.disarm)
-        _event(events, driver.now_s() - t_start, name, "landed" if s.on_ground else "not_landed",
-               f"armed={link.state.armed}")
+class FailedRound(RuntimeError):
+    """Raised after a round that an exception ended early has landed its vehicles; carries the record."""
+
+    def __init__(self, record: RoundRecord, error: BaseException):
+        super().__init__(record.error)
+        self.record = record
+        self.error = error

@@ -139,6 +139,8 @@ def test_solver_failure_sends_hover_then_failsafe_hold(short_plan, tmp_path):
     during = e[(t >= 4.0) & (t <= 4.12)]
     assert np.abs(during - before).max() < 0.05  # the hover commands kept it flying
     assert world.commanders[0].contact and not world.commanders[0].armed
+    # uav1, in Hold since its failsafe, is landed and disarmed at the end of the round (not left hovering)
+    assert world.commanders[1].contact and not world.commanders[1].armed and world.commanders[1].hard_landings == 0
 
 
 def test_interrupt_lands_every_vehicle_and_keeps_the_round(short_plan, tmp_path):
