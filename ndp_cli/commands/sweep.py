@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -23,6 +23,7 @@ def register(app: typer.Typer) -> None:
         ),
         workers: int | None = typer.Option(None, "--workers", help="Processes (local) or CPUs of a new Ray instance."),
         retries: int = typer.Option(2, "--retries", help="Tries again per failed task before recording it failed."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Run a grid of stage tasks (e.g. γ x seed training, rounds x controllers flights) and tabulate them."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -43,7 +44,7 @@ def register(app: typer.Typer) -> None:
                 if result.status == "failed":
                     console.print(f"  {result.key} failed after {result.attempts} tries: {result.error}")
 
-            result = run_sweep(spec, out, runner, progress=advance)
+            result = run_sweep(spec, out, runner, progress=advance, overwrite=overwrite)
         done = sum(r["status"] == "done" for r in result.rows)
         skipped = sum(r["status"] == "skipped" for r in result.rows)
         console.print(f"{done} done, {skipped} skipped (already there), {result.failed} failed")

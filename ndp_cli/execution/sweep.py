@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import make_manifest, write_json_atomic, write_text_atomic
+from ndp_cli.artifacts import check_output_dir, make_manifest, write_json_atomic, write_text_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.execution.executor import Executor, ProgressCallback, Task, TaskResult
 from ndp_cli.model.tomlio import read_toml
@@ -226,15 +226,32 @@ def _write_table(out_dir: Path, stem: str, rows: Sequence[Mapping[str, Any]]) ->
     write_text_atomic(out_dir / f"{stem}.csv", table.to_csv(index=False))
 
 
+def _input_paths(spec: SweepSpec | None) -> list[Path]:
+    """The grid file and every existing path named in its fixed values and grid (what the sweep reads)."""
+    if spec is None:
+        return []
+    values = list(spec.fixed.values()) + [v for vs in spec.grid.values() for v in vs]
+    named = [Path(v) for v in values if isinstance(v, str) and v and Path(v).exists()]
+    return ([Path(spec.source)] if spec.source else []) + named + _input_paths(spec.then)
+
+
 def run_sweep(spec: SweepSpec, out_dir: str | Path, executor: Executor,
-              progress: ProgressCallback | None = None) -> SweepResult:
+              progress: ProgressCallback | None = None, *, overwrite: bool = False) -> SweepResult:
     """Run every grid point of ``spec`` (then its ``then`` stage) on ``executor``; write tables and summary.
 
     The results table (``results.parquet``/``.csv``) is the last stage's, its rows
     carrying the upstream grid values too; a two-stage sweep also writes the
-    first stage's table as ``results_<stage>.parquet``/``.csv``.
+    first stage's table as ``results_<stage>.parquet``/``.csv``. The folder is
+    worked in place (finished tasks survive an interruption and are skipped on
+    the next run); it must not hold an input, and one that ndp did not write is
+    used only with ``overwrite`` (:func:`ndp_cli.artifacts.check_output_dir`).
     """
     out_dir = Path(out_dir)
+    check_output_dir(out_dir, _input_paths(spec), stage="sweep", overwrite=overwrite)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not (out_dir / "manifest.json").is_file():  # marks the folder as this sweep's while it runs
+        write_json_atomic(out_dir / "manifest.json", make_manifest("sweep", SWEEP_SCHEMA_VERSION,
+                                                                   parameters={"name": spec.name}, complete=False))
     first_tasks = tasks_for(spec, out_dir)
     results = executor.run(first_tasks, progress)
     rows = results_rows(spec, results)
@@ -263,6 +280,6 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, executor: Executor,
                     "then": None if spec.then is None else {"stage": spec.then.stage, "input": spec.then.input,
                                                             "fixed": dict(spec.then.fixed),
                                                             "grid": dict(spec.then.grid)}},
-        tasks=len(rows), failed=sum(r["status"] == "failed" for r in rows),
+        tasks=len(rows), failed=sum(r["status"] == "failed" for r in rows), complete=True,
     ))
     return SweepResult(out_dir, rows, summary)
