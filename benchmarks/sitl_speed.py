@@ -47,7 +47,7 @@ def _world(jit: bool):
 
 def in_process(seconds: float, jit: bool, pilot: bool) -> float:
     from ndp_cli.link.client import VehicleState
-    from ndp_cli.link.pilot import PositionPilot, Reference
+    from ndp_cli.fly.pilot import PositionPilot, Reference
 
     w = _world(jit)
     frames = int(seconds / w.dt_s)
@@ -74,7 +74,7 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
     from pathlib import Path
 
     from ndp_cli.link.client import Px4Client, lockstep_wait
-    from ndp_cli.link.pilot import PositionPilot, Reference
+    from ndp_cli.fly.pilot import PositionPilot, Reference
     from ndp_cli.link.ports import free_port_bases
     from ndp_cli.sim.scenario import Scenario
     from ndp_cli.sim.server import Ports, SitlProcess

@@ -75,11 +75,18 @@ def register(app: typer.Typer) -> None:
         duration_s: float = typer.Option(570.0, "--duration", help="Seconds of passes (the paper flew 570 s)."),
         scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the flight plan."),
+        cover: Path | None = typer.Option(None, "--cover", help="Design the campaign from this experiment plan "
+                                          "(TOML): passes that cover the relative states it will visit."),
+        style: str = typer.Option(None, "--style", help="'paper' (the pilots' passes over a holding vehicle; "
+                                  "the default without --cover) or 'cover' (the default with --cover)."),
         formats: str = typer.Option("mcap,bag", "--formats", help="Log formats: mcap, bag, db3 (comma separated)."),
         vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
         client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
     ) -> None:
-        """Fly the paper's downwash campaign through MAVLink (lockstep) and log it as MAVROS topics."""
+        """Fly a downwash campaign through MAVLink (lockstep) and log it as MAVROS topics.
+
+        The campaign's plan is written beside the logs (campaign_plan.toml): `ndp fly` flies it on vehicles.
+        """
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
         from ndp_cli.errors import NdpError
@@ -92,8 +99,16 @@ def register(app: typer.Typer) -> None:
             raise NdpError(f"expected formats from {sorted(LOG_FORMATS)}, got {formats!r}", field="--formats")
         if duration_s <= 0:
             raise NdpError(f"expected a positive duration, got {duration_s}", field="--duration")
+        style = style or ("cover" if cover is not None else "paper")
+        if style == "paper" and cover is not None:
+            raise NdpError("--cover designs a 'cover' campaign; leave out --style paper or --cover",
+                           field="--style")
+        if style == "cover" and cover is None:
+            raise NdpError("a 'cover' campaign is designed from an experiment plan: give --cover PLAN.toml",
+                           field="--cover")
         scen = load_scenario(scenario)
-        opts = CampaignOptions(duration_s=duration_s, seed=seed, formats=fmts)
+        opts = CampaignOptions(duration_s=duration_s, seed=seed, formats=fmts, style=style,
+                               cover_plan=str(cover) if cover is not None else None)
         with Progress(TextColumn("collect"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s sim"),
                       TimeRemainingColumn(), console=console, transient=True) as bar:
             task = bar.add_task("collect", total=1.0)
@@ -110,6 +125,7 @@ def register(app: typer.Typer) -> None:
         for fmt, path in result.logs.items():
             console.print(f"  {fmt}: {path}")
         console.print(f"  truth: {result.truth}")
+        console.print(f"  plan (fly it on vehicles with `ndp fly`): {result.plan}")
         console.print(f"  manifest: {result.out_dir / 'manifest.json'}")
 
     @group.command("sysid-data")

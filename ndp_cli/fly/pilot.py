@@ -6,6 +6,18 @@ attitude error on SO(3), plus a normalized thrust. It knows nothing of the
 throttle -> thrust mapping: it starts from a guess of the hover throttle and
 lets the vertical integrator find the rest. Used by ``ndp sitl collect`` (the
 paper's pilots, in effect) and usable for take-off and positioning elsewhere.
+
+A disturbance observer per axis (``observer_bandwidth_radps``, 0: off) holds the
+vehicle where a downwash pushes it, so a campaign's labels sit at the planned
+spacing rather than wherever the push left the vehicle. It is a Luenberger
+observer of velocity and an unknown acceleration ``d`` from the measured
+velocity and the commanded acceleration, with a double pole at ``-ω``::
+
+    v̂' = a_cmd + d̂ + 2ω (v - v̂),    d̂' = ω² (v - v̂)
+
+and ``d̂`` (clamped) is taken off the next command; it rests while the vehicle is on the
+ground. It sees only the vehicle's own telemetry and commands; it also absorbs the
+error of the hover-throttle guess.
 """
 
 from __future__ import annotations
@@ -30,6 +42,8 @@ class PilotOptions:
     hover_throttle_guess: float = 0.3
     min_throttle: float = 0.05
     max_throttle: float = 0.9
+    observer_bandwidth_radps: tuple[float, float, float] = (0.0, 0.0, 6.0)  # world x, y, z; 0: no observer
+    observer_limit_mps2: float = 6.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,23 +60,46 @@ class PositionPilot:
     def __init__(self, options: PilotOptions = PilotOptions()):
         self.o = options
         self.integral = np.zeros(3)
+        self.disturbance_mps2 = np.zeros(3)  # the observer's d̂ (world ENU)
+        self._v_hat: np.ndarray | None = None
+        self._a_cmd = np.zeros(3)
 
     def reset(self) -> None:
         self.integral[:] = 0.0
+        self.disturbance_mps2[:] = 0.0
+        self._v_hat = None
+
+    def _observe(self, velocity_W_mps: np.ndarray, dt_s: float) -> None:
+        w = np.asarray(self.o.observer_bandwidth_radps, dtype=float)
+        v = np.asarray(velocity_W_mps, dtype=float)
+        if self._v_hat is None or not np.all(np.isfinite(v)):
+            self._v_hat = v.copy() if np.all(np.isfinite(v)) else None
+            return
+        err = v - self._v_hat
+        self._v_hat = self._v_hat + dt_s * (self._a_cmd + self.disturbance_mps2 + 2.0 * w * err)
+        lim = self.o.observer_limit_mps2
+        self.disturbance_mps2 = np.clip(self.disturbance_mps2 + dt_s * w * w * err, -lim, lim)
 
     def command(self, state, ref: Reference, dt_s: float) -> tuple[np.ndarray, float]:
         """Body rates (FLU, rad/s) and normalized thrust for the vehicle state (ENU/FLU)."""
         o = self.o
+        if getattr(state, "on_ground", False):  # resting on the floor: nothing to observe (the floor holds it)
+            self.disturbance_mps2[:] = 0.0
+            self._v_hat = None
+        else:
+            self._observe(state.velocity_W_mps, dt_s)
         e_p = ref.position_W_m - state.position_W_m
         e_v = ref.velocity_W_mps - state.velocity_W_mps
         self.integral = np.clip(self.integral + np.asarray(o.ki) * e_p * dt_s, -o.integral_limit_mps2,
                                 o.integral_limit_mps2)
         a = ref.acceleration_W_mps2 + np.asarray(o.kp) * e_p + np.asarray(o.kd) * e_v + self.integral
+        a = a - self.disturbance_mps2
         a_max_h = GRAVITY_MPS2 * math.tan(math.radians(o.max_tilt_deg))
         h = float(np.hypot(a[0], a[1]))
         if h > a_max_h:
             a[:2] *= a_max_h / h
         a[2] = max(a[2], -0.6 * GRAVITY_MPS2)
+        self._a_cmd = a.copy()  # the acceleration commanded (the observer's model input)
         f = a + np.array([0.0, 0.0, GRAVITY_MPS2])
         z_b = f / math.sqrt(float(f @ f))
         x_c = np.array([math.cos(ref.yaw_rad), math.sin(ref.yaw_rad), 0.0])

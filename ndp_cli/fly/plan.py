@@ -315,3 +315,30 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
 def load_plan(path: str | Path) -> FlightPlan:
     """Read and validate a plan TOML file."""
     return plan_from_dict(read_toml(path, PlanError), path)
+
+
+def plan_to_dict(plan: FlightPlan) -> dict[str, Any]:
+    """The TOML form of ``plan`` (what :func:`plan_from_dict` reads back to an equal plan)."""
+    data: dict[str, Any] = {
+        "name": plan.name, "rounds": plan.rounds, "control_rate_hz": plan.control_rate_hz,
+        "takeoff_s": plan.takeoff_s, "settle_s": plan.settle_s, "leg_s": plan.leg_s,
+        "landing_height_m": plan.landing_height_m, "descent_s": plan.descent_s,
+    }
+    if plan.leg_durations_s is not None:
+        data["leg_durations_s"] = list(plan.leg_durations_s)
+    if plan.stop_at_waypoints:
+        data["stop_at_waypoints"] = True
+    for key, section in (("room", plan.room), ("safety", plan.safety), ("gating", plan.gating)):
+        data[key] = {f.name: (list(v) if isinstance(v := getattr(section, f.name), tuple) else v)
+                     for f in dataclasses.fields(section)}
+    data["vehicles"] = [{"name": v.name, "start_m": list(v.start_m), "waypoints_m": [list(w) for w in v.waypoints_m],
+                         "yaw_rad": v.yaw_rad} for v in plan.vehicles]
+    return data
+
+
+def write_plan(plan: FlightPlan, path: str | Path) -> Path:
+    """Write ``plan`` as a plan TOML file (atomically) and return its path."""
+    from ndp_cli.artifacts import write_text_atomic
+    from ndp_cli.model.tomlio import dumps_toml
+
+    return write_text_atomic(Path(path), dumps_toml(plan_to_dict(plan), f"ndp flight plan '{plan.name}'"))

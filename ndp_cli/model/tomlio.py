@@ -1,7 +1,7 @@
 """A small TOML writer for ndp's own files (vehicle and model files).
 
 Reading uses :mod:`tomllib`; writing covers what those files hold: strings,
-numbers, booleans, lists of scalars, and nested tables.
+numbers, booleans, lists of scalars, nested tables and arrays of tables.
 """
 
 from __future__ import annotations
@@ -57,17 +57,25 @@ def dumps_toml(data: Mapping[str, Any], header_comment: str | None = None) -> st
     if header_comment:
         lines += [f"# {line}" if line else "#" for line in header_comment.splitlines()]
 
-    def emit(table: Mapping[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
-        tables = {k: v for k, v in table.items() if isinstance(v, Mapping)}
-        if prefix and (scalars or not tables):
+    def is_table_array(v: Any) -> bool:
+        return isinstance(v, (list, tuple)) and bool(v) and all(isinstance(x, Mapping) for x in v)
+
+    def emit(table: Mapping[str, Any], prefix: str, array: bool = False) -> None:
+        scalars = {k: v for k, v in table.items() if not isinstance(v, Mapping) and not is_table_array(v)}
+        tables = {k: v for k, v in table.items() if isinstance(v, Mapping) or is_table_array(v)}
+        if prefix and (scalars or not tables or array):
             if lines:
                 lines.append("")
-            lines.append(f"[{prefix}]")
+            lines.append(f"[[{prefix}]]" if array else f"[{prefix}]")
         for k, v in scalars.items():
             lines.append(f"{_key(k)} = {_scalar(v)}")
         for k, v in tables.items():
-            emit(v, f"{prefix}.{_key(k)}" if prefix else _key(k))
+            name = f"{prefix}.{_key(k)}" if prefix else _key(k)
+            if isinstance(v, Mapping):
+                emit(v, name)
+            else:
+                for item in v:
+                    emit(item, name, array=True)
 
     emit(data, "")
     return "\n".join(lines) + "\n"
