@@ -1,4 +1,8 @@
-"""``ndp fly``: the plan's two-vehicle experiment with NMPC or NDP-NMPC, in the SITL or on PX4 over MAVLink."""
+"""``ndp fly``: the plan's two-vehicle experiment with NMPC or NDP-NMPC, in the SITL or on PX4 over MAVLink.
+
+Exit codes: 0 every round complete; 2 bad input or a failed pre-arm check (nothing flown); 3 a round ended in
+a failsafe or an abort, or with a vehicle still armed (the reasons on stderr and in ``summary.json``); 130 Ctrl-C.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,9 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, err_console, overwrite_option, stage_errors
+
+EXIT_ROUND_FAILED = 3  # a round ended in a failsafe or an abort, or with a vehicle still armed
 
 
 def _fmt(x: float, scale: float = 100.0, digits: int = 2) -> str:
@@ -123,6 +129,10 @@ def register(app: typer.Typer) -> None:
                           f"{exc.result.out}")
             raise
         print_run_table(result.summary)
+        if not result.ok:
+            err_console.print(f"FAILED: {'; '.join(result.failure)}")
+            err_console.print(f"run (status {result.status}): {result.out}")
+            raise typer.Exit(EXIT_ROUND_FAILED)
         if baseline is not None:
             print_comparison(compare(read_summary(baseline), result.summary))
         console.print(f"run: {result.out}")

@@ -6,7 +6,8 @@ start of the take-off; the downwash zone is the authors' gating applied to the
 flown positions (a neighbour higher and within the radius horizontally).
 ``round_XX/log.mcap`` holds the whole flight in the MAVROS layout (bare MCAP,
 so ``ndp ingest`` reads it back). ``round_XX/metrics.json`` holds every number
-of :func:`ndp_cli.report.metrics.tracking_metrics` per vehicle, plus events.
+of :func:`ndp_cli.report.metrics.tracking_metrics` per vehicle, plus events and the round's status
+("complete", "failed" or "interrupted") with the reasons it failed.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import pandas as pd
 
 from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.fly.plan import FlightPlan
-from ndp_cli.fly.runner import RoundRecord
+from ndp_cli.fly.runner import RoundRecord, round_failures, round_status
 from ndp_cli.logs.streams import (
     AttitudeSetpointStream,
     BatteryStream,
@@ -133,7 +134,8 @@ def round_metrics(plan: FlightPlan, record: RoundRecord, table: pd.DataFrame) ->
     lower = lower_vehicle(per_vehicle)
     return {"vehicles": per_vehicle, "lower_vehicle": lower, "events": record.events,
             "interrupted": record.interrupted, "wall_s": record.wall_s,
-            "control_period_s": record.control_period_s}
+            "control_period_s": record.control_period_s, "status": round_status(record),
+            "failure": round_failures(record), "still_armed": list(record.still_armed)}
 
 
 def lower_vehicle(per_vehicle: dict[str, Any]) -> str | None:

@@ -91,6 +91,35 @@ class RoundRecord:
     still_armed: tuple[str, ...] = ()  # vehicles armed when the round ended
 
 
+FAILURE_EVENTS = ("failsafe_land", "failsafe_hold", sf.LINK_LOST, "land_failed", "hold_failed", "disarm_failed",
+                  "landing_wait_failed", "not_landed")
+
+
+def round_failures(record: RoundRecord) -> list[str]:
+    """Why a round did not end well, one line each (empty: it flew to its end and every vehicle is down)."""
+    out = []
+    if record.interrupted:
+        out.append("interrupted (Ctrl-C)")
+    elif record.error:
+        out.append(f"aborted by {record.error}")
+    refused: dict[str, int] = {}
+    for e in record.events:
+        if e["event"] in FAILURE_EVENTS:
+            out.append(f"{e['vehicle']}: {e['event']}" + (f" ({e['reason']})" if e["reason"] else ""))
+        elif e["event"] == "setpoint_refused":
+            refused[e["vehicle"]] = refused.get(e["vehicle"], 0) + 1
+    out += [f"{v}: {n} setpoint(s) refused by the command guard" for v, n in refused.items()]
+    out += [f"{v}: still armed at the end of the round" for v in record.still_armed]
+    return out
+
+
+def round_status(record: RoundRecord) -> str:
+    """"complete", "failed" or "interrupted"."""
+    if record.interrupted:
+        return "interrupted"
+    return "failed" if round_failures(record) else "complete"
+
+
 def _event(events: list[dict], t_s: float, vehicle: str, event: str, reason: str = "") -> None:
     events.append({"t_s": round(float(t_s), 4), "vehicle": vehicle, "event": event, "reason": reason})
 

@@ -9,13 +9,19 @@ Run folder (read by ``ndp report``)::
     RUN/summary.json                  per-round and over-round figures per vehicle
 
 The folder is written beside its target and renamed into place when the run
-ends, so an older run at the same path is replaced only by a finished one. An
-interrupted run (Ctrl-C) lands the vehicles and keeps the rounds it finished.
+ends. Its manifest and summary carry ``status``: "complete" (every round flown
+to its end, no failsafe, no refused setpoint, every vehicle down and disarmed),
+"failed" (with the reasons in ``failure``) or "interrupted" (Ctrl-C: the
+vehicles landed, the finished rounds kept). No round is flown after one that
+did not complete. A run that did not complete never replaces a complete earlier
+run at the same path (unless ``overwrite``): it is written beside it, as
+``RUN.failed`` (``RUN.failed-2``, ...), and :attr:`FlyResult.out` says where.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
 import socket
 from collections.abc import Callable
@@ -23,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, sha256_file, write_json_atomic
-from ndp_cli.errors import InputDataError, NdpError
+from ndp_cli.errors import ArtifactError, InputDataError, NdpError
 from ndp_cli.fly import outputs
 from ndp_cli.fly.bus import LocalBus, UdpBus
 from ndp_cli.fly.controller import CONTROLLERS, ControllerOptions, VehicleController
@@ -31,7 +37,7 @@ from ndp_cli.fly.links import clear_realtime_priority, set_realtime_priority
 from ndp_cli.fly.path import FlightPath
 from ndp_cli.fly.plan import FlightPlan, load_plan
 from ndp_cli.fly.predict import DownwashPredictor
-from ndp_cli.fly.runner import InterruptedRound, RoundRecord, fly_round
+from ndp_cli.fly.runner import FailedRound, InterruptedRound, RoundRecord, fly_round
 from ndp_cli.report import metrics as m
 
 STAGE = "fly"
@@ -76,10 +82,16 @@ class FlyOptions:
 
 @dataclasses.dataclass(frozen=True)
 class FlyResult:
-    out: Path
+    out: Path  # where the run was written (beside the target when a failed run kept a complete one)
     manifest: dict[str, Any]
     summary: dict[str, Any]
     interrupted: bool
+    status: str = "complete"  # "complete", "failed" (a failsafe, an abort, a vehicle left armed) or "interrupted"
+    failure: tuple[str, ...] = ()  # why, one line each
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "complete"
 
 
 # ----------------------------------------------------------------------------- set-up
@@ -312,43 +324,100 @@ def fly(
         raise InputDataError("choose --sitl or --connect URL", field="sitl")
     predictor, model_entry = _predictor(plan, options)
     out = Path(out)
+    owned = _owned_inputs(plan_path, options)
     inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
     round_metrics: list[dict[str, Any]] = []
+    failures: list[str] = []
     interrupted = False
     mode = ("connect" if options.connect else
             f"sitl-{options.transport}-{'lockstep' if options.lockstep else 'realtime'}")
-    with atomic_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite) as tmp:
-        for r in range(options.first_round, options.first_round + plan.rounds):
-            session = _Session(plan, options, r)
-            bus = _bus(options)
-            try:
-                controllers = _controllers(plan, options, predictor)
-                if session_hook is not None:
-                    session_hook(session, controllers)
+    written = out
+    try:
+        with atomic_dir(out, owned, stage=STAGE, overwrite=overwrite) as tmp:
+            for r in range(options.first_round, options.first_round + plan.rounds):
                 try:
-                    record: RoundRecord = fly_round(plan, [v.name for v in plan.vehicles], session.links,
-                                                    session.driver, controllers, bus, on_step=on_step,
-                                                    confirm_arm=confirm_arm)
-                except InterruptedRound as exc:
-                    record = exc.record
+                    record = _fly_one_round(plan, options, r, predictor, session_hook, on_step, confirm_arm)
+                except Exception as exc:
+                    if not round_metrics:  # nothing flown yet: the error is the whole answer, nothing is written
+                        raise
+                    failures.append(f"round {r}: not flown: {_one_line(exc)}")
+                    break
+                rm = outputs.write_round(tmp / "rounds" / f"round_{r:02d}", plan, record)
+                rm["round"] = r
+                rm["seed"] = options.seed + r - 1
+                round_metrics.append(rm)
+                failures += [f"round {r}: {reason}" for reason in rm["failure"]]
+                if on_round is not None:
+                    on_round(r, rm)
+                if record.interrupted:
                     interrupted = True
-            finally:
-                bus.close()
-                session.close()
-            rm = outputs.write_round(tmp / "rounds" / f"round_{r:02d}", plan, record)
-            rm["round"] = r
-            rm["seed"] = options.seed + r - 1
-            round_metrics.append(rm)
-            if on_round is not None:
-                on_round(r, rm)
-            if interrupted:
-                break
-        manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry, mode,
-                                             interrupted)
-    result = FlyResult(out, manifest, summary, interrupted)
+                if rm["status"] != "complete":
+                    break  # no further round after a failsafe, an abort or Ctrl-C
+            status = "interrupted" if interrupted else ("failed" if failures else "complete")
+            manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry, mode,
+                                                 interrupted, status, failures)
+            if status != "complete" and not overwrite and is_complete_run(out):
+                written = _beside(out)  # a failed run never replaces a complete one
+                with atomic_dir(written, owned, stage=STAGE) as staging:
+                    for item in tmp.iterdir():
+                        os.replace(item, staging / item.name)
+                raise _WroteBeside
+    except _WroteBeside:
+        pass
+    result = FlyResult(written, manifest, summary, interrupted, status, tuple(failures))
     if interrupted:
         raise FlyInterrupted(result)
     return result
+
+
+class _WroteBeside(Exception):
+    """Leaves the target's staging block without swapping it in (the run went beside the target)."""
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return text if isinstance(exc, NdpError) and text else f"{type(exc).__name__}: {text}"
+
+
+def _fly_one_round(plan, options, r, predictor, session_hook, on_step, confirm_arm) -> RoundRecord:
+    """Round ``r`` from its session to its record (a round ended early by an exception comes back too)."""
+    session = _Session(plan, options, r)
+    bus = _bus(options)
+    try:
+        controllers = _controllers(plan, options, predictor)
+        if session_hook is not None:
+            session_hook(session, controllers)
+        try:
+            return fly_round(plan, [v.name for v in plan.vehicles], session.links, session.driver, controllers,
+                             bus, on_step=on_step, confirm_arm=confirm_arm)
+        except (InterruptedRound, FailedRound) as exc:
+            return exc.record
+    finally:
+        bus.close()
+        session.close()
+
+
+def is_complete_run(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a finished ``ndp fly`` run (every round flown, no failsafe, nothing armed)."""
+    import json
+
+    path = Path(folder) / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(manifest, dict) or manifest.get("stage") != STAGE:
+        return False
+    return manifest.get("status", "interrupted" if manifest.get("interrupted") else "complete") == "complete"
+
+
+def _beside(out: Path) -> Path:
+    """A new folder next to ``out`` for a run that must not replace it: ``out.failed``, ``out.failed-2``, ..."""
+    for k in range(1, 10_000):
+        candidate = out.with_name(f"{out.name}.failed" + (f"-{k}" if k > 1 else ""))
+        if not os.path.lexists(candidate):
+            return candidate
+    raise ArtifactError("too many failed runs beside it; remove some", path=out)
 
 
 def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor | None, dict | None]:
@@ -363,7 +432,8 @@ def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor
 
 
 def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_metrics: list[dict[str, Any]],
-                     inputs: list, model_entry: dict | None, mode: str, interrupted: bool):
+                     inputs: list, model_entry: dict | None, mode: str, interrupted: bool,
+                     status: str = "complete", failures: list[str] | tuple[str, ...] = ()):
     """The run folder's manifest and summary, from the rounds' metrics."""
     manifest = make_manifest(
         STAGE, SCHEMA_VERSION, inputs=inputs,
@@ -371,10 +441,11 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
         controller=options.controller, plan=plan.name, plan_path=plan.source, rounds=len(round_metrics),
         model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
         gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
-        interrupted=interrupted,
+        interrupted=interrupted, status=status, failure=list(failures),
         vehicles=[v.name for v in plan.vehicles],
     )
     summary = summarize(plan, options.controller, round_metrics)
+    summary["status"], summary["failure"] = status, list(failures)
     write_json_atomic(tmp / "manifest.json", manifest)
     write_json_atomic(tmp / SUMMARY_NAME, summary)
     return manifest, summary

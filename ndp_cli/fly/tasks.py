@@ -15,6 +15,7 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
     Keys: ``<vehicle>.<metric>`` (``report.metrics.flatten`` names), ``lower.<metric>`` for the lower vehicle,
     ``wall_s``. Extra keyword options are :class:`~ndp_cli.fly.stage.FlyOptions` fields.
     """
+    from ndp_cli.errors import NdpError
     from ndp_cli.fly.stage import FlyOptions, fly
 
     for name in ("scenario", "vehicle_file"):  # paths arrive as text in a task's arguments
@@ -23,6 +24,8 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
     opts = FlyOptions(controller=controller, model=Path(model) if model else None, rounds=1, sitl=True,
                       lockstep=True, transport="inprocess", seed=int(seed), first_round=int(round), **options)
     result = fly(plan, out_dir, opts)
+    if not result.ok:  # the task fails, with the reason; the run folder stays for inspection
+        raise NdpError(f"round {round} {result.status}: {'; '.join(result.failure)}", path=result.out)
     out: dict[str, float] = {}
     for name, v in result.summary["vehicles"].items():
         for key, value in (v["per_round"][0] if v["per_round"] else {}).items():

@@ -60,9 +60,9 @@ def test_udp_bus_carries_plans_between_processes_addresses():
 
 @pytest.fixture
 def constant_bundle(tmp_path):
-    """A network whose output is (0, 0, -3) N for every input (zero weights, output bias)."""
+    """A network whose output is (0, 0, -2) N for every input (zero weights, output bias)."""
     sizes = [6, 4, 3]
-    weights = [(np.zeros((4, 6)), np.zeros(4)), (np.zeros((3, 4)), np.array([0.0, 0.0, -3.0]))]
+    weights = [(np.zeros((4, 6)), np.zeros(4)), (np.zeros((3, 4)), np.array([0.0, 0.0, -2.0]))]
     meta = {"sizes": sizes, "activation": "relu", "gamma": 4.0,
             "inputs": [{"name": n} for n in LABEL_FEATURES], "outputs": [{"name": n} for n in LABEL_TARGETS]}
     return write_bundle(tmp_path / "gamma_4", weights, meta)
@@ -77,11 +77,11 @@ def test_prediction_is_gated_by_horizontal_distance(constant_bundle):
     nb.states[:, 0] = -1.5 + 0.15 * np.arange(21)  # from 1.5 m behind to 1.5 m ahead
     f = pred.sequence(t, own, [nb])
     inside = np.abs(nb.states[:, 0]) <= 1.0
-    assert np.all(f[inside, 2] == -3.0) and np.all(f[~inside] == 0.0)
+    assert np.all(f[inside, 2] == -2.0) and np.all(f[~inside] == 0.0)
     two = pred.sequence(t, own, [nb, SharedPlan("uav2", 0.0, 0.1, nb.states.copy())])
     np.testing.assert_allclose(two, 2 * f)  # neighbours add up
     wide = DownwashPredictor(constant_bundle, gating_radius_m=2.0).sequence(t, own, [nb])
-    assert np.all(wide[:, 2] == -3.0)
+    assert np.all(wide[:, 2] == -2.0)
 
 
 def test_predictor_refuses_a_bundle_with_other_features(tmp_path, constant_bundle):

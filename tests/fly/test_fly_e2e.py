@@ -29,6 +29,7 @@ def test_short_lockstep_flight_writes_the_run_contract(short_plan, tmp_path):
     result = fly(short_plan, out, FlyOptions(controller="nmpc"))
     manifest, table = _check_run(out)
     assert manifest["controller"] == "nmpc" and manifest["mode"] == "sitl-inprocess-lockstep"
+    assert result.status == manifest["status"] == result.summary["status"] == "complete" and result.failure == ()
     # the pattern window at 50 Hz: 2 legs of 2.5 s from t = 2 s
     for veh in ("uav0", "uav1"):
         t = table[table.vehicle == veh].t_s.to_numpy()
@@ -58,22 +59,23 @@ def test_short_lockstep_flight_writes_the_run_contract(short_plan, tmp_path):
 
 
 def test_ndp_nmpc_feeds_the_predicted_force_forward(short_plan, tmp_path, constant_bundle):  # noqa: F811
-    """A network that always predicts -3 N: the lower vehicle's thrust rises by 3 N under the upper one only."""
+    """A network that always predicts -2 N: the lower vehicle's thrust rises by 2 N under the upper one only."""
     out = tmp_path / "run"
     records = {}
 
     def hook(session, controllers):
         records["c"] = controllers
 
-    fly(short_plan, out, FlyOptions(controller="ndp-nmpc", model=constant_bundle), session_hook=hook)
+    result = fly(short_plan, out, FlyOptions(controller="ndp-nmpc", model=constant_bundle), session_hook=hook)
+    assert result.status == "complete", result.failure
     manifest, table = _check_run(out)
     assert manifest["model"]["gamma"] == 4.0 and len(manifest["model"]["sha256"]) == 64
     rm = json.loads((out / "rounds" / "round_01" / "metrics.json").read_text())
-    assert rm["vehicles"]["uav0"]["max_predicted_fd_down_n"] == pytest.approx(3.0)
+    assert rm["vehicles"]["uav0"]["max_predicted_fd_down_n"] == pytest.approx(2.0)
     up = table[table.vehicle == "uav1"]  # over the pattern the neighbour is never above it: no force predicted
     assert np.sqrt(np.mean((up.pz_m - up.ref_pz_m) ** 2)) < 0.02
     low = table[table.vehicle == "uav0"]
-    assert (low.pz_m - low.ref_pz_m).max() > 0.05  # a -3 N prediction without such a downwash lifts it
+    assert (low.pz_m - low.ref_pz_m).max() > 0.05  # a -2 N prediction without such a downwash lifts it
 
 
 def test_udp_lockstep_flight_goes_through_the_mavlink_client(short_plan, tmp_path):

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from ndp_cli.fly import runner
-from ndp_cli.fly.runner import FailedRound
 from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, fly
 from ndp_cli.link.client import LinkError
 
@@ -21,12 +20,20 @@ def _fly(short_plan, tmp_path, hook=None, on_step=None, scenario=None):
 
     opts = FlyOptions(controller="nmpc", scenario=scenario)
     try:
-        result = fly(short_plan, tmp_path / "run", opts, session_hook=session_hook, on_step=on_step)
-        seen["error"] = None
-        seen["result"] = result
-    except (FailedRound, FlyInterrupted) as exc:
-        seen["error"] = exc
+        seen["result"] = fly(short_plan, tmp_path / "run", opts, session_hook=session_hook, on_step=on_step)
+    except FlyInterrupted as exc:
+        seen["result"] = exc.result
+    metrics = tmp_path / "run" / "rounds" / "round_01" / "metrics.json"
+    seen["round"] = json.loads(metrics.read_text())
     return seen
+
+
+def _failed(seen, text):
+    """The run failed for a reason that mentions ``text``, recorded in the run's summary too."""
+    result = seen["result"]
+    assert result.status == "failed" and any(text in f for f in result.failure), result.failure
+    summary = json.loads((result.out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["failure"] == list(result.failure)
 
 
 def _all_down(world, flew=True):
@@ -47,11 +54,11 @@ def test_a_bug_mid_flight_lands_every_vehicle(short_plan, tmp_path):
         controllers[1].step = buggy
 
     seen = _fly(short_plan, tmp_path, hook)
-    assert isinstance(seen["error"], FailedRound) and "ZeroDivisionError" in str(seen["error"])
-    ev = seen["error"].record.events
+    _failed(seen, "aborted by ZeroDivisionError: a bug in the controller")
+    ev = seen["round"]["events"]
     assert any(e["event"] == "aborted" and "a bug in the controller" in e["reason"] for e in ev)
     _all_down(seen["session"].world)
-    assert seen["error"].record.still_armed == ()
+    assert seen["round"]["still_armed"] == []
 
 
 def test_a_link_error_of_the_driver_lands_every_vehicle(short_plan, tmp_path):
@@ -68,7 +75,7 @@ def test_a_link_error_of_the_driver_lands_every_vehicle(short_plan, tmp_path):
         session.driver.advance = flaky
 
     seen = _fly(short_plan, tmp_path, hook)
-    assert isinstance(seen["error"], FailedRound) and isinstance(seen["error"].error, LinkError)
+    _failed(seen, "aborted by LinkError")
     _all_down(seen["session"].world)
 
 
@@ -80,7 +87,7 @@ def test_a_refused_arm_disarms_the_others(short_plan, tmp_path):
         session.links[1].arm = refuse
 
     seen = _fly(short_plan, tmp_path, hook)
-    assert isinstance(seen["error"], FailedRound) and "DENIED" in str(seen["error"])
+    _failed(seen, "DENIED")
     world = seen["session"].world
     _all_down(world, flew=False)
     assert world.commanders[0].armed_since_s > 0  # uav0 had been armed, and is disarmed again
@@ -100,7 +107,7 @@ def test_ctrl_c_during_spin_up_disarms_every_vehicle(short_plan, tmp_path):
         session.driver.advance = interrupted
 
     seen = _fly(short_plan, tmp_path, hook)
-    assert isinstance(seen["error"], FlyInterrupted)
+    assert seen["result"].status == "interrupted" and seen["round"]["interrupted"]
     _all_down(seen["session"].world, flew=False)
 
 
@@ -120,7 +127,7 @@ def test_nonfinite_telemetry_before_arming_arms_nothing(short_plan, tmp_path):
         link.poll = corrupted
 
     seen = _fly(short_plan, tmp_path, hook)
-    assert isinstance(seen["error"], FailedRound) and "preflight" in str(seen["error"])
+    _failed(seen, "during preflight: unusable telemetry")
     assert all(not c.armed for c in seen["session"].world.commanders)
     assert [c.bad_setpoints for c in seen["session"].world.commanders] == [0, 0]
 
@@ -131,7 +138,7 @@ def test_lift_off_during_spin_up_aborts_and_lands(short_plan, tmp_path, monkeypa
     monkeypatch.setattr(runner, "SPINUP_THRUST_FRACTION", 10.0)  # no rotor-thrust hold
     monkeypatch.setattr(VehicleController, "spinup_throttle", lambda self, fraction, margin: 0.6)  # a bad ramp
     seen = _fly(short_plan, tmp_path)
-    assert isinstance(seen["error"], FailedRound) and "lifted off during spin-up" in str(seen["error"])
+    _failed(seen, "lifted off during spin-up")
     for c in seen["session"].world.commanders:
         assert c.contact and not c.armed and c.hard_landings == 0
 
@@ -152,7 +159,7 @@ def _spinup_contact(short_plan, tmp_path, scenario_text):
         session.driver.advance = watched
 
     seen = _fly(short_plan, tmp_path, hook, scenario=scenario)
-    assert seen["error"] is None
+    assert seen["result"].status == "complete", seen["result"].failure
     rm = json.loads((tmp_path / "run" / "rounds" / "round_01" / "metrics.json").read_text())
     spun = [e for e in rm["events"] if e["event"] == "spun_up"]
     t_spun = spun[0]["t_s"]

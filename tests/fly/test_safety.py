@@ -50,7 +50,9 @@ def _fly_with(short_plan, tmp_path, at_s, action, plan=None):
             action(state["session"], state["controllers"])
 
     out = tmp_path / "run"
-    fly(plan or short_plan, out, FlyOptions(controller="nmpc"), on_step=on_step, session_hook=hook)
+    result = fly(plan or short_plan, out, FlyOptions(controller="nmpc"), on_step=on_step, session_hook=hook)
+    state["result"] = result
+    _fly_with.last = result
     return out, state["session"].world
 
 
@@ -59,6 +61,7 @@ def test_cut_link_stops_streaming_and_the_vehicle_failsafe_lands_it(short_plan, 
         session.links[0].cut = True
 
     out, world = _fly_with(short_plan, tmp_path, 4.0, cut)
+    assert _fly_with.last.status == "failed" and "round 1: uav0: link_lost" in _fly_with.last.failure[0]
     ev = _events(out, "uav0")
     lost = [e for e in ev if e["event"] == "link_lost"]
     assert lost and 4.4 < lost[0]["t_s"] < 4.7  # the 0.5 s timeout
@@ -77,6 +80,7 @@ def test_fence_breach_lands_the_vehicle(short_plan, tmp_path):
     plan = load_plan(short_plan)
     plan = plan.replace(room=Room(min_m=(-3.5, -2.0, 0.0), max_m=(0.6, 2.0, 3.0), margin_m=0.1))  # fence x 0.5 m
     out, world = _fly_with(short_plan, tmp_path, 1e9, lambda s, c: None, plan=plan)
+    assert _fly_with.last.status == "failed" and all("geofence" in f for f in _fly_with.last.failure)
     ev = _events(out)
     breach = [e for e in ev if e["event"] == "failsafe_land"]
     assert {e["vehicle"] for e in breach} == {"uav0", "uav1"}
@@ -90,6 +94,7 @@ def test_tilt_limit_triggers_the_failsafe(short_plan, tmp_path):
     plan = load_plan(short_plan)
     plan = plan.replace(safety=SafetyLimits(max_tilt_deg=3.0))
     out, world = _fly_with(short_plan, tmp_path, 1e9, lambda s, c: None, plan=plan)
+    assert _fly_with.last.status == "failed"
     ev = [e for e in _events(out) if e["event"] == "failsafe_land"]
     assert ev and all("tilt" in e["reason"] for e in ev)
     for c in world.commanders:
@@ -122,6 +127,7 @@ def test_solver_failure_sends_hover_then_failsafe_hold(short_plan, tmp_path):
         failing_solves(controllers[1], 100)  # repeated failures: failsafe (hold), stream stopped
 
     out, world = _fly_with(short_plan, tmp_path, 4.0, fail_briefly)
+    assert _fly_with.last.failure == ("round 1: uav1: failsafe_hold (10 consecutive NMPC failures)",)
     ev0 = _events(out, "uav0")
     assert len([e for e in ev0 if e["event"] == "hover_command"]) == 3
     assert not [e for e in ev0 if e["event"].startswith("failsafe")]

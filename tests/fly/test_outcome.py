@@ -1,0 +1,103 @@
+"""Honest outcomes: a round with a failsafe or a vehicle left armed exits 3; a failed run never replaces a good one."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ndp_cli.fly.stage import FlyOptions, fly, is_complete_run
+
+
+@pytest.fixture
+def failing_nmpc(monkeypatch):
+    """Every NMPC solve after the first ``after`` (over all vehicles) reports a failure: hover, then Hold."""
+    import dataclasses
+
+    from ndp_cli.control import nmpc as nmpc_mod
+
+    real = nmpc_mod.Nmpc.step
+    calls = {"n": 0, "after": 10**9}
+
+    def step(self, *args, **kwargs):
+        res = real(self, *args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] <= calls["after"]:
+            return res
+        return dataclasses.replace(res, fallback=True, status=nmpc_mod.STATUS_FALLBACK_HOVER,
+                                   u=self.hover_input.copy())
+
+    monkeypatch.setattr(nmpc_mod.Nmpc, "step", step)
+    return calls
+
+
+def _summary(folder):
+    return json.loads((folder / "summary.json").read_text())
+
+
+def test_hold_after_nmpc_failures_exits_3_and_keeps_the_earlier_run(short_plan, tmp_path, failing_nmpc):
+    from ndp_cli.cli import app
+
+    out = tmp_path / "run"
+    runner = CliRunner()
+    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    good = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert is_complete_run(out)
+    failing_nmpc["after"] = 400  # both vehicles airborne (about 4 s), then every solve fails
+    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(out)])
+    assert r.exit_code == 3, r.output
+    assert "FAILED: round 1: uav0: failsafe_hold (10 consecutive NMPC failures)" in r.output
+    beside = tmp_path / "run.failed"
+    assert f"run (status failed): {beside}" in r.output.replace("\n", "")
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == good  # untouched
+    s = _summary(beside)
+    assert s["status"] == "failed" and len(s["failure"]) == 2 and not is_complete_run(beside)
+    assert all("failsafe_hold" in f for f in s["failure"])
+    rm = json.loads((beside / "rounds" / "round_01" / "metrics.json").read_text())
+    assert rm["status"] == "failed" and rm["still_armed"] == []  # Hold, then landed and disarmed by the runner
+    # another failure goes beside too, next to the first; a failed run over a failed one replaces it
+    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(out)])
+    assert r.exit_code == 3 and (tmp_path / "run.failed-2").is_dir()
+    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(beside)])
+    assert r.exit_code == 3 and not (tmp_path / "run.failed.failed").exists()
+
+
+def test_a_failed_run_at_a_new_path_is_written_there_and_overwrite_replaces(short_plan, tmp_path, failing_nmpc):
+    failing_nmpc["after"] = 400
+    out = tmp_path / "new"
+    result = fly(short_plan, out, FlyOptions(controller="nmpc"))
+    assert result.out == out and result.status == "failed" and _summary(out)["status"] == "failed"
+    failing_nmpc["after"] = 10**9
+    good = fly(short_plan, out, FlyOptions(controller="nmpc"))
+    assert good.out == out and good.ok and is_complete_run(out)  # a complete run replaces a failed one
+    failing_nmpc["after"] = failing_nmpc["n"] + 400
+    forced = fly(short_plan, out, FlyOptions(controller="nmpc"), overwrite=True)
+    assert forced.out == out and forced.status == "failed"
+
+
+def test_no_round_after_a_failed_one(short_plan, tmp_path, failing_nmpc):
+    failing_nmpc["after"] = 400
+    result = fly(short_plan, tmp_path / "run", FlyOptions(controller="nmpc", rounds=3))
+    assert result.summary["rounds"] == 1 and result.status == "failed"
+    assert sorted(p.name for p in (tmp_path / "run" / "rounds").iterdir()) == ["round_01"]
+
+
+def test_the_sweep_task_fails_with_the_reason(short_plan, tmp_path, failing_nmpc):
+    from ndp_cli.errors import NdpError
+    from ndp_cli.fly.tasks import fly_round
+
+    failing_nmpc["after"] = 400
+    with pytest.raises(NdpError, match="failsafe_hold"):
+        fly_round(tmp_path / "task", str(short_plan), "nmpc")
+
+
+def test_a_vehicle_left_armed_fails_the_round():
+    from ndp_cli.fly.runner import RoundRecord, VehicleLog, round_failures, round_status
+
+    ok = RoundRecord(("uav0", "uav1"), {"uav0": VehicleLog(), "uav1": VehicleLog()}, [])
+    assert round_failures(ok) == [] and round_status(ok) == "complete"
+    armed = RoundRecord(("uav0", "uav1"), {"uav0": VehicleLog(), "uav1": VehicleLog()},
+                        [{"t_s": 9.0, "vehicle": "uav1", "event": "not_landed", "reason": "armed=True"}],
+                        still_armed=("uav1",))
+    assert round_status(armed) == "failed"
+    assert round_failures(armed) == ["uav1: not_landed (armed=True)", "uav1: still armed at the end of the round"]
