@@ -21,6 +21,9 @@ results table (``results.parquet`` and ``results.csv``) has a row per task with
 its grid values, status, attempts, wall time and the numbers the stage
 returned; ``summary.json`` holds mean and 95 % interval of every number over
 the replicate axes (``seed``, ``round``) for each remaining grid point.
+
+Sweeps fly only the built-in SITL: a grid or fixed argument ``connect`` or
+``arm`` (:data:`HARDWARE_KEYS`), in either stage, is refused when the file is read.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from ndp_cli.model.tomlio import read_toml
 
 SWEEP_SCHEMA_VERSION = 1
 REPLICATE_AXES = ("seed", "round")
+HARDWARE_KEYS = ("connect", "arm")  # arguments that would fly real vehicles: never in a sweep
 BOOKKEEPING = ("key", "status", "attempts", "wall_s", "error", "worker")  # columns every results row has
 
 # Stage name -> "module:function" of a task function ``fn(out_dir, **kwargs) -> dict``.
@@ -82,6 +86,11 @@ def _parse_stage(path: Path, table: Mapping[str, Any], where: str, allowed: set[
         if not isinstance(values, list) or not values:
             raise InputDataError("expected a non-empty list", path=path, field=f"{where}.grid.{axis}")
     fixed = dict(table.get("fixed", {}))
+    for part, keys in (("fixed", fixed), ("grid", grid)):
+        hardware = sorted(set(keys) & set(HARDWARE_KEYS))
+        if hardware:
+            raise InputDataError("sweeps fly only the built-in SITL; fly external vehicles with 'ndp fly --connect'",
+                                 path=path, field=f"{where}.{part}.{hardware[0]}")
     overlap = sorted(set(fixed) & set(grid))
     if overlap:
         raise InputDataError("is both fixed and a grid axis", path=path, field=f"{where}.grid.{overlap[0]}")

@@ -451,8 +451,9 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
     return manifest, summary
 
 
-# FlyOptions fields a round task carries (the rest are fixed by lockstep in-process rounds).
-_TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m", "initial_hover_throttle",
+# FlyOptions fields a round task carries (the rest are fixed by lockstep in-process rounds: never connect, arm,
+# another transport or a bus).
+TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m", "initial_hover_throttle",
                 "prediction_lead_s")
 
 
@@ -480,7 +481,7 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
                              "(--sitl --lockstep)", field="executor")
     plan = effective_plan(load_plan(plan_path), options)
     _, model_entry = _predictor(plan, options)
-    extra = {k: (str(v) if isinstance(v, Path) else v) for k in _TASK_FIELDS
+    extra = {k: (str(v) if isinstance(v, Path) else v) for k in TASK_FIELDS
              if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
     out = Path(out)
     rounds = range(options.first_round, options.first_round + plan.rounds)

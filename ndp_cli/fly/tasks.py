@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from ndp_cli.errors import NdpError
 from ndp_cli.execution.sweep import register_stage
 
 
@@ -13,11 +14,15 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
     """Fly round ``round`` of ``plan`` (seed ``seed + round - 1``) into ``out_dir``; its metrics, flat.
 
     Keys: ``<vehicle>.<metric>`` (``report.metrics.flatten`` names), ``lower.<metric>`` for the lower vehicle,
-    ``wall_s``. Extra keyword options are :class:`~ndp_cli.fly.stage.FlyOptions` fields.
+    ``wall_s``. Extra keyword options are the :class:`~ndp_cli.fly.stage.FlyOptions` fields in
+    :data:`~ndp_cli.fly.stage.TASK_FIELDS`; anything else (``connect``, ``arm``, a transport or a bus) is refused.
     """
-    from ndp_cli.errors import NdpError
-    from ndp_cli.fly.stage import FlyOptions, fly
+    from ndp_cli.fly.stage import TASK_FIELDS, FlyOptions, fly
 
+    allowed = set(TASK_FIELDS)
+    for name in sorted(options):
+        if name not in allowed:  # never hardware (connect, arm), another transport or a bus from a sweep
+            raise NdpError(f"not an option of a SITL round (allowed: {', '.join(sorted(allowed))})", field=name)
     for name in ("scenario", "vehicle_file"):  # paths arrive as text in a task's arguments
         if options.get(name) is not None:
             options[name] = Path(options[name])

@@ -3,6 +3,7 @@
 import json
 
 import pandas as pd
+import pytest
 from typer.testing import CliRunner
 
 from ndp_cli.cli import app
@@ -71,3 +72,33 @@ def test_rounds_as_parallel_tasks_equal_sequential_rounds(short_plan, tmp_path):
     assert sorted(p.name for p in (tmp_path / "par" / "rounds").iterdir()) == ["round_01", "round_02"]
     assert not (tmp_path / "par" / "tasks").exists()
     read_fly_run(tmp_path / "par")  # the report reads it as any fly run
+
+
+@pytest.mark.parametrize("where,text", [
+    ("sweep.fixed.connect", '[sweep.fixed]\nplan = "p.toml"\nconnect = ["udpin:0.0.0.0:14540", "udpin:0.0.0.0:14541"]\n'
+                            '[sweep.grid]\nround = [1]\n'),
+    ("sweep.grid.arm", '[sweep.fixed]\nplan = "p.toml"\n[sweep.grid]\narm = [true]\n'),
+    ("sweep.then.fixed.arm", '[sweep.grid]\ngamma = [4.0]\n[sweep.then]\nstage = "fly"\ninput = "model"\n'
+                             '[sweep.then.fixed]\narm = true\n'),
+])
+def test_sweeps_refuse_connect_and_arm(tmp_path, where, text):
+    """A grid that would fly hardware (from several workers at once) is refused before any task runs."""
+    stage = "train" if where.startswith("sweep.then") else "fly"
+    grid = tmp_path / "grid.toml"
+    grid.write_text(f'[sweep]\nname = "hw"\nstage = "{stage}"\n' + text)
+    r = CliRunner().invoke(app, ["sweep", str(grid), "--out", str(tmp_path / "out"), "--workers", "1"])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"ERROR: {grid}: field '{where}'") and "SITL" in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_fly_task_refuses_hardware_options(short_plan, tmp_path):
+    from ndp_cli.errors import NdpError
+    from ndp_cli.fly.tasks import fly_round
+
+    for options in ({"connect": ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14541"), "arm": True},
+                    {"transport": "udp"}, {"bus_bind": "0.0.0.0:15000"}):
+        with pytest.raises(NdpError, match="not an option of a SITL round"):
+            fly_round(tmp_path / "task", str(short_plan), "nmpc", **options)
+    assert not (tmp_path / "task").exists()
