@@ -166,6 +166,10 @@ def load_flight_data(
     needed = list(T.FLIGHT_REQUIRED[2:]) + (list(T.ROTOR_SPEED) if has_rotor else [])
     needed += list(T.SPECIFIC_FORCE) if has_imu else []
     needed += ["vbat_v"] if has_battery else []
+    empty = [c for c in needed if c in df.columns and not df[c].notna().any()]
+    if empty:
+        raise InputDataError(f"no value in {', '.join(empty)} (NaN in every row); expected the measured state",
+                             path=table_file, field=empty[0])
     df = df.dropna(subset=needed)  # missing samples become gaps
     for col in needed:
         if not pd.api.types.is_numeric_dtype(df[col]):
