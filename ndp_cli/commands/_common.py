@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import traceback
 from collections.abc import Callable
@@ -71,6 +72,30 @@ def variadic_command(*names: str) -> type:
             return super().parse_args(ctx, expand_variadic(list(args), names))
 
     return VariadicCommand
+
+
+def number_check(
+    *, above: float | None = None, at_least: float | None = None, below: float | None = None
+) -> Callable[[Any], Any]:
+    """A typer option callback refusing a non-finite number or one out of range (a usage error, exit 2)."""
+    bounds = [f"> {above:g}" if above is not None else "", f">= {at_least:g}" if at_least is not None else "",
+              f"< {below:g}" if below is not None else ""]
+    wanted = " and ".join(["a finite number", *[b for b in bounds if b]]).replace(" and ", " ", 1)
+
+    def check(value: Any) -> Any:
+        for v in value if isinstance(value, (list, tuple)) else [value]:
+            if v is None:
+                continue
+            ok = math.isfinite(v) and (above is None or v > above) and (at_least is None or v >= at_least)
+            if not ok or (below is not None and not v < below):
+                raise typer.BadParameter(f"expected {wanted}, got {v}")
+        return value
+
+    return check
+
+
+positive = number_check(above=0.0)
+non_negative = number_check(at_least=0.0)
 
 
 def overwrite_option() -> Any:

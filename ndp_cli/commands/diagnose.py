@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, number_check, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -17,7 +17,8 @@ def register(app: typer.Typer) -> None:
         vehicle: Path = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's vehicle)."),
         out: Path = typer.Option(..., "--out", help="Output folder (replaced atomically)."),
         model: Path = typer.Option(None, "--model", help="Augmented model file from an earlier run, to iterate."),
-        min_gain: float = typer.Option(0.05, "--min-gain", help="Held-out residual fraction a candidate must remove."),
+        min_gain: float = typer.Option(0.05, "--min-gain", callback=number_check(at_least=0.0, below=1.0),
+                                       help="Held-out residual fraction a candidate must remove."),
         candidate: list[str] = typer.Option(None, "--candidate", help="Test only these effects (repeatable)."),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
         overwrite: bool = overwrite_option(),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, err_console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, err_console, overwrite_option, positive, stage_errors
 
 EXIT_ROUND_FAILED = 3  # a round ended in a failsafe or an abort, or with a vehicle still armed
 
@@ -63,9 +63,10 @@ def register(app: typer.Typer) -> None:
         arm: bool = typer.Option(False, "--arm", help="Allow arming vehicles that are not the built-in SITL."),
         yes: bool = typer.Option(False, "--yes", help="With --connect --arm: arm without asking at the terminal "
                                  "(for scripts)."),
-        rate_hz: float = typer.Option(None, "--rate-hz", help="Control rate (default: the plan's; 60 as in "
-                                      "the paper)."),
-        gating_m: float = typer.Option(None, "--gating-m", help="Horizontal gating radius of the prediction (m)."),
+        rate_hz: float = typer.Option(None, "--rate-hz", callback=positive,
+                                      help="Control rate (default: the plan's; 60 as in the paper)."),
+        gating_m: float = typer.Option(None, "--gating-m", callback=positive,
+                                       help="Horizontal gating radius of the prediction (m)."),
         seed: int = typer.Option(1, "--seed", help="SITL seed of the first round."),
         scenario: Path = typer.Option(None, "--scenario", help="SITL scenario file."),
         vehicle_file: Path = typer.Option(None, "--vehicle", help="The controller's vehicle file."),

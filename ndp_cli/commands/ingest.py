@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, number_check, overwrite_option, positive, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -26,8 +26,11 @@ def register(app: typer.Typer) -> None:
         ),
         topics: Path | None = typer.Option(None, "--topics", help="TOML file overriding the MAVROS topic names."),
         csv_map: Path | None = typer.Option(None, "--csv-map", help="TOML column map for CSV logs."),
-        rate_hz: float = typer.Option(100.0, "--rate-hz", help="Common time base rate (Hz)."),
-        max_gap_periods: float = typer.Option(3.0, "--max-gap", help="Split into segments at gaps above this."),
+        rate_hz: float = typer.Option(100.0, "--rate-hz", callback=positive, help="Common time base rate (Hz)."),
+        max_gap_periods: float = typer.Option(
+            3.0, "--max-gap", callback=number_check(at_least=1.0),
+            help="Split into segments at gaps above this many periods.",
+        ),
         refine_clock: bool = typer.Option(
             False, "--refine-clock", help="Refine vehicle clock offsets by cross-correlating their speeds."
         ),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, non_negative, overwrite_option, positive, stage_errors
 
 
 def default_out(inputs: list[Path]) -> Path:
@@ -31,17 +31,19 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(None, "--out", help="Report folder (default: reports/<input names>)."),
         title: str = typer.Option("ndp report", "--title", help="Report title."),
         zone_radius_m: float = typer.Option(
-            1.0, "--zone-radius-m", help="Downwash zone radius for logs without a zone column (m)."
+            1.0, "--zone-radius-m", callback=positive, help="Downwash zone radius for logs without a zone column (m)."
         ),
-        jump_window_s: float = typer.Option(1.0, "--jump-window-s", help="Window before zone entry for the jump (s)."),
+        jump_window_s: float = typer.Option(1.0, "--jump-window-s", callback=positive,
+            help="Window before zone entry for the jump (s)."),
         deadline_us: float = typer.Option(
-            None, "--deadline-us", help="Control deadline for logs without deadline flags (µs)."
+            None, "--deadline-us", callback=positive, help="Control deadline for logs without deadline flags (µs)."
         ),
         reference: Path = typer.Option(
-            None, "--reference", help="Reference table for plain flight tables without ref_* columns."
+            None, "--reference", exists=True, help="Reference table for plain flight tables without ref_* columns."
         ),
         max_offset_s: float = typer.Option(
-            0.0, "--max-offset-s", help="Clock offset searched when aligning a flight to --reference (s)."
+            0.0, "--max-offset-s", callback=non_negative,
+                help="Clock offset searched when aligning a flight to --reference (s)."
         ),
         overwrite: bool = overwrite_option(),
     ) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, overwrite_option, stage_errors
+from ndp_cli.commands._common import console, number_check, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -21,8 +21,10 @@ def register(app: typer.Typer) -> None:
         ray_address: str | None = typer.Option(
             None, "--ray-address", help="Ray cluster to attach to (default with --executor ray: start one here)."
         ),
-        workers: int | None = typer.Option(None, "--workers", help="Processes (local) or CPUs of a new Ray instance."),
-        retries: int = typer.Option(2, "--retries", help="Tries again per failed task before recording it failed."),
+        workers: int | None = typer.Option(None, "--workers", callback=number_check(at_least=1),
+            help="Processes (local) or CPUs of a new Ray instance."),
+        retries: int = typer.Option(2, "--retries", callback=number_check(at_least=0),
+            help="Tries again per failed task before recording it failed."),
         overwrite: bool = overwrite_option(),
     ) -> None:
         """Run a grid of stage tasks (e.g. γ x seed training, rounds x controllers flights) and tabulate them."""
