@@ -32,7 +32,12 @@ REL_VELOCITY = ("dvx_mps", "dvy_mps", "dvz_mps")  # neighbour - ego, world ENU
 DISTURBANCE_FORCE = ("fdx_n", "fdy_n", "fdz_n")  # on the ego vehicle, world ENU
 LABEL_FEATURES = REL_POSITION + REL_VELOCITY
 LABEL_TARGETS = DISTURBANCE_FORCE
-LABEL_COLUMNS = ("t_s", "vehicle", "neighbor") + LABEL_FEATURES + LABEL_TARGETS + ("split",)
+LABEL_COLUMNS = ("t_s", "vehicle", "neighbor") + LABEL_FEATURES + LABEL_TARGETS + ("split",)  # a pair table
+LABEL_EGO_STATE = POSITION + VELOCITY  # the ego's own position and velocity, world ENU
+# Besides LABEL_COLUMNS a label table may hold the flight index and the ego's state. A single-vehicle label
+# table (no neighbour in any flight) holds no pair features: t_s, vehicle, the ego state, the targets, split.
+LABEL_OPTIONAL = (FLIGHT,) + LABEL_EGO_STATE
+LABEL_SINGLE_COLUMNS = ("t_s", "vehicle") + LABEL_EGO_STATE + LABEL_TARGETS + ("split",)
 
 # Tracking table written by `ndp fly` per round (one row per control step per vehicle) and read by
 # `ndp report`: flown position against the reference, in world ENU.

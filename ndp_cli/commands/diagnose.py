@@ -13,7 +13,10 @@ def register(app: typer.Typer) -> None:
     @app.command("diagnose")
     @stage_errors
     def diagnose_cmd(
-        flights: Path = typer.Argument(..., help="Flight table: the folder 'ndp ingest' wrote, or its parquet file."),
+        flights: list[Path] = typer.Argument(
+            ..., help="Flight tables: folders 'ndp ingest' wrote (one or several), their parquet files, or a folder "
+            "of flight folders."
+        ),
         vehicle: Path = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's vehicle)."),
         out: Path = typer.Option(..., "--out", help="Output folder (replaced atomically)."),
         model: Path = typer.Option(None, "--model", help="Augmented model file from an earlier run, to iterate."),
@@ -34,7 +37,8 @@ def register(app: typer.Typer) -> None:
             figures=not no_figures,
             candidates=tuple(candidate) if candidate else None,
         )
-        result = diagnose(flights, vehicle, out, model, opts, overwrite=overwrite)
+        result = diagnose(flights if len(flights) > 1 else flights[0], vehicle, out, model, opts,
+                          overwrite=overwrite)
         console.print(f"verdict: {result.verdict}")
         for e in result.named:
             params = ", ".join(

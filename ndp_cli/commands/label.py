@@ -1,4 +1,4 @@
-"""``ndp label``: flight tables + vehicle to disturbance labels for every ordered vehicle pair."""
+"""``ndp label``: flight tables + vehicle to disturbance labels, per vehicle and per ordered vehicle pair."""
 
 from __future__ import annotations
 
@@ -13,19 +13,24 @@ def register(app: typer.Typer) -> None:
     @app.command("label")
     @stage_errors
     def label_command(
-        flight_dir: Path = typer.Argument(..., help="Output folder of 'ndp ingest'."),
+        flight_dirs: list[Path] = typer.Argument(
+            ..., help="Output folders of 'ndp ingest' (one or several), or a folder of them."
+        ),
         vehicle: Path | None = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's)."),
         out: Path = typer.Option(..., "--out", help="Output folder (labels.parquet, manifest.json, plots/)."),
         tau_s: float | None = typer.Option(None, "--tau", help="Differentiator time constant (s); default 10 samples."),
         zero_phase: bool = typer.Option(False, "--zero-phase", help="Forward-backward filter (offline, no delay)."),
-        split: str = typer.Option("blocks", "--split", help="'blocks' (contiguous time blocks) or 'random' (75/25)."),
+        split: str = typer.Option(
+            "blocks", "--split", help="'blocks' (time blocks within each flight), 'flights' (whole flights) or "
+            "'random' (75/25)."
+        ),
         block_s: float = typer.Option(10.0, "--block-s", help="Length of a split block (s)."),
         test_fraction: float = typer.Option(0.25, "--test-fraction", help="Share of samples/blocks for testing."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split."),
-        plots: bool = typer.Option(True, "--plots/--no-plots", help="Write a PNG per vehicle pair."),
+        plots: bool = typer.Option(True, "--plots/--no-plots", help="Write a PNG per vehicle (pair)."),
         overwrite: bool = overwrite_option(),
     ) -> None:
-        """Compute f_d = m dv/dt - f_n per vehicle, remove the hover bias, pair the vehicles, split."""
+        """Compute f_d = m dv/dt - f_n per vehicle, remove the hover bias, pair the vehicles (if any), split."""
         from ndp_cli.labels.label import LabelOptions, label
 
         options = LabelOptions(
@@ -37,13 +42,18 @@ def register(app: typer.Typer) -> None:
             seed=seed,
             plots=plots,
         )
-        result = label(flight_dir, out, vehicle, options, overwrite=overwrite)
+        result = label(flight_dirs, out, vehicle, options, overwrite=overwrite)
         m = result.manifest
-        console.print(f"wrote {result.out} ({len(result.labels)} labelled samples)")
+        console.print(f"wrote {result.out} ({len(result.labels)} labelled samples, {m['kind']}, "
+                      f"{len(m['flights'])} flight(s))")
         d = m["differentiator"]
         for ns, b in m["bias"].items():
             console.print(
                 f"  {ns}: tau {d['tau_s'][ns]:.3f} s, removed delay {d['removed_delay_s'][ns]:.3f} s, "
-                f"bias [{', '.join(f'{x:+.3f}' for x in b['bias_n'])}] N from {b['samples']} hover samples"
+                f"bias [{', '.join(f'{x:+.3f}' for x in b['bias_n'])}] N from {b['samples']} hover samples; "
+                f"thrust from {b['thrust_source']}",
+                soft_wrap=True,
             )
+            if "why_no_hover" in b:
+                console.print(f"  {ns}: no hover found, no bias removed: {b['why_no_hover']}", soft_wrap=True)
         console.print(f"  split {m['split']['method']}: {m['rows_by_split']}")

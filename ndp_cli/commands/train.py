@@ -40,7 +40,12 @@ def register(app: typer.Typer) -> None:
     @app.command("train", cls=variadic_command("--gamma"))
     @stage_errors
     def train(
-        labels: Path = typer.Argument(..., help="Label folder from 'ndp label', or its parquet table."),
+        labels: Path = typer.Argument(
+            ..., help="Label folder from 'ndp label', its parquet table, or a folder of label folders."
+        ),
+        more_labels: list[Path] = typer.Option(
+            [], "--labels", help="Further label folders or tables, trained on together with LABELS (repeatable)."
+        ),
         gamma: list[float] = typer.Option(
             [0.0, 2.0, 4.0, 8.0], "--gamma", help="Spectral-norm limits to sweep: --gamma 0 2 4 8 (0 = off)."
         ),
@@ -100,7 +105,8 @@ def register(app: typer.Typer) -> None:
                 err_console.print(f"γ = {g:g} failed: {error}")
 
         console.print(f"training γ = {', '.join(f'{g:g}' for g in gammas)} with the {schedule.name} schedule")
-        result = run_sweep(labels, out, options, on_done=on_done, overwrite=overwrite)
+        sources = [labels, *more_labels] if more_labels else labels
+        result = run_sweep(sources, out, options, on_done=on_done, overwrite=overwrite)
         for line in _table(result.rows):
             console.print(line, soft_wrap=True)
         rec = result.recommendation

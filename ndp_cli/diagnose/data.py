@@ -9,6 +9,11 @@ ego vehicle's clock.
 Samples where a vehicle is on the floor or touching it are left out
 (:func:`ndp_cli.labels.contact.ground_contact`, the same rule ``ndp label`` uses):
 the nominal model knows no floor reaction.
+
+Several flight tables (or a folder of them, :mod:`ndp_cli.logs.flights`) are read as one
+dataset; pieces and neighbours never cross a flight. A table with per-rotor thrust
+(``rotor{i}_thrust_n``) instead of rotor speeds is read as the rotor speeds that give that
+thrust through the vehicle's ``k_t`` (so the nominal model reproduces it exactly).
 """
 
 from __future__ import annotations
@@ -96,7 +101,15 @@ def find_flight_table(path: str | Path) -> Path:
     )
 
 
-def read_flight_table(path: str | Path) -> tuple[pd.DataFrame, Path]:
+def read_flight_table(path: str | Path | list[str | Path]) -> tuple[pd.DataFrame, Path]:
+    if isinstance(path, (list, tuple)) and len(path) == 1:
+        path = path[0]
+    if isinstance(path, (list, tuple)) or (Path(path).is_dir() and not (Path(path) / "manifest.json").is_file()
+                                           and not list(Path(path).glob("*.parquet"))):
+        from ndp_cli.logs.flights import load_flights
+
+        data = load_flights(path if isinstance(path, (list, tuple)) else [path])
+        return data.table, data.table_files[0]
     table_file = find_flight_table(path)
     try:
         df = pd.read_parquet(table_file)
@@ -160,6 +173,12 @@ def load_flight_data(
     """Read and split a flight table; ground contact is left out and pieces shorter than ``min_piece_s``
     are dropped (both counted)."""
     df, table_file = read_flight_table(path)
+    if not all(c in df.columns for c in T.ROTOR_SPEED) and all(c in df.columns for c in T.ROTOR_THRUST):
+        thrust = df[list(T.ROTOR_THRUST)].to_numpy(float)
+        df = df.assign(**{c: np.sqrt(np.clip(thrust[:, i], 0.0, None) / vehicle.k_t_n_per_krpm2)
+                          for i, c in enumerate(T.ROTOR_SPEED)})
+    if T.FLIGHT not in df.columns:
+        df = df.assign(**{T.FLIGHT: 0})
     has_rotor = all(c in df.columns for c in T.ROTOR_SPEED) and bool(df[list(T.ROTOR_SPEED)].notna().any().all())
     has_imu = all(c in df.columns for c in T.SPECIFIC_FORCE) and bool(df[list(T.SPECIFIC_FORCE)].notna().any().all())
     has_battery = "vbat_v" in df.columns and bool(df["vbat_v"].notna().any())
@@ -178,7 +197,9 @@ def load_flight_data(
     dropped = 0.0
     excluded = dict.fromkeys(CONTACT_REASONS, 0)
     vehicles = tuple(str(v) for v in df["vehicle"].unique())
-    for (name, segment), g in df.groupby(["vehicle", "segment"], sort=False):
+    for (flight, name, segment), g in df.groupby([T.FLIGHT, "vehicle", "segment"], sort=False):
+        same_flight = df[df[T.FLIGHT] == flight]
+        segment = f"{flight}:{segment}" if df[T.FLIGHT].nunique() > 1 else segment
         g = g.sort_values("t_s").drop_duplicates("t_s")
         t_all = g["t_s"].to_numpy(float)
         thrust_all = (
@@ -211,7 +232,7 @@ def load_flight_data(
                 omega_B=rows[list(T.BODY_RATE)].to_numpy(float),
                 rotor_speed_krpm=rows[list(T.ROTOR_SPEED)].to_numpy(float) if has_rotor else None,
                 vbat_v=rows["vbat_v"].to_numpy(float) if has_battery else None,
-                neighbor_dp_W=_neighbor_dp(df, name, t, p),
+                neighbor_dp_W=_neighbor_dp(same_flight, name, t, p),
                 thrust_override_n=thrust,
             )
             pieces.append(Piece(str(name), str(segment), inputs))
@@ -221,6 +242,7 @@ def load_flight_data(
             path=table_file,
             field=T.ROTOR_SPEED[0],
         )
+    first = Path(path[0]) if isinstance(path, (list, tuple)) else Path(path)
     return FlightData(
-        Path(path), table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped, excluded
+        first, table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped, excluded
     )

@@ -145,7 +145,7 @@ def _acts_in(fs: FitSet, effect: Effect, masks: list[dict], data: FlightData) ->
 
 
 def diagnose(
-    flights: str | Path,
+    flights: str | Path | list[str | Path],
     vehicle_path: str | Path | None,
     out_dir: str | Path,
     model_path: str | Path | None = None,
@@ -175,7 +175,8 @@ def diagnose(
             path=data.table_file,
             field="t_s",
         )
-    check_output_dir(out_dir, [flights, vehicle_path, model_path], stage="diagnose", overwrite=overwrite)
+    given = list(flights) if isinstance(flights, (list, tuple)) else [flights]
+    check_output_dir(out_dir, [*given, vehicle_path, model_path], stage="diagnose", overwrite=overwrite)
 
     # 1. the gap of the current model
     resid = [gap.residual(p.inputs, base_effects) for p in data.pieces]
@@ -270,7 +271,7 @@ def diagnose(
         "excluded_ground_contact": {
             "samples": int(sum(data.excluded.values())),
             "by_reason": dict(data.excluded),
-            "criteria": dataclasses.asdict(opts.contact),
+            "criteria": opts.contact.resolved(model),
         },
         "model_effects": [e.name for e in base_effects],
         "noise_floor": {"source": floor_source, **{c: float(v) for c, v in zip(gap.CHANNELS, floor, strict=True)}},
@@ -322,7 +323,7 @@ def diagnose(
         }
 
     out_dir = Path(out_dir)
-    with atomic_dir(out_dir, [flights, vehicle_path, model_path], stage="diagnose", overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, [*given, vehicle_path, model_path], stage="diagnose", overwrite=overwrite) as tmp:
         if named:
             evidence = {
                 e.name: {

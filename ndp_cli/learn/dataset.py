@@ -1,15 +1,20 @@
 """Reading and checking a label table for training.
 
 A label table is the output of ``ndp label``: a folder with a parquet table
-and ``manifest.json``, or the parquet file itself. Columns are exactly
-:data:`ndp_cli.tables.LABEL_COLUMNS`; the ``split`` column says which rows are
-``train`` and which ``test``. Features: neighbour - ego position (m) and
-velocity (m/s), world ENU. Targets: disturbance force on the ego (N), world ENU.
+and ``manifest.json``, or the parquet file itself. Columns are
+:data:`ndp_cli.tables.LABEL_COLUMNS`, optionally with those of
+:data:`ndp_cli.tables.LABEL_OPTIONAL` (flight index, the ego's state); the
+``split`` column says which rows are ``train`` and which ``test``. Features:
+neighbour - ego position (m) and velocity (m/s), world ENU. Targets: disturbance
+force on the ego (N), world ENU. Rows without a neighbour (``neighbor`` empty: a
+vehicle that flew alone in a flight of the dataset) carry no features and are
+left out; a table of single-vehicle labels (no pair features at all) is refused.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +22,14 @@ import pandas as pd
 
 from ndp_cli.artifacts import MANIFEST_NAME, read_manifest, sha256_file
 from ndp_cli.errors import InputDataError
-from ndp_cli.tables import LABEL_COLUMNS, LABEL_FEATURES, LABEL_TABLE_SCHEMA_VERSION, LABEL_TARGETS
+from ndp_cli.tables import (
+    LABEL_COLUMNS,
+    LABEL_FEATURES,
+    LABEL_OPTIONAL,
+    LABEL_SINGLE_COLUMNS,
+    LABEL_TABLE_SCHEMA_VERSION,
+    LABEL_TARGETS,
+)
 
 LABEL_TABLE_NAMES = ("labels.parquet",)  # preferred names inside a label folder
 MIN_TRAIN_ROWS = 100
@@ -32,12 +44,14 @@ TARGET_UNITS = ("N", "N", "N")
 class LabelData:
     """Training and test arrays from one label table (float64; rows in table order)."""
 
-    path: Path  # the parquet file read
-    sha256: str  # hash of that file's bytes
+    path: Path  # the parquet file read (the first, when several were)
+    sha256: str  # hash of that file's bytes (several files: of their hashes, in order)
     x_train: np.ndarray  # (n_train, 6) features
     y_train: np.ndarray  # (n_train, 3) force, N
     x_test: np.ndarray
     y_test: np.ndarray
+
+    paths: tuple[Path, ...] = ()  # every parquet file read, in order
 
     @property
     def n_train(self) -> int:
@@ -80,16 +94,76 @@ def resolve_label_table(path: str | Path) -> Path:
     raise InputDataError(f"several parquet tables ({names}); pass the label table file itself", path=path)
 
 
+def resolve_label_tables(paths: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The label tables ``paths`` name: files, label folders, or folders of label folders (in name order)."""
+    items = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    if not items:
+        raise InputDataError("no label table given")
+    out = []
+    for raw in items:
+        path = Path(raw)
+        if path.is_dir() and not (path / MANIFEST_NAME).is_file() and not list(path.glob("*.parquet")):
+            subs = sorted(p for p in path.iterdir() if p.is_dir() and (p / MANIFEST_NAME).is_file())
+            if subs:
+                out.extend(resolve_label_table(p) for p in subs)
+                continue
+        out.append(resolve_label_table(path))
+    return out
+
+
 def load_labels(
-    path: str | Path, *, min_train_rows: int = MIN_TRAIN_ROWS, min_test_rows: int = MIN_TEST_ROWS
+    path: str | Path | Sequence[str | Path], *, min_train_rows: int = MIN_TRAIN_ROWS,
+    min_test_rows: int = MIN_TEST_ROWS,
 ) -> LabelData:
-    """Read and check a label table; raise :class:`InputDataError` naming the file and field on bad input."""
-    table_path = resolve_label_table(path)
+    """Read and check one or more label tables (their rows together); raise :class:`InputDataError` naming
+    the file and field on bad input."""
+    import hashlib
+
+    table_paths = resolve_label_tables(path)
+    tables = [_read_checked(p) for p in table_paths]
+    table = pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
+    table_path = table_paths[0]
+    where = table_path if len(table_paths) == 1 else Path(", ".join(str(p) for p in table_paths))
+    split = table["split"].astype(str)
+    is_train = (split == "train").to_numpy()
+    is_test = (split == "test").to_numpy()
+    if is_train.sum() < min_train_rows:
+        raise InputDataError(
+            f"{int(is_train.sum())} train rows; need at least {min_train_rows}", path=where, field="split"
+        )
+    if is_test.sum() < min_test_rows:
+        raise InputDataError(
+            f"{int(is_test.sum())} test rows; need at least {min_test_rows}", path=where, field="split"
+        )
+    x = table[list(LABEL_FEATURES)].to_numpy(dtype=np.float64)
+    y = table[list(LABEL_TARGETS)].to_numpy(dtype=np.float64)
+    hashes = [sha256_file(p) for p in table_paths]
+    digest = hashes[0] if len(hashes) == 1 else hashlib.sha256("".join(hashes).encode()).hexdigest()
+    return LabelData(
+        path=table_path,
+        sha256=digest,
+        x_train=x[is_train],
+        y_train=y[is_train],
+        x_test=x[is_test],
+        y_test=y[is_test],
+        paths=tuple(table_paths),
+    )
+
+
+def _read_checked(table_path: Path) -> pd.DataFrame:
+    """One label table's rows with a neighbour, checked (columns, finite values, split names)."""
     try:
         table = pd.read_parquet(table_path)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for unreadable files
         raise InputDataError(f"unreadable parquet ({type(exc).__name__})", path=table_path) from exc
     columns = list(table.columns)
+    if not any(c in columns for c in LABEL_FEATURES) and all(c in columns for c in LABEL_SINGLE_COLUMNS):
+        raise InputDataError(
+            "single-vehicle labels (no neighbour in any flight, so no pair features): 'ndp train' fits the force "
+            "a neighbour causes and needs labels of two or more vehicles flying together",
+            path=table_path,
+            field=LABEL_FEATURES[0],
+        )
     missing = [c for c in LABEL_COLUMNS if c not in columns]
     if missing:
         raise InputDataError(
@@ -97,13 +171,23 @@ def load_labels(
             path=table_path,
             field=missing[0],
         )
-    extra = [c for c in columns if c not in LABEL_COLUMNS]
+    extra = [c for c in columns if c not in LABEL_COLUMNS + LABEL_OPTIONAL]
     if extra:
         raise InputDataError(
-            f"unexpected column(s) {', '.join(extra)}; a label table has exactly {', '.join(LABEL_COLUMNS)}",
+            f"unexpected column(s) {', '.join(extra)}; a label table has {', '.join(LABEL_COLUMNS)} "
+            f"(and optionally {', '.join(LABEL_OPTIONAL)})",
             path=table_path,
             field=extra[0],
         )
+    paired = table["neighbor"].astype(str).to_numpy() != ""
+    if not paired.any():
+        raise InputDataError(
+            "no row has a neighbour (every vehicle flew alone): 'ndp train' needs labels of two or more vehicles "
+            "flying together",
+            path=table_path,
+            field="neighbor",
+        )
+    table = table[paired].reset_index(drop=True)
     for name in LABEL_FEATURES + LABEL_TARGETS:
         values = pd.to_numeric(table[name], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
@@ -120,23 +204,4 @@ def load_labels(
         raise InputDataError(
             f"unknown split value(s) {unknown[:3]}; expected 'train' or 'test'", path=table_path, field="split"
         )
-    is_train = (split == "train").to_numpy()
-    is_test = (split == "test").to_numpy()
-    if is_train.sum() < min_train_rows:
-        raise InputDataError(
-            f"{int(is_train.sum())} train rows; need at least {min_train_rows}", path=table_path, field="split"
-        )
-    if is_test.sum() < min_test_rows:
-        raise InputDataError(
-            f"{int(is_test.sum())} test rows; need at least {min_test_rows}", path=table_path, field="split"
-        )
-    x = table[list(LABEL_FEATURES)].to_numpy(dtype=np.float64)
-    y = table[list(LABEL_TARGETS)].to_numpy(dtype=np.float64)
-    return LabelData(
-        path=table_path,
-        sha256=sha256_file(table_path),
-        x_train=x[is_train],
-        y_train=y[is_train],
-        x_test=x[is_test],
-        y_test=y[is_test],
-    )
+    return table

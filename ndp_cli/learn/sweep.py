@@ -212,7 +212,7 @@ def _reuse_finished(tasks: list[Any], old: Path, staging: Path) -> None:
 
 
 def run_sweep(
-    labels: str | Path,
+    labels: str | Path | list[str | Path],
     out: str | Path,
     options: TrainOptions = TrainOptions(),
     on_done: Callable[[float, dict[str, Any] | None, str | None], None] | None = None,
@@ -243,9 +243,10 @@ def run_sweep(
     if len(set(seeds)) != len(seeds):
         raise NdpError(f"seeds repeat: {list(seeds)}", field="seed")
     out = Path(out)
-    check_output_dir(out, [labels], stage=STAGE, overwrite=overwrite)
+    given = list(labels) if isinstance(labels, (list, tuple)) else [labels]  # several label folders: their rows
+    check_output_dir(out, given, stage=STAGE, overwrite=overwrite)
     data = load_labels(labels)
-    inputs = [labels, data.path]
+    inputs = [*given, *data.paths]
     check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
     device = resolve_device(options.device)
     options = dataclasses.replace(options, gammas=gammas, device=device)
@@ -262,7 +263,8 @@ def run_sweep(
         tasks = {}
         for g, s in grid:
             name = bundle_name(g, None if len(seeds) == 1 else s)
-            kwargs = {"labels": str(data.path), "gamma": g, "seed": s, "options": plain, "threads": threads}
+            tables = [str(p) for p in data.paths] if len(data.paths) > 1 else str(data.path)
+            kwargs = {"labels": tables, "gamma": g, "seed": s, "options": plain, "threads": threads}
             tasks[name] = (g, s, Task(name, "ndp_cli.learn.tasks:train_bundle", kwargs, staging / name))
         _reuse_finished([t for _, _, t in tasks.values()], out, staging)
         rows: dict[tuple[float, int], dict] = {}

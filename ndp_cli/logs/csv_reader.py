@@ -163,11 +163,26 @@ def _load_map(map_path: Path) -> dict[str, Any]:
     return doc
 
 
-def _evaluate_derived(frame: Any, derived: dict[str, str], map_path: Path) -> Any:
-    """The frame with each ``[derived]`` quantity added as a column, in the map's order."""
+def _referenced(expr: str, columns: list[str]) -> list[str]:
+    """The columns ``expr`` names (backticked or bare), in the order they first appear."""
+    names = []
+    for m in re.finditer(r"`([^`]*)`|\b([A-Za-z_][A-Za-z0-9_]*)\b", expr):
+        name = m.group(1) if m.group(1) is not None else m.group(2)
+        if name in columns and name not in names:
+            names.append(name)
+    return names
+
+
+def _evaluate_derived(frame: Any, derived: dict[str, str], map_path: Path, time_column: str) -> Any:
+    """The frame (one vehicle's rows, in time order) with each ``[derived]`` quantity added, in the map's order.
+
+    An expression is evaluated on the rows of the first column it names; another column it names that is
+    empty on those rows (a topic logged on rows of its own) is interpolated there in time from its own rows.
+    """
     import pandas as pd
 
     frame = frame.copy()
+    t = frame[time_column].to_numpy(dtype=np.float64)
     for name, expr in derived.items():
         key = f"derived.{name}"
         if name in frame.columns:
@@ -176,8 +191,22 @@ def _evaluate_derived(frame: Any, derived: dict[str, str], map_path: Path) -> An
         quoted = re.findall(r"`([^`]*)`", expr)
         missing = [q for q in quoted if q not in frame.columns]
         if not missing:
+            used = _referenced(expr, list(frame.columns))
+            local = frame
+            if len(used) > 1:
+                local = frame.copy()
+                primary = np.isfinite(pd.to_numeric(frame[used[0]], errors="coerce").to_numpy(dtype=float))
+                for c in used[1:]:
+                    x = pd.to_numeric(frame[c], errors="coerce").to_numpy(dtype=float)
+                    own = np.isfinite(x) & np.isfinite(t)
+                    gap = primary & ~np.isfinite(x)
+                    if gap.any() and own.sum() >= 2:
+                        filled = x.copy()
+                        inside = gap & (t >= t[own][0]) & (t <= t[own][-1])
+                        filled[inside] = np.interp(t[inside], t[own], x[own])
+                        local[c] = filled
             try:
-                value = frame.eval(expr, engine="numexpr" if _has_numexpr() else "python")
+                value = local.eval(expr, engine="numexpr" if _has_numexpr() else "python")
             except pd.errors.UndefinedVariableError as exc:
                 found = re.search(r"name '([^']+)' is not defined", str(exc))
                 missing = [found.group(1) if found else str(exc)]
@@ -190,8 +219,7 @@ def _evaluate_derived(frame: Any, derived: dict[str, str], map_path: Path) -> An
                 path=map_path,
                 field=key,
             )
-        values = np.broadcast_to(np.asarray(value, dtype=np.float64), (len(frame),))
-        frame[name] = values
+        frame[name] = np.broadcast_to(np.asarray(value, dtype=np.float64), (len(frame),))
     return frame
 
 
@@ -332,8 +360,8 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
     if "column" in vcfg:
         named.append(vcfg["column"])
     csv_columns = list(frame.columns)
-    frame = _evaluate_derived(frame, doc.get("derived", {}), map_path)
-    unknown = [c for c in named if c not in frame.columns]
+    derived = doc.get("derived", {})
+    unknown = [c for c in named if c not in csv_columns and c not in derived]
     if unknown:
         raise InputDataError(
             f"columns {unknown} named in {map_path} are not in the CSV; columns present: {csv_columns}",
@@ -346,6 +374,7 @@ def read_csv_log(path: str | Path, map_path: str | Path) -> LogSource:
         g, unsorted = _time_sorted(g, doc["time"]["column"], path)
         if unsorted:
             notes.append(f"vehicle '{ns}': {unsorted} of {len(g)} rows out of time order, sorted by time")
+        g = _evaluate_derived(g, derived, map_path, doc["time"]["column"])
         t_all = g[doc["time"]["column"]].to_numpy(dtype=np.float64) * scale
         values = {grp: _group_values(g, fields, grp, map_path) for grp in GROUPS}
         streams.append(_vehicle_streams(ns, t_all, values, unit, map_path))
