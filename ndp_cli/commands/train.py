@@ -66,7 +66,12 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(None, "--workers", help="Training processes (default: cores allow)."),
         device: str = typer.Option("auto", "--device", help="auto (GPU when present), cpu or cuda."),
         max_wall_s: float | None = typer.Option(
-            None, "--max-wall-s", help="Wall budget per γ of the training loop (fast schedule default 45 s)."
+            None, "--max-wall-s", help="Safety cap per γ on the training loop (fast schedule: 300 s); a γ that "
+            "reaches it is reported as incomplete."
+        ),
+        plan: Path | None = typer.Option(
+            None, "--plan", help="Experiment plan (TOML): report how much of the relative states it will visit "
+            "the labels cover."
         ),
         overwrite: bool = overwrite_option(),
     ) -> None:
@@ -95,7 +100,7 @@ def register(app: typer.Typer) -> None:
         options = TrainOptions(
             gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed[0],
             seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
-            executor=executor, ray_address=ray_address,
+            executor=executor, ray_address=ray_address, coverage_plan=str(plan) if plan is not None else None,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:
@@ -114,6 +119,13 @@ def register(app: typer.Typer) -> None:
             console.print(f"suggestion: none ({rec['reason']}); rule: {rec['rule']}", soft_wrap=True)
         else:
             console.print(f"suggestion: γ = {rec['gamma']:g} ({rec['reason']}); rule: {rec['rule']}", soft_wrap=True)
+        for row in result.rows:
+            if row.get("complete") is False:
+                err_console.print(f"γ = {row['gamma']:g}: INCOMPLETE, stopped by the wall cap after "
+                                  f"{row['steps_run']} of {row['steps_planned']} optimizer steps; it is not the "
+                                  "model the schedule defines (a re-run trains it again)", soft_wrap=True)
+        if result.coverage is not None:
+            console.print(f"coverage of {plan}: {result.coverage.describe()}", soft_wrap=True)
         console.print(f"wrote {result.metrics_path}" + (f", {result.figure_path}" if result.figure_path else ""))
         if result.failures:
             failed = "; ".join(f"γ = {f['gamma']:g}: {f['error']}" for f in result.failures)

@@ -70,13 +70,22 @@ def _resolve(fn: str) -> Callable[..., Mapping[str, Any]]:
 
 
 def finished_record(task: Task) -> Mapping[str, Any] | None:
-    """The task's record when its artifact exists with the same inputs hash, else None."""
+    """The task's record when its artifact exists with the same inputs hash, else None.
+
+    A result that says it is incomplete (``"complete": false``, e.g. training stopped by a wall cap) is
+    not finished: a re-run does it again rather than keep what it could not reproduce.
+    """
     record = Path(task.artifact_dir) / TASK_RECORD
     try:
         data = json.loads(record.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return data if data.get("inputs_hash") == task.inputs_hash else None
+    if data.get("inputs_hash") != task.inputs_hash:
+        return None
+    value = data.get("value")
+    if isinstance(value, Mapping) and value.get("complete") is False:
+        return None
+    return data
 
 
 class TaskAbandoned(RuntimeError):

@@ -3,13 +3,15 @@
 ``PAPER``: full batch, 20,000 epochs, Adam at a constant lr 1e-4, MSE, all train rows.
 
 ``FAST`` (the default): minibatches of 256, Adam with a linear warm-up over the first
-5 % of progress to lr 1e-3 then cosine decay to 1e-5, MSE, for 300 epochs or at least
-12,000 optimizer steps, whichever is longer (small tables get more epochs). Every 10th
-block of 256 train rows (table order, so time-contiguous) is held out as a validation
-block; the weights with the lowest validation MSE are kept (no early stop by default;
-``patience_fraction`` turns it on). Progress is the larger of the epoch fraction and the
-wall-time fraction of ``max_wall_s``, so the learning rate always completes its decay within the wall budget
-on a loaded machine.
+5 % of the optimizer steps to lr 1e-3 then cosine decay to 1e-5, MSE, for 300 epochs
+bounded to 12,000-16,000 optimizer steps (small tables get more epochs, large ones fewer).
+Every 10th block of 256 train rows (table order, so time-contiguous) is held out as a
+validation block; the weights with the lowest validation MSE are kept (no early stop by
+default; ``patience_fraction`` turns it on).
+
+The learning rate depends on the optimizer step alone, so the same labels, options and
+seed give the same model on any machine load and executor. ``max_wall_s`` is only a
+safety cap: a run that reaches it stops and is reported as incomplete.
 """
 
 from __future__ import annotations
@@ -30,18 +32,26 @@ class Schedule:
     val_every: int = 10  # every val_every-th block of train rows is validation
     patience_fraction: float | None = None  # of the epochs, without validation improvement
     min_steps: int = 0  # more epochs if ``epochs`` would give fewer optimizer steps
-    max_wall_s: float | None = None  # wall budget for the training loop
+    max_steps: int | None = None  # fewer epochs if ``epochs`` would give more (never below ``min_steps``)
+    max_wall_s: float | None = None  # safety cap on the training loop: reaching it marks the run incomplete
     # Minibatch balance: rows whose neighbour is above the ego (dz > 0) within ``focus_radius_m`` horizontally
     # (the interaction region, a small share of a campaign) are drawn ``focus_weight`` times as often as the
     # rest (sampling with replacement, weights by features only); 1: plain shuffling.
     focus_weight: float = 1.0
     focus_radius_m: float = 1.0
 
-    def total_epochs(self, n_rows: int) -> int:
-        """Epochs for ``n_rows`` fitted rows: ``epochs``, or more to reach ``min_steps`` steps."""
+    def steps_per_epoch(self, n_rows: int) -> int:
         batch = n_rows if self.batch_size is None else min(self.batch_size, n_rows)
-        steps_per_epoch = math.ceil(n_rows / max(batch, 1))
-        return max(self.epochs, math.ceil(self.min_steps / max(steps_per_epoch, 1)))
+        return math.ceil(n_rows / max(batch, 1))
+
+    def total_epochs(self, n_rows: int) -> int:
+        """Epochs for ``n_rows`` fitted rows: ``epochs``, or more to reach ``min_steps`` steps, or fewer to stay
+        within ``max_steps``."""
+        per_epoch = max(self.steps_per_epoch(n_rows), 1)
+        epochs = self.epochs
+        if self.max_steps is not None:
+            epochs = min(epochs, max(1, self.max_steps // per_epoch))
+        return max(epochs, math.ceil(self.min_steps / per_epoch))
 
     def lr_at(self, progress: float) -> float:
         """Learning rate at ``progress`` ∈ [0, 1]."""
@@ -74,7 +84,8 @@ FAST = Schedule(
     val_every=10,
     patience_fraction=None,
     min_steps=12_000,
-    max_wall_s=45.0,
+    max_steps=16_000,
+    max_wall_s=300.0,
 )
 
 SCHEDULES = {"paper": PAPER, "fast": FAST}

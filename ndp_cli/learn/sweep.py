@@ -57,6 +57,9 @@ class TrainOptions:
     executor: str = "local"  # "local" (process pool) or "ray"
     ray_address: str | None = None
     retries: int = 0  # tries again after a failure (training failures are rarely transient)
+    # An experiment plan: metrics.json reports how much of its relative states the labels cover
+    # (:mod:`ndp_cli.campaign.coverage`). It does not change what is trained.
+    coverage_plan: str | None = None
 
     @property
     def seed_grid(self) -> tuple[int, ...]:
@@ -71,6 +74,7 @@ class SweepResult:
     recommendation: dict[str, Any]
     metrics_path: Path
     figure_path: Path | None
+    coverage: Any = None  # :class:`ndp_cli.campaign.coverage.Coverage` when a coverage plan was given
 
 
 def bundle_name(gamma: float, seed: int | None = None) -> str:
@@ -145,10 +149,10 @@ def train_gamma(
     from ndp_cli.learn.metrics import empirical_lipschitz, layer_sigmas, lipschitz_bound, mse_report
     from ndp_cli.learn.network import NetworkSpec
     from ndp_cli.learn.support import check_support
-    from ndp_cli.learn.trainer import train_network
+    from ndp_cli.learn.trainer import resolve_device, train_network
 
-    if threads is not None:
-        torch.set_num_threads(threads)
+    # One thread on the CPU whatever the executor: the same float reductions, so the same weights bit for bit.
+    torch.set_num_threads(threads if threads is not None and resolve_device(options.device) == "cuda" else 1)
     t0 = time.perf_counter()
     spec = NetworkSpec(n_in=len(LABEL_FEATURES), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
     result = train_network(data, gamma, options.schedule, spec, seed=options.seed, device=options.device)
@@ -174,6 +178,9 @@ def train_gamma(
         "epochs_run": result.epochs_run,
         "best_epoch": result.best_epoch,
         "stopped_by": result.stopped_by,
+        "complete": result.complete,
+        "steps_run": result.steps_run,
+        "steps_planned": result.steps_planned,
         "device": result.device,
         "threads": torch.get_num_threads(),
         "split": {"n_fit": result.n_fit, "n_val": result.n_val, "n_test": data.n_test},
@@ -246,6 +253,7 @@ def run_sweep(
     given = list(labels) if isinstance(labels, (list, tuple)) else [labels]  # several label folders: their rows
     check_output_dir(out, given, stage=STAGE, overwrite=overwrite)
     data = load_labels(labels)
+    coverage = None if options.coverage_plan is None else label_coverage(data, options.coverage_plan)
     inputs = [*given, *data.paths]
     check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
     device = resolve_device(options.device)
@@ -257,7 +265,8 @@ def run_sweep(
     # How the tasks run, and which other (γ, seed) run beside them, does not change what each computes:
     # keep it out of their inputs hash (a task's own γ and seed are its arguments).
     plain = {k: v for k, v in options_to_dict(options).items()
-             if k not in ("workers", "executor", "ray_address", "retries", "seeds", "gammas", "seed")}
+             if k not in ("workers", "executor", "ray_address", "retries", "seeds", "gammas", "seed",
+                          "coverage_plan")}
     replace_complete = _complete_run(out)
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
         tasks = {}
@@ -298,13 +307,27 @@ def run_sweep(
         write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train, options.heights_m)
         metrics = _metrics(data, options, seeds, n_proc, threads, time.perf_counter() - t0, ordered, failures,
                            recommendation)
+        if coverage is not None:
+            metrics["coverage"] = coverage.to_dict() | {"plan": str(options.coverage_plan),
+                                                         "summary": coverage.describe()}
         write_json_atomic(staging / METRICS_JSON, metrics)
         write_json_atomic(staging / MANIFEST_NAME, make_manifest(
             STAGE, SWEEP_SCHEMA_VERSION, inputs=[data.path],
             parameters=plain | {"gammas": list(gammas), "seeds": list(seeds)},
             metrics=METRICS_JSON, bundles=[r["bundle"] for r in ordered], complete=not failures,
         ))
-    return SweepResult(out, ordered, failures, recommendation, out / METRICS_JSON, out / FIGURE_PNG)
+    return SweepResult(out, ordered, failures, recommendation, out / METRICS_JSON, out / FIGURE_PNG, coverage)
+
+
+def label_coverage(data: LabelData, plan_path: str | Path):
+    """Coverage of ``plan_path``'s relative states by the train rows of ``data``."""
+    from ndp_cli.campaign.coverage import coverage
+    from ndp_cli.campaign.states import plan_relative_states
+    from ndp_cli.fly.plan import load_plan
+
+    plan = load_plan(plan_path)
+    return coverage(plan_relative_states(plan).features, data.x_train,
+                    gating_radius_m=plan.gating.horizontal_radius_m)
 
 
 def _metrics(data: LabelData, options: TrainOptions, seeds: tuple[int, ...], n_proc: int, threads: int,
@@ -335,7 +358,8 @@ def _metrics(data: LabelData, options: TrainOptions, seeds: tuple[int, ...], n_p
         "sweep_wall_s": wall_s,
         "results": ordered,
         "failures": failures,
-        "complete": not failures,
+        "complete": not failures and all(r.get("complete", True) for r in ordered),
+        "incomplete": [r["bundle"] for r in ordered if r.get("complete") is False],
         "recommendation": recommendation,
         "figure": FIGURE_PNG,
     }

@@ -37,6 +37,13 @@ class TrainResult:
     wall_s: float
     stopped_by: str  # "epochs" | "patience" | "wall"
     history: list[dict[str, float]]  # per epoch: epoch, wall_s, lr, train_loss, val_mse
+    steps_run: int = 0
+    steps_planned: int = 0
+
+    @property
+    def complete(self) -> bool:
+        """False when the wall cap stopped the run: it is not the model the schedule defines."""
+        return self.stopped_by != "wall"
 
 
 def resolve_device(device: str = "auto") -> str:
@@ -99,19 +106,16 @@ def train_network(
     history: list[dict[str, float]] = []
     stopped_by = "epochs"
     n_epochs = schedule.total_epochs(n_fit)
+    steps_per_epoch = schedule.steps_per_epoch(n_fit)
+    total_steps = n_epochs * steps_per_epoch
     patience = None if schedule.patience_fraction is None else max(1, int(schedule.patience_fraction * n_epochs))
+    step = 0
     t0 = time.perf_counter()
     for epoch in range(n_epochs):
-        elapsed = time.perf_counter() - t0
-        if schedule.max_wall_s is not None and elapsed >= schedule.max_wall_s:
-            stopped_by = "wall"
+        if schedule.max_wall_s is not None and time.perf_counter() - t0 >= schedule.max_wall_s:
+            stopped_by = "wall"  # a safety cap, not a schedule: the run is incomplete
             break
         progress = epoch / n_epochs
-        if schedule.max_wall_s is not None:
-            progress = max(progress, elapsed / schedule.max_wall_s)
-        lr = schedule.lr_at(progress)
-        for group in opt.param_groups:
-            group["lr"] = lr
         model.train()
         if draw_w is not None:
             order = torch.multinomial(draw_w, n_fit, replacement=True, generator=gen)
@@ -124,6 +128,10 @@ def train_network(
             else:
                 idx = order[start : start + batch]
                 xb, yb = x_fit[idx], y_fit[idx]
+            lr = schedule.lr_at(step / total_steps)  # the optimizer step alone sets the learning rate
+            for group in opt.param_groups:
+                group["lr"] = lr
+            step += 1
             opt.zero_grad(set_to_none=True)
             loss = torch.nn.functional.mse_loss(model(xb), yb)
             loss.backward()
@@ -167,4 +175,6 @@ def train_network(
         wall_s=wall_s,
         stopped_by=stopped_by,
         history=history,
+        steps_run=step,
+        steps_planned=total_steps,
     )

@@ -93,9 +93,11 @@ def test_same_seed_same_weights(small_labels):
     assert all(np.array_equal(wa, wb) for (wa, _), (wb, _) in zip(a.weights, b.weights, strict=True))
 
 
-def test_fast_schedule_gives_small_tables_more_epochs():
-    assert FAST.total_epochs(20_000) == 300  # 79 steps an epoch: 300 epochs exceed 12,000 steps
-    assert FAST.total_epochs(2_560) == 1200  # 10 steps an epoch
+def test_fast_schedule_gives_small_tables_more_epochs_and_large_ones_fewer():
+    assert FAST.total_epochs(12_800) == 300  # 50 steps an epoch: 300 epochs are 15,000 steps
+    assert FAST.total_epochs(2_560) == 1200  # 10 steps an epoch: 12,000 steps at least
+    assert FAST.total_epochs(46_080) == 88  # 180 steps an epoch: at most 16,000 steps
+    assert FAST.total_epochs(15_360) == 266  # 60 steps an epoch: 300 epochs are 18,000 steps
     assert FAST.with_epochs(3).total_epochs(2_560) == 3
     assert PAPER.total_epochs(3_000) == 20_000
 
@@ -135,3 +137,25 @@ def test_power_iteration_normalizer_tracks_sigma_and_exact_projection_finishes()
     before = [lin.weight.detach().clone() for lin in linear_layers(model)]
     off.step()
     assert all(torch.equal(a, lin.weight) for a, lin in zip(before, linear_layers(model), strict=True))
+
+
+def test_the_schedule_depends_on_steps_alone_and_a_wall_cap_marks_the_run_incomplete(monkeypatch, tmp_path):
+    from ndp_cli.learn import trainer
+    from ndp_cli.learn.synthetic import SyntheticOptions, write_synthetic_labels
+
+    data = load_labels(write_synthetic_labels(tmp_path / "l", SyntheticOptions(n_passes=6, noise_n=0.1)))
+    schedule = FAST.replace(epochs=4, min_steps=0, max_steps=None, max_wall_s=1e6)
+    quiet = train_network(data, 4.0, schedule, seed=3, device="cpu")
+    clock = {"t": 0.0}
+
+    def loaded_clock() -> float:  # a machine so loaded that every reading is 7 s later than the last
+        clock["t"] += 7.0
+        return clock["t"]
+
+    monkeypatch.setattr(trainer.time, "perf_counter", loaded_clock)
+    loaded = train_network(data, 4.0, schedule, seed=3, device="cpu")
+    for (w1, b1), (w2, b2) in zip(quiet.weights, loaded.weights, strict=True):
+        assert np.array_equal(w1, w2) and np.array_equal(b1, b2)  # the same model bit for bit
+    assert quiet.complete and loaded.complete and loaded.steps_run == loaded.steps_planned
+    capped = train_network(data, 4.0, schedule.replace(max_wall_s=20.0), seed=3, device="cpu")
+    assert capped.stopped_by == "wall" and not capped.complete and capped.steps_run < capped.steps_planned

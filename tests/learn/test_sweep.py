@@ -163,12 +163,12 @@ def test_repeated_or_empty_gammas(small_labels, tmp_path):
         run_sweep(small_labels, tmp_path, TrainOptions(gammas=()))
 
 
-@pytest.mark.slow
-def test_parallel_sweep_matches_serial(small_labels, tmp_path):
-    sched = FAST.with_epochs(3).replace(max_wall_s=None)
+def test_parallel_sweep_matches_serial_bit_for_bit(small_labels, tmp_path):
+    sched = FAST.with_epochs(3)
     base = dict(gammas=(0.0, 4.0), schedule=sched, hidden=(16, 16))
-    par = run_sweep(small_labels, tmp_path / "p", TrainOptions(**base, workers=2))
-    ser = run_sweep(small_labels, tmp_path / "s", TrainOptions(**base, workers=1))
+    par = run_sweep(small_labels, tmp_path / "p", TrainOptions(**base, workers=2))  # a pool of two processes
+    ser = run_sweep(small_labels, tmp_path / "s", TrainOptions(**base, workers=1))  # in this process
     for a, b in zip(par.rows, ser.rows, strict=True):
-        wa, wb = load_bundle(tmp_path / "p" / a["bundle"]).weights, load_bundle(tmp_path / "s" / b["bundle"]).weights
-        assert all(np.allclose(x, y, atol=1e-5) for (x, _), (y, _) in zip(wa, wb, strict=True))
+        assert a["complete"] and b["complete"] and a["steps_run"] == b["steps_run"] == a["steps_planned"]
+        assert (tmp_path / "p" / a["bundle"] / "model.npz").read_bytes() == (
+            tmp_path / "s" / b["bundle"] / "model.npz").read_bytes()
