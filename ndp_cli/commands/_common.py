@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import re
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -112,6 +115,54 @@ def _is_cli_exception(exc: BaseException) -> bool:
     return type(exc).__module__.split(".")[0] in ("typer", "click")
 
 
+# A staging folder of ndp_cli.artifacts: ".<name>.ndp-<pid>.<random>.tmp/<name>" stands for "<name>".
+_STAGING = re.compile(r"/\.(?P<name>[^/]+)\.ndp-\d+\.[^/]+\.tmp/(?P=name)(?=/|$)")
+_OS_ERRORS: tuple[tuple[type[OSError], str], ...] = (
+    (FileNotFoundError, "no such file or folder; check the path"),
+    (PermissionError, "permission denied; check its permissions, or choose another path"),
+    (IsADirectoryError, "is a folder; expected a file"),
+    (NotADirectoryError, "a part of this path is a file, not a folder; choose another path"),
+    (FileExistsError, "already exists; remove it or choose another path"),
+)
+# Local names under which library frames hold the file they are reading (numpy, pandas, pyarrow, zipfile).
+_FILE_LOCALS = ("file", "filename", "path", "source", "fname")
+
+
+def user_path(path: str | Path) -> str:
+    """``path`` as the user named it: a staging folder of an atomic write replaced by its target."""
+    return _STAGING.sub(lambda m: "/" + m.group("name"), str(path))
+
+
+def _file_in_traceback(exc: BaseException) -> str | None:
+    """The file the innermost library frame was reading, when the exception does not name one."""
+    tb, frames = exc.__traceback__, []
+    while tb is not None:
+        frames.append(tb.tb_frame)
+        tb = tb.tb_next
+    for frame in reversed(frames):
+        for name in _FILE_LOCALS:
+            value = frame.f_locals.get(name)
+            if isinstance(value, (str, os.PathLike)) and len(os.fspath(value)) < 4096 and Path(value).is_file():
+                return os.fspath(value)
+    return None
+
+
+def error_line(exc: BaseException) -> str:
+    """One line about ``exc`` that names the user's path and what to do (no staging paths, no repr)."""
+    text = str(exc).strip()
+    first = text.splitlines()[0] if text else type(exc).__name__
+    if isinstance(exc, NdpError):
+        return user_path(first)
+    if isinstance(exc, OSError) and exc.filename:
+        what = next((hint for kind, hint in _OS_ERRORS if isinstance(exc, kind)), exc.strerror or first)
+        return f"{user_path(exc.filename)}: {what}"
+    where = _file_in_traceback(exc)
+    if where is not None:
+        return f"{user_path(where)}: unreadable ({type(exc).__name__}: {user_path(first)}); the file is damaged " \
+               "or not of the expected kind"
+    return f"{type(exc).__name__}: {user_path(first)} (run 'ndp --debug ...' for the traceback)"
+
+
 def stage_errors(fn: F) -> F:
     """Turn stage exceptions into ``ERROR: <one line>`` and exit code 2 (tracebacks with --debug)."""
 
@@ -127,10 +178,7 @@ def stage_errors(fn: F) -> F:
                 raise
             if debug_enabled():
                 traceback.print_exc(file=sys.stderr)
-            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            if not isinstance(exc, NdpError):
-                message = f"{type(exc).__name__}: {message} (run 'ndp --debug ...' for the traceback)"
-            err_console.print(f"ERROR: {message}", markup=False, soft_wrap=True)
+            err_console.print(f"ERROR: {error_line(exc)}", markup=False, soft_wrap=True)
             raise typer.Exit(2) from None
 
     return wrapper  # type: ignore[return-value]

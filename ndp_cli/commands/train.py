@@ -84,6 +84,8 @@ def register(app: typer.Typer) -> None:
             hidden_sizes = tuple(int(v) for v in hidden.split(",") if v.strip())
         except ValueError:
             raise NdpError(f"--hidden {hidden!r}: expected comma-separated integers, e.g. 128,64,128") from None
+        if not hidden_sizes or min(hidden_sizes) < 1:
+            raise NdpError(f"--hidden {hidden!r}: expected one or more layer sizes of at least 1, e.g. 128,64,128")
         if device not in ("auto", "cpu", "cuda"):
             raise NdpError(f"--device {device!r}: expected auto, cpu or cuda")
         schedule = PAPER if paper else FAST

@@ -199,6 +199,8 @@ def _vehicle_forces(
 
 def _check_columns(table: pd.DataFrame, source: Path) -> None:
     """Refuse a flight table whose state columns are NaN throughout for a vehicle (nothing could be labelled)."""
+    if table.empty:
+        raise InputDataError("the flight table has no rows; re-run 'ndp ingest'", path=source)
     state = list(tables.POSITION + tables.VELOCITY + tables.QUATERNION)
     for ns, rows in table.groupby("vehicle", sort=True):
         empty = [c for c in state if c in rows.columns and not np.isfinite(rows[c].to_numpy(dtype=float)).any()]

@@ -283,7 +283,12 @@ def build_flight_table(streams: list[VehicleStreams], options: CanonicalOptions 
     for vs in streams:
         cleaned[vs.ns] = {k: _clean(vs.ns, k, t, cols) for k, (t, cols) in _streams_columns(vs).items()}
         if len(cleaned[vs.ns]["odometry"].t_s) < 2:
-            raise InputDataError(f"vehicle '{vs.ns}': fewer than 2 valid odometry samples")
+            report = cleaned[vs.ns]["odometry"].report
+            why = ", ".join(f"{n} {reason.replace('_', ' ')}" for reason, n in report.dropped.items() if n)
+            raise InputDataError(
+                f"vehicle '{vs.ns}': fewer than 2 valid odometry samples ({report.kept} of {report.samples} kept"
+                + (f"; dropped: {why}" if why else "") + "); expected finite values at increasing times"
+            )
 
     offsets = {ns: 0.0 for ns in names}
     clock: dict[str, dict] = {}

@@ -169,6 +169,12 @@ def _vehicle_entry(vehicle_file: Path | None) -> dict[str, Any]:
     return {"path": str(vehicle_file), "sha256": sha256_file(vehicle_file)}
 
 
+def _blamed(exc: InputDataError, sources: list[LogSource]) -> str:
+    """The logs an error about named vehicles comes from (all of them when it names none)."""
+    named = [str(s.path) for s in sources if any(f"'{vs.ns}'" in str(exc) for vs in s.streams)]
+    return ", ".join(named or [str(s.path) for s in sources])
+
+
 def ingest(
     logs: list[str | Path], out: str | Path, options: IngestOptions = IngestOptions(), *, overwrite: bool = False
 ) -> IngestResult:
@@ -190,7 +196,9 @@ def ingest(
             per_flight.append(build_flight_table(streams, canon))
         except InputDataError as exc:
             if len(groups) == 1:
-                raise
+                if exc.path is not None:
+                    raise
+                raise InputDataError(str(exc), path=_blamed(exc, [sources[k] for k in members])) from None
             listed = ", ".join(str(sources[k].path) for k in members)
             raise InputDataError(f"flight {len(per_flight)} ({listed}): {exc}") from None
     flight = _merge(per_flight)
