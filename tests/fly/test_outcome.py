@@ -43,7 +43,7 @@ def test_hold_after_nmpc_failures_exits_3_and_keeps_the_earlier_run(short_plan, 
     assert r.exit_code == 0, r.output
     good = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert is_complete_run(out)
-    failing_nmpc["after"] = 400  # both vehicles airborne (about 4 s), then every solve fails
+    failing_nmpc["after"] = 200  # both vehicles airborne (about 2 s), then every solve fails
     r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(out)])
     assert r.exit_code == 3, r.output
     assert "FAILED: round 1: uav0: failsafe_hold (10 consecutive NMPC failures)" in r.output
@@ -63,20 +63,20 @@ def test_hold_after_nmpc_failures_exits_3_and_keeps_the_earlier_run(short_plan, 
 
 
 def test_a_failed_run_at_a_new_path_is_written_there_and_overwrite_replaces(short_plan, tmp_path, failing_nmpc):
-    failing_nmpc["after"] = 400
+    failing_nmpc["after"] = 200
     out = tmp_path / "new"
     result = fly(short_plan, out, FlyOptions(controller="nmpc"))
     assert result.out == out and result.status == "failed" and _summary(out)["status"] == "failed"
     failing_nmpc["after"] = 10**9
     good = fly(short_plan, out, FlyOptions(controller="nmpc"))
     assert good.out == out and good.ok and is_complete_run(out)  # a complete run replaces a failed one
-    failing_nmpc["after"] = failing_nmpc["n"] + 400
+    failing_nmpc["after"] = failing_nmpc["n"] + 200
     forced = fly(short_plan, out, FlyOptions(controller="nmpc"), overwrite=True)
     assert forced.out == out and forced.status == "failed"
 
 
 def test_no_round_after_a_failed_one(short_plan, tmp_path, failing_nmpc):
-    failing_nmpc["after"] = 400
+    failing_nmpc["after"] = 200
     result = fly(short_plan, tmp_path / "run", FlyOptions(controller="nmpc", rounds=3))
     assert result.summary["rounds"] == 1 and result.status == "failed"
     assert sorted(p.name for p in (tmp_path / "run" / "rounds").iterdir()) == ["round_01"]
@@ -86,7 +86,7 @@ def test_the_sweep_task_fails_with_the_reason(short_plan, tmp_path, failing_nmpc
     from ndp_cli.errors import NdpError
     from ndp_cli.fly.tasks import fly_round
 
-    failing_nmpc["after"] = 400
+    failing_nmpc["after"] = 200
     with pytest.raises(NdpError, match="failsafe_hold"):
         fly_round(tmp_path / "task", str(short_plan), "nmpc")
 
