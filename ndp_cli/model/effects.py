@@ -1,28 +1,41 @@
 """Named physical effects: parametric force and torque terms that augment the nominal model.
 
-World ENU, body FLU, Hamilton ``q = [w, x, y, z]`` body to world, rotor speed in kRPM.
+World ENU, body FLU, Hamilton ``q = [w, x, y, z]`` body to world, rotor speed in kRPM,
+collective thrust ``f_c`` in N (``k_t sum Omega^2`` of the vehicle file: the NMPC's input).
 
-API (small on purpose, so the SITL, ``ndp label`` and the NMPC can share it):
+API (small on purpose, so the SITL, ``ndp label``, ``ndp diagnose`` and the NMPC share it):
 
 - ``load_effects(vehicle) -> list[Effect]``: the effects in a vehicle file's
   ``[effects.<name>]`` tables, each holding its parameter values, checked
   against the parameter's physical range (unknown names and values out of
-  range raise :class:`~ndp_cli.errors.VehicleFileError`).
+  range raise :class:`~ndp_cli.errors.VehicleFileError` naming ``effects.<name>.<param>``).
 - ``EffectInputs``: one contiguous, evenly sampled stretch of flight
   (``t_s`` (n,), ``p_W``, ``v_W``, ``q``, ``omega_B``, optional
   ``rotor_speed_krpm`` (n, 4), ``vbat_v`` (n,), ``neighbor_dp_W`` (n, 3) =
   nearest neighbour above minus ego, NaN where there is none).
 - ``Effect.wrench(inputs) -> (force_W (n, 3) N, torque_B (n, 3) N m)``,
-  ``Effect.force_W(inputs)``; ``Effect.casadi_force_W(p_W, v_W, q, f_c_n,
-  neighbor_dp_W=None)`` for the effects that are a memoryless function of the
-  NMPC's state and input (motor lag, latency and the rotor-speed-scaled drag
-  are not, and raise :class:`NotImplementedError`).
+  ``Effect.force_W(inputs)``: the form over logged samples (labels, diagnosis).
 - ``total_wrench(effects, inputs)``: the sum of several effects.
+
+Memoryless effects (``Effect.memoryless``: the force is a function of ``p, v, q, f_c``
+and, for the downwash, the neighbour's offset) are written once, in
+``Effect._force``, over numpy arrays or CasADi symbols alike. That one
+expression gives every consumer its form:
+
+- ``casadi_force_W(p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W=None)``: CasADi, for the NMPC's dynamics;
+- ``force_W(inputs)``: numpy over a flight, ``f_c`` from the logged rotor speeds (``ndp label --model``);
+- ``state_force_W(p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W=None)``: numpy at NMPC states
+  (reference feed-forward, the in-process closed-loop plant);
+- ``sitl_force_W(p_W, v_W, R_WB, rotor_speed_krpm, vehicle, neighbor_dp_W=None)``: per vehicle of a
+  SITL frame, from rotation matrices (or quaternions) and rotor speeds, the layout of the SITL's state.
+
+Effects with memory (motor lag, latency) and those needing data outside the NMPC's state
+(battery sag) have only the flight form; ``casadi_force_W`` raises :class:`NotImplementedError`.
 
 A new candidate is a subclass of :class:`Effect` with ``name``,
 ``description``, ``parameters`` (each with unit and physical range),
 ``requires`` (the data it needs: ``rotor_speed``, ``neighbor``, ``battery``)
-and ``_wrench``; add it to :data:`EFFECTS` with :func:`register`.
+and ``_force`` (memoryless) or ``_wrench``; add it to :data:`EFFECTS` with :func:`register`.
 """
 
 from __future__ import annotations
@@ -36,7 +49,7 @@ import numpy as np
 
 from ndp_cli.errors import VehicleFileError
 from ndp_cli.model.dynamics import thrust_axis_world, wrench_from_rotor_speeds
-from ndp_cli.model.frames import _is_casadi, _parts, _stack, quat_conjugate, quat_rotate
+from ndp_cli.model.frames import _is_casadi, _parts, _stack, quat_conjugate, quat_from_rotmat, quat_rotate
 from ndp_cli.model.vehicle import Vehicle
 
 # Keys an [effects.<name>] table may hold besides its parameters (fit evidence, free text).
@@ -138,13 +151,27 @@ def _norm(v: Any) -> Any:
     return np.sqrt(x * x + y * y + z * z)
 
 
+def _sqrt(x: Any) -> Any:
+    if _is_casadi(x):
+        import casadi as ca
+
+        return ca.sqrt(x)
+    return np.sqrt(x)
+
+
 def _scale(vec: Any, s: Any) -> Any:
     x, y, z = _parts(vec, 3)
     return _stack([x * s, y * s, z * s])
 
 
+def _constant(theta: Sequence[Any], like: Any) -> Any:
+    """The 3-vector ``theta`` broadcast to the shape (or symbol type) of ``like``."""
+    zero = 0.0 * _parts(like, 3)[0]
+    return _stack([theta[0] + zero, theta[1] + zero, theta[2] + zero])
+
+
 class Effect:
-    """A named physical effect with parameter values; subclasses define the physics in ``_wrench``."""
+    """A named physical effect with parameter values; subclasses define the physics in ``_force`` or ``_wrench``."""
 
     name: ClassVar[str]
     description: ClassVar[str]
@@ -152,6 +179,9 @@ class Effect:
     requires: ClassVar[frozenset[str]] = frozenset()
     primary: ClassVar[str]  # the parameter a report leads with
     regressor: ClassVar[str] = ""  # what the effect's force grows with (for plots)
+    memoryless: ClassVar[bool] = False  # a function of (p, v, q, f_c) [and the neighbour's offset]: ``_force``
+    uses_thrust: ClassVar[bool] = False  # its force needs the collective thrust
+    interaction: ClassVar[bool] = False  # caused by another vehicle (not in one vehicle's own dynamics)
 
     def __init__(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None = None):
         names = [p.name for p in self.parameters]
@@ -194,7 +224,7 @@ class Effect:
         """The data this effect needs that ``inputs`` lacks."""
         return sorted(self.requires - inputs.available)
 
-    # --- evaluation ------------------------------------------------------------------------------
+    # --- evaluation over a flight ----------------------------------------------------------------
     def wrench(self, inputs: EffectInputs, theta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Force in the world frame (n, 3) N and torque in the body frame (n, 3) N m.
 
@@ -208,12 +238,57 @@ class Effect:
     def force_W(self, inputs: EffectInputs) -> np.ndarray:
         return self.wrench(inputs)[0]
 
-    def casadi_force_W(self, p_W: Any, v_W: Any, q: Any, f_c_n: Any, neighbor_dp_W: Any = None) -> Any:
-        """The force as a CasADi expression of the NMPC's state and collective thrust."""
-        raise NotImplementedError(f"effect '{self.name}' is not a memoryless function of the NMPC state and input")
-
     def _wrench(self, inputs: EffectInputs, theta: np.ndarray) -> tuple[Any, Any]:
+        """The flight form of a memoryless effect: ``_force`` at the logged states and rotor thrust."""
+        if not self.memoryless:
+            raise NotImplementedError
+        f_c = inputs.nominal_wrench()[0] if self.uses_thrust else np.zeros(inputs.n)
+        force = self._force(theta, inputs.p_W, inputs.v_W, inputs.q, f_c, inputs.vehicle, inputs.neighbor_dp_W)
+        return force, self._torque(inputs, theta)
+
+    def _torque(self, inputs: EffectInputs, theta: np.ndarray) -> Any:
+        return None
+
+    # --- the one definition of a memoryless effect and its forms ----------------------------------
+    def _force(self, theta: Sequence[Any], p_W: Any, v_W: Any, q: Any, f_c_n: Any, vehicle: Vehicle,
+               neighbor_dp_W: Any) -> Any:
+        """World force (N) from the parameters ``theta`` and the state; numpy (..., 3) or CasADi (3, 1)."""
         raise NotImplementedError
+
+    def _require_memoryless(self) -> None:
+        if not self.memoryless:
+            raise NotImplementedError(
+                f"effect '{self.name}' is not a memoryless function of the NMPC state and input"
+            )
+
+    def casadi_force_W(self, p_W: Any, v_W: Any, q: Any, f_c_n: Any, vehicle: Vehicle,
+                       neighbor_dp_W: Any = None) -> Any:
+        """The force as a CasADi expression of the NMPC's state ``p, v, q`` and collective thrust ``f_c``."""
+        self._require_memoryless()
+        return self._force([float(t) for t in self.theta], p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W)
+
+    def state_force_W(self, p_W: Any, v_W: Any, q: Any, f_c_n: Any, vehicle: Vehicle,
+                      neighbor_dp_W: Any = None) -> np.ndarray:
+        """The force (..., 3) at NMPC states (numpy arrays ``(..., 3)``, ``(..., 4)``, ``f_c`` ``(...)``)."""
+        self._require_memoryless()
+        p, v, qq = (np.asarray(a, dtype=float) for a in (p_W, v_W, q))
+        f_c = np.asarray(f_c_n, dtype=float)
+        dp = None if neighbor_dp_W is None else np.asarray(neighbor_dp_W, dtype=float)
+        shape = np.broadcast_shapes(p.shape[:-1], v.shape[:-1], qq.shape[:-1], f_c.shape)
+        out = self._force(self.theta, p, v, qq, f_c, vehicle, dp)
+        return np.broadcast_to(np.asarray(out, dtype=float), shape + (3,)).copy()
+
+    def sitl_force_W(self, p_W: np.ndarray, v_W: np.ndarray, R_WB: np.ndarray, rotor_speed_krpm: np.ndarray,
+                     vehicle: Vehicle, neighbor_dp_W: np.ndarray | None = None) -> np.ndarray:
+        """The force (n, 3) on each vehicle of a SITL frame.
+
+        ``p_W``, ``v_W`` (n, 3); ``R_WB`` (n, 3, 3) body -> world (or quaternions (n, 4)); the rotors'
+        speeds (n, 4) kRPM, whose thrust is ``k_t sum Omega^2`` of ``vehicle``.
+        """
+        R = np.asarray(R_WB, dtype=float)
+        q = quat_from_rotmat(R) if R.shape[-1] == 3 else R
+        f_c = np.asarray(wrench_from_rotor_speeds(np.asarray(rotor_speed_krpm, dtype=float), vehicle)[0])
+        return self.state_force_W(p_W, v_W, q, f_c, vehicle, neighbor_dp_W)
 
     def __repr__(self) -> str:
         vals = ", ".join(f"{k}={v:.4g}" for k, v in self.values.items())
@@ -243,13 +318,13 @@ class ThrustCoefficientError(Effect):
     requires = frozenset({"rotor_speed"})
     primary = "relative_error"
     regressor = "collective thrust (N)"
+    memoryless = uses_thrust = True
 
-    def _wrench(self, inputs, theta):
-        f_c, tau = inputs.nominal_wrench()
-        return inputs.z_W * (theta[0] * f_c)[:, None], np.asarray(theta[0])[..., None] * tau
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        return _scale(thrust_axis_world(q), theta[0] * f_c_n)
 
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        return _scale(thrust_axis_world(q), self.theta[0] * f_c_n)
+    def _torque(self, inputs, theta):
+        return np.asarray(theta[0])[..., None] * inputs.nominal_wrench()[1]
 
 
 @register
@@ -262,21 +337,15 @@ class MassError(Effect):
     requires = frozenset({"rotor_speed"})
     primary = "mass_error_kg"
     regressor = "collective thrust (N)"
+    memoryless = uses_thrust = True
 
-    def _factor(self, inputs_vehicle: Vehicle, dm: float) -> float:
-        return -dm / np.maximum(inputs_vehicle.mass_kg + dm, 1e-3)
-
-    def _wrench(self, inputs, theta):
-        f_c, _ = inputs.nominal_wrench()
-        return inputs.z_W * (self._factor(inputs.vehicle, theta[0]) * f_c)[:, None], None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None, vehicle: Vehicle | None = None):
-        if vehicle is None:
-            raise ValueError("mass_error needs the vehicle for its CasADi form")
-        return _scale(thrust_axis_world(q), self._factor(vehicle, self.theta[0]) * f_c_n)
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        dm = theta[0]
+        factor = -dm / np.maximum(vehicle.mass_kg + dm, 1e-3)
+        return _scale(thrust_axis_world(q), factor * f_c_n)
 
 
-def _body_drag(v_W: Any, q: Any, d_xy: float, d_z: float, scale: Any = 1.0) -> Any:
+def _body_drag(v_W: Any, q: Any, d_xy: Any, d_z: Any, scale: Any = 1.0) -> Any:
     vx, vy, vz = _parts(quat_rotate(quat_conjugate(q), v_W), 3)
     f_B = _stack([-d_xy * vx * scale, -d_xy * vy * scale, -d_z * vz * scale])
     return quat_rotate(q, f_B)
@@ -292,29 +361,28 @@ class RotorDrag(Effect):
     )
     primary = "d_xy_nspm"
     regressor = "body velocity (m/s)"
+    memoryless = True
 
-    def _wrench(self, inputs, theta):
-        return _body_drag(inputs.v_W, inputs.q, theta[0], theta[1]), None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        return _body_drag(v_W, q, self.theta[0], self.theta[1])
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        return _body_drag(v_W, q, theta[0], theta[1])
 
 
 @register
 class RotorDragScaled(Effect):
     name = "rotor_drag_scaled"
     description = (
-        "Rotor drag growing with rotor speed: f_B = -(sum Omega / (4 Omega_hover)) diag(d_xy, d_xy, d_z) v_B, "
-        "coefficients at the hover rotor speed."
+        "Rotor drag growing with rotor speed: f_B = -s diag(d_xy, d_xy, d_z) v_B with s = sqrt(f_c / (m g)), the "
+        "rotors' RMS speed over the hover speed; coefficients at the hover rotor speed."
     )
     parameters = RotorDrag.parameters
     requires = frozenset({"rotor_speed"})
     primary = "d_xy_nspm"
     regressor = "body velocity (m/s)"
+    memoryless = uses_thrust = True
 
-    def _wrench(self, inputs, theta):
-        scale = np.sum(inputs.rotor_speed_krpm, axis=-1) / (4.0 * inputs.vehicle.hover_rotor_speed_krpm)
-        return _body_drag(inputs.v_W, inputs.q, theta[0], theta[1], scale), None
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        scale = _sqrt(_fmax(f_c_n, 0.0) / vehicle.weight_n)
+        return _body_drag(v_W, q, theta[0], theta[1], scale)
 
 
 @register
@@ -324,19 +392,17 @@ class QuadraticDrag(Effect):
     parameters = (Parameter("c_ns2pm2", "N s^2/m^2", 0.0, 2.0, 0.02, "quadratic drag coefficient"),)
     primary = "c_ns2pm2"
     regressor = "speed (m/s)"
+    memoryless = True
 
-    def _wrench(self, inputs, theta):
-        return self.casadi_force_W(None, inputs.v_W, None, None), None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        return _scale(v_W, -self.theta[0] * _norm(v_W))
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        return _scale(v_W, -theta[0] * _norm(v_W))
 
 
 GROUND_HEIGHT_M = 0.0  # the ground plane, world ENU z
 _GROUND_RATIO_MAX = 0.6  # R / (4 h) is capped here: the Cheeseman-Bennett form diverges at h = R / 4
 
 
-def _ground_factor(pz_m: Any, radius_m: float) -> Any:
+def _ground_factor(pz_m: Any, radius_m: Any) -> Any:
     h = _fmax(pz_m - GROUND_HEIGHT_M, 1e-3)
     ratio = _fmin(radius_m / (4.0 * h), _GROUND_RATIO_MAX)
     return 1.0 / (1.0 - ratio * ratio) - 1.0
@@ -353,21 +419,17 @@ class GroundEffect(Effect):
     requires = frozenset({"rotor_speed"})
     primary = "rotor_radius_m"
     regressor = "height above ground (m)"
+    memoryless = uses_thrust = True
 
-    def _wrench(self, inputs, theta):
-        f_c, _ = inputs.nominal_wrench()
-        factor = _ground_factor(inputs.p_W[:, 2], theta[0])
-        return inputs.z_W * (factor * f_c)[:, None], None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        return _scale(thrust_axis_world(q), _ground_factor(_parts(p_W, 3)[2], self.theta[0]) * f_c_n)
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        return _scale(thrust_axis_world(q), _ground_factor(_parts(p_W, 3)[2], theta[0]) * f_c_n)
 
 
 DOWNWASH_REFERENCE_SEPARATION_M = 1.0
 _DOWNWASH_GATE_M = 0.05  # width of the smooth switch-on as the neighbour rises above the ego vehicle
 
 
-def _downwash_fz(dp_W: Any, force_n: float, decay_m: float, radius_m: float) -> Any:
+def _downwash_fz(dp_W: Any, force_n: Any, decay_m: Any, radius_m: Any) -> Any:
     dx, dy, dz = _parts(dp_W, 3)
     above = _fmax(dz, 0.0)
     gate = 1.0 / (1.0 + _exp(-dz / _DOWNWASH_GATE_M))
@@ -397,6 +459,13 @@ class Downwash(Effect):
     requires = frozenset({"neighbor", "rotor_speed"})
     primary = "force_n"
     regressor = "vertical separation to the neighbour (m)"
+    memoryless = interaction = True
+
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        if neighbor_dp_W is None:
+            raise ValueError("downwash needs the neighbour's relative position")
+        fz = _downwash_fz(neighbor_dp_W, *theta[:3])
+        return _stack([0.0 * fz, 0.0 * fz, fz])
 
     def _wrench(self, inputs, theta):
         force = np.zeros((inputs.n, 3))
@@ -406,12 +475,6 @@ class Downwash(Effect):
         ok = np.isfinite(dp[:, 2])
         force[ok, 2] = _downwash_fz(dp[ok], *(np.broadcast_to(th, (inputs.n,))[ok] for th in theta))
         return force, None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        if neighbor_dp_W is None:
-            raise ValueError("downwash needs the neighbour's relative position")
-        fz = _downwash_fz(neighbor_dp_W, *self.theta)
-        return _stack([0.0 * fz, 0.0 * fz, fz])
 
 
 def first_order_lag(t_s: np.ndarray, x: np.ndarray, time_constant_s: float) -> np.ndarray:
@@ -471,12 +534,10 @@ class ForceBias(Effect):
     )
     primary = "fz_n"
     regressor = "time (s)"
+    memoryless = True
 
-    def _wrench(self, inputs, theta):
-        return np.broadcast_to(theta, (inputs.n, 3)), None
-
-    def casadi_force_W(self, p_W, v_W, q, f_c_n, neighbor_dp_W=None):
-        return _stack([self.theta[0] + 0.0 * f_c_n, self.theta[1] + 0.0 * f_c_n, self.theta[2] + 0.0 * f_c_n])
+    def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
+        return _constant(theta, v_W)
 
 
 @register

@@ -51,30 +51,84 @@ def test_ground_effect_is_cheeseman_bennett(vehicle):
     np.testing.assert_allclose(np.linalg.norm(f, axis=-1), expected, rtol=1e-12)
 
 
-def test_casadi_forms_match_numpy(vehicle):
+MEMORYLESS = {"rotor_drag", "rotor_drag_scaled", "quadratic_drag", "ground_effect", "mass_error",
+              "thrust_coefficient_error", "force_bias", "downwash"}
+
+
+def _random_state(vehicle, rng, n):
+    """Random states: positions (some in ground effect), velocities, unit attitudes, rotor speeds, neighbours."""
+    from ndp_cli.model.frames import quat_normalize
+
+    p = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(0.02, 3.0, n)])
+    v = rng.uniform(-4, 4, (n, 3))
+    q = quat_normalize(rng.normal(size=(n, 4)))
+    rotors = rng.uniform(vehicle.rotor_speed_min_krpm, vehicle.rotor_speed_max_krpm, (n, 4))
+    dp = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.uniform(-0.5, 2.0, n)])
+    return p, v, q, rotors, dp
+
+
+def _random_values(cls, rng):
+    return {p.name: rng.uniform(max(p.low, -5.0), min(p.high, 5.0)) for p in cls.parameters}
+
+
+def test_memoryless_effects_have_casadi_numpy_and_sitl_forms_that_agree(vehicle):
+    """Every memoryless effect: the NMPC's CasADi form, the labels' numpy form over a flight, the numpy form at
+    NMPC states and the SITL's form from rotation matrices and rotor speeds agree to 1e-9 N at random states."""
     import casadi as ca
 
-    x = _inputs(vehicle)
-    f_c = vehicle.k_t_n_per_krpm2 * np.sum(x.rotor_speed_krpm**2, axis=-1)
-    cases = {
-        "rotor_drag": {"d_xy_nspm": 0.3, "d_z_nspm": 0.1},
-        "quadratic_drag": {"c_ns2pm2": 0.05},
-        "ground_effect": {"rotor_radius_m": 0.1},
-        "downwash": {"force_n": 4.0, "decay_length_m": 0.7, "radius_m": 0.35},
-        "thrust_coefficient_error": {"relative_error": 0.08},
-        "force_bias": {"fx_n": 0.1, "fy_n": -0.2, "fz_n": 0.3},
-    }
-    p, v, q, dp = ca.SX.sym("p", 3), ca.SX.sym("v", 3), ca.SX.sym("q", 4), ca.SX.sym("dp", 3)
-    fc = ca.SX.sym("fc")
-    for name, values in cases.items():
-        e = EFFECTS[name](values)
-        fun = ca.Function("f", [p, v, q, fc, dp], [e.casadi_force_W(p, v, q, fc, dp)])
-        want = e.force_W(x)
-        for k in (0, 25, 49):
-            got = np.array(fun(x.p_W[k], x.v_W[k], x.q[k], f_c[k], x.neighbor_dp_W[k])).ravel()
-            np.testing.assert_allclose(got, want[k], rtol=1e-9, atol=1e-12, err_msg=name)
-    with pytest.raises(NotImplementedError):
-        EFFECTS["motor_lag"]().casadi_force_W(p, v, q, fc)
+    from ndp_cli.model.dynamics import wrench_from_rotor_speeds
+    from ndp_cli.model.frames import quat_to_rotmat
+
+    assert {n for n, c in EFFECTS.items() if c.memoryless} == MEMORYLESS
+    rng = np.random.default_rng(7)
+    n = 200
+    p, v, q, rotors, dp = _random_state(vehicle, rng, n)
+    f_c = np.asarray(wrench_from_rotor_speeds(rotors, vehicle)[0])
+    inputs = EffectInputs(vehicle, np.arange(n) * 0.01, p, v, q, np.zeros((n, 3)), rotors, None, dp)
+    ps, vs, qs, dps = ca.SX.sym("p", 3), ca.SX.sym("v", 3), ca.SX.sym("q", 4), ca.SX.sym("dp", 3)
+    fcs = ca.SX.sym("fc")
+    for name in sorted(MEMORYLESS):
+        for trial in range(3):
+            e = EFFECTS[name](_random_values(EFFECTS[name], rng))
+            flight = e.force_W(inputs)
+            fun = ca.Function("f", [ps, vs, qs, fcs, dps], [e.casadi_force_W(ps, vs, qs, fcs, vehicle, dps)])
+            symbolic = np.array(fun.map(n)(p.T, v.T, q.T, f_c[None, :], dp.T)).T
+            state = e.state_force_W(p, v, q, f_c, vehicle, dp)
+            sitl = e.sitl_force_W(p, v, quat_to_rotmat(q), rotors, vehicle, dp)
+            assert np.abs(flight).max() > 1e-3, name  # the states exercise the effect
+            for form, got in (("casadi", symbolic), ("state", state), ("sitl", sitl)):
+                np.testing.assert_allclose(got, flight, rtol=0, atol=1e-9, err_msg=f"{name} {form} {trial}")
+            one = e.state_force_W(p[3], v[3], q[3], f_c[3], vehicle, dp[3])  # a single state
+            np.testing.assert_allclose(one, flight[3], rtol=0, atol=1e-9)
+    for name in sorted(set(EFFECTS) - MEMORYLESS):
+        with pytest.raises(NotImplementedError, match=name):
+            EFFECTS[name]().casadi_force_W(ps, vs, qs, fcs, vehicle)
+
+
+def test_memoryless_effects_against_closed_forms(vehicle):
+    """Reference numbers computed independently (scipy rotations, the true-mass model)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    p, v, q, rotors, dp = _random_state(vehicle, rng, 50)
+    f_c = vehicle.k_t_n_per_krpm2 * np.sum(rotors**2, axis=1)
+    R = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    v_B = np.einsum("nji,nj->ni", R, v)
+    D = np.array([0.4, 0.4, 0.15])
+    scaled = EFFECTS["rotor_drag_scaled"]({"d_xy_nspm": 0.4, "d_z_nspm": 0.15}).state_force_W(p, v, q, f_c, vehicle)
+    want = np.einsum("nij,nj->ni", R, -D * v_B) * np.sqrt(f_c / vehicle.weight_n)[:, None]
+    np.testing.assert_allclose(scaled, want, atol=1e-12)
+    # mass error: the nominal model plus the effect accelerates as the true vehicle, f_c z_B / (m + dm) - g
+    dm = 0.07
+    f = EFFECTS["mass_error"]({"mass_error_kg": dm}).state_force_W(p, v, q, f_c, vehicle)
+    a_model = (f_c[:, None] * R[:, :, 2] + f) / vehicle.mass_kg
+    np.testing.assert_allclose(a_model, f_c[:, None] * R[:, :, 2] / (vehicle.mass_kg + dm), atol=1e-12)
+    # at hover rotor speed the scaled drag equals the linear one
+    hover = np.full((1, 4), vehicle.hover_rotor_speed_krpm)
+    a = EFFECTS["rotor_drag_scaled"]({"d_xy_nspm": 0.4, "d_z_nspm": 0.15}).sitl_force_W(p[:1], v[:1], q[:1], hover,
+                                                                                          vehicle)
+    b = EFFECTS["rotor_drag"]({"d_xy_nspm": 0.4, "d_z_nspm": 0.15}).state_force_W(p[:1], v[:1], q[:1], 0.0, vehicle)
+    np.testing.assert_allclose(a, b, atol=1e-12)
 
 
 def test_first_order_lag_step_reaches_63_percent_after_tau():
