@@ -368,7 +368,7 @@ class _Flight:
                 continue
             if link.state.on_ground and not self.record.logs[name].rows["t_s"]:
                 _safe(events, t(), name, "disarm", link.disarm)  # never took off: stop the rotors
-            elif _safe(events, t(), name, "land", link.land):
+            elif link.state.armed and _safe(events, t(), name, "land", link.land):  # (one disarmed is down)
                 _event(events, t(), name, "land")
         if any(self.arm_sent):
             try:
