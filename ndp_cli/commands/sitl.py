@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ndp_cli.commands._common import console, stage_errors
+from ndp_cli.commands._common import console, overwrite_option, stage_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -82,6 +82,7 @@ def register(app: typer.Typer) -> None:
         formats: str = typer.Option("mcap,bag", "--formats", help="Log formats: mcap, bag, db3 (comma separated)."),
         vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
         client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Fly a downwash campaign through MAVLink (lockstep) and log it as MAVROS topics.
 
@@ -106,6 +107,10 @@ def register(app: typer.Typer) -> None:
         if style == "cover" and cover is None:
             raise NdpError("a 'cover' campaign is designed from an experiment plan: give --cover PLAN.toml",
                            field="--cover")
+        from ndp_cli.artifacts import check_output_dir
+        from ndp_cli.sim.campaign import STAGE
+
+        check_output_dir(out, [scenario, cover], stage=STAGE, overwrite=overwrite)  # before the flight
         scen = load_scenario(scenario)
         opts = CampaignOptions(duration_s=duration_s, seed=seed, formats=fmts, style=style,
                                cover_plan=str(cover) if cover is not None else None)
@@ -117,7 +122,7 @@ def register(app: typer.Typer) -> None:
                 bar.update(task, completed=t_s, total=total_s)
 
             result = run_campaign(out, opts, scen, port_bases=(vehicle_port_base, client_port_base),
-                                  progress=progress)
+                                  progress=progress, overwrite=overwrite)
         console.print(f"collected {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s wall "
                       f"({result.sim_time_s / result.wall_time_s:.1f}x real time), {result.passes} passes, "
                       f"{result.samples} odometry samples per vehicle, closest approach "
