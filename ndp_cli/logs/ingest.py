@@ -141,8 +141,11 @@ def _merge(flights: list[FlightTable]) -> FlightTable:
     )
 
 
-def read_log(path: str | Path, layout: TopicLayout | None = None, csv_map: Path | None = None) -> LogSource:
-    """Read one log of any supported format (detected from its content)."""
+def read_log(
+    path: str | Path, layout: TopicLayout | None = None, csv_map: Path | None = None, vehicle: Any = None
+) -> LogSource:
+    """Read one log of any supported format (detected from its content); ``vehicle`` gives the thrust curve
+    for logs that hold motor commands instead of rotor speeds."""
     path = Path(path)
     fmt = detect.detect_format(path)
     if fmt in (detect.ROS1, detect.ROS2_FOLDER, detect.DB3, detect.MCAP):
@@ -152,7 +155,7 @@ def read_log(path: str | Path, layout: TopicLayout | None = None, csv_map: Path 
     if fmt == detect.ULOG:
         from ndp_cli.logs.ulog_reader import read_ulog
 
-        return read_ulog(path)
+        return read_ulog(path, vehicle)
     from ndp_cli.logs.csv_reader import read_csv_log
 
     if csv_map is None:
@@ -184,9 +187,12 @@ def ingest(
     out = Path(out)
     inputs = [*logs, options.vehicle_file, options.topics_file, options.csv_map]
     check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
+    from ndp_cli.model.vehicle import load_vehicle
+
     vehicle = _vehicle_entry(options.vehicle_file)
+    model = load_vehicle(options.vehicle_file)
     layout = load_topic_layout(options.topics_file)
-    sources = [_rename(read_log(p, layout, options.csv_map), options.vehicle_name) for p in logs]
+    sources = [_rename(read_log(p, layout, options.csv_map, model), options.vehicle_name) for p in logs]
     groups = assign_flights(sources, options.flight_per_log)
     canon = CanonicalOptions(options.rate_hz, options.max_gap_periods, options.refine_clock, options.max_clock_lag_s)
     per_flight = []

@@ -51,8 +51,10 @@ def test_damaged_body_is_a_one_line_error_not_a_hang(tmp_path):
 def test_a_damaged_message_in_the_data_is_skipped_and_noted(tmp_path):
     good = write_ulog(tmp_path / "uav0.ulg", flight_streams("uav0"))
     data = bytearray(good.read_bytes())
-    middle = len(data) // 2
-    data[middle:middle + 64] = bytes(64)  # zeros: a message of size 0 and type 0, stepped over byte by byte
+    middle = 16  # the first message that starts past the middle of the file
+    while middle < len(data) // 2:
+        middle += 3 + struct.unpack_from("<H", data, middle)[0]
+    data[middle:middle + 2048] = bytes(2048)  # zeros: messages of size 0 and type 0, stepped over byte by byte
     good.write_bytes(bytes(data))
     result = ingest([good], tmp_path / "out")
     assert result.manifest["sources"][0]["notes"] == ["file corruption detected: damaged messages were skipped"]
