@@ -34,6 +34,15 @@ def _summary(folder):
     return json.loads((folder / "summary.json").read_text())
 
 
+def _complete_run_stub(folder):
+    """A folder as a complete earlier ``ndp fly`` run leaves it (manifest and summary), without flying."""
+    folder.mkdir()
+    (folder / "manifest.json").write_text(json.dumps({"tool": "ndp", "stage": "fly", "schema_version": 1,
+                                                      "status": "complete", "interrupted": False}))
+    (folder / "summary.json").write_text(json.dumps({"status": "complete"}))
+    return {p.name: p.read_bytes() for p in folder.iterdir()}
+
+
 def test_hold_after_nmpc_failures_exits_3_and_keeps_the_earlier_run(short_plan, tmp_path, failing_nmpc):
     from ndp_cli.cli import app
 
@@ -55,24 +64,38 @@ def test_hold_after_nmpc_failures_exits_3_and_keeps_the_earlier_run(short_plan, 
     assert all("failsafe_hold" in f for f in s["failure"])
     rm = json.loads((beside / "rounds" / "round_01" / "metrics.json").read_text())
     assert rm["status"] == "failed" and rm["still_armed"] == []  # Hold, then landed and disarmed by the runner
-    # another failure goes beside too, next to the first; a failed run over a failed one replaces it
-    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(out)])
-    assert r.exit_code == 3 and (tmp_path / "run.failed-2").is_dir()
-    r = runner.invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--out", str(beside)])
-    assert r.exit_code == 3 and not (tmp_path / "run.failed.failed").exists()
 
 
-def test_a_failed_run_at_a_new_path_is_written_there_and_overwrite_replaces(short_plan, tmp_path, failing_nmpc):
+def test_failed_runs_go_beside_a_complete_one_and_replace_a_failed_one(short_plan, tmp_path, failing_nmpc):
+    out = tmp_path / "run"
+    good = _complete_run_stub(out)
+    failing_nmpc["after"] = 200
+    first = fly(short_plan, out, FlyOptions(controller="nmpc"))
+    second = fly(short_plan, out, FlyOptions(controller="nmpc"))
+    assert (first.out, second.out) == (tmp_path / "run.failed", tmp_path / "run.failed-2")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == good
+    again = fly(short_plan, first.out, FlyOptions(controller="nmpc"))  # a failed run over a failed one: in place
+    assert again.out == first.out and not (tmp_path / "run.failed.failed").exists()
+
+
+def test_a_failed_run_at_a_new_path_is_written_there_and_a_complete_one_replaces_it(short_plan, tmp_path,
+                                                                                   failing_nmpc):
     failing_nmpc["after"] = 200
     out = tmp_path / "new"
     result = fly(short_plan, out, FlyOptions(controller="nmpc"))
     assert result.out == out and result.status == "failed" and _summary(out)["status"] == "failed"
     failing_nmpc["after"] = 10**9
     good = fly(short_plan, out, FlyOptions(controller="nmpc"))
-    assert good.out == out and good.ok and is_complete_run(out)  # a complete run replaces a failed one
-    failing_nmpc["after"] = failing_nmpc["n"] + 200
+    assert good.out == out and good.ok and is_complete_run(out)
+
+
+def test_overwrite_lets_a_failed_run_replace_a_complete_one(short_plan, tmp_path, failing_nmpc):
+    out = tmp_path / "run"
+    _complete_run_stub(out)
+    failing_nmpc["after"] = 200
     forced = fly(short_plan, out, FlyOptions(controller="nmpc"), overwrite=True)
-    assert forced.out == out and forced.status == "failed"
+    assert forced.out == out and forced.status == "failed" and _summary(out)["status"] == "failed"
+    assert not (tmp_path / "run.failed").exists()
 
 
 def test_no_round_after_a_failed_one(short_plan, tmp_path, failing_nmpc):
