@@ -8,6 +8,11 @@ trajectory server's sampling is timed separately). Wall-clock and thread CPU
 time are both reported: on a shared machine the wall-clock tail is the
 scheduler's, the CPU time is the controller's.
 
+Two modes, each timed the same way: the nominal model, and the model with
+rotor drag (a vehicle file's ``[effects.rotor_drag]``, the size ``ndp diagnose``
+names on the SITL; the plant then has the same drag), whose dynamics and
+Jacobians are denser.
+
 Compared in the same process, on the same QPs:
 - the same functions evaluated in CasADi's virtual machine (no C compiler),
 - CasADi's HPIPM plugin (structured, ``inf`` 1e4) and OSQP plugin solving the
@@ -38,7 +43,10 @@ def _stats_us(values_s: np.ndarray) -> tuple[float, float]:
     return float(np.median(values_s) * 1e6), float(np.percentile(values_s, 99) * 1e6)
 
 
-def _timed_loop(controller, server, steps, disturbance, pace_s=0.0):
+BENCH_DRAG = {"d_xy_nspm": 0.397, "d_z_nspm": 0.149}  # the timing does not depend on the values
+
+
+def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effects=None):
     """Closed loop recording wall and thread-CPU time of each controller step.
 
     ``pace_s``: sleep before each step, as a periodic control task waits for its next period (a task
@@ -49,7 +57,10 @@ def _timed_loop(controller, server, steps, disturbance, pace_s=0.0):
     v = controller.vehicle
     dt = controller.options.control_period_s
     offsets = controller.options.dt_pred_s * np.arange(controller.horizon + 1)
-    f = lambda x, u, fd: nmpc_derivative(x, u, v, fd)  # noqa: E731
+    if plant_effects:
+        f = lambda x, u, fd: nmpc_derivative(x, u, v, fd + plant_effects.state_force_W(x, u[0]))  # noqa: E731
+    else:
+        f = lambda x, u, fd: nmpc_derivative(x, u, v, fd)  # noqa: E731
     x = server.reference(0.0).states[0].copy()
     wall = np.empty(steps)
     cpu = np.empty(steps)
@@ -133,6 +144,22 @@ def main() -> None:
     cmed, cp99 = _stats_us(cpu)
     rmed, rp99 = _stats_us(ref_wall)
     rmse = np.sqrt(np.mean(err[60:] ** 2, axis=0))
+
+    from ndp_cli.control.model_effects import model_effects
+    from ndp_cli.model.effects import EFFECTS, effects_table
+
+    drag = model_effects(vehicle.replace(effects=effects_table([EFFECTS["rotor_drag"](BENCH_DRAG)])))
+    t0 = time.perf_counter()
+    drag_controller = Nmpc(vehicle, NmpcOptions(), drag)
+    drag_setup_s = time.perf_counter() - t0
+    drag_server = TrajectoryServer(server.trajectory, vehicle, effects=drag)
+    dwall, dcpu, dref, derr, _, dstatuses, _ = _timed_loop(
+        drag_controller, drag_server, args.steps, pulse, args.pace_ms * 1e-3, plant_effects=drag
+    )
+    dmed, dp99 = _stats_us(dwall)
+    dcmed, dcp99 = _stats_us(dcpu)
+    drmed, _ = _stats_us(dref)
+    drmse = np.sqrt(np.mean(derr[60:] ** 2, axis=0))
     print(
         f"closed loop: {args.steps} steps of {controller.options.control_period_s * 1e3:.2f} ms, pinned {core}, "
         f"C compiled: {controller.compiled}, setup {setup_s:.2f} s"
@@ -143,6 +170,11 @@ def main() -> None:
     print(f"  trajectory server     wall median {rmed:8.1f} us  p99 {rp99:8.1f} us")
     print(f"  statuses {statuses}, steps with active input bounds {int(np.count_nonzero(active))}")
     print(f"  position RMSE after 1 s (x, y, z) = {np.round(rmse * 1e3, 2)} mm")
+    print(f"with rotor drag in the model (and the plant), setup {drag_setup_s:.2f} s:")
+    print(f"  compiled RTI step     wall median {dmed:8.1f} us  p99 {dp99:8.1f} us  ({dmed / med:.2f}x nominal)")
+    print(f"  compiled RTI step     cpu  median {dcmed:8.1f} us  p99 {dcp99:8.1f} us")
+    print(f"  trajectory server     wall median {drmed:8.1f} us  (feed-forward through the drag)")
+    print(f"  statuses {dstatuses}, position RMSE after 1 s (x, y, z) = {np.round(drmse * 1e3, 2)} mm")
 
     unprepared = simulate(Nmpc(vehicle), server, args.steps, pulse, predict_disturbance=False)
     rmse_zero = unprepared.position_rmse_m(start_s=1.0)
@@ -176,7 +208,8 @@ def main() -> None:
         f"busy_median_us={bmed:.1f} busy_p99_us={bp99:.1f} "
         f"vm_median_us={vmed:.1f} speedup_vs_vm={vmed / med:.1f} qp_us={own:.1f} hpipm_qp_us={hp_med:.1f} "
         f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f} "
-        f"rmse_z_zero_sequence_mm={rmse_zero[2] * 1e3:.2f}"
+        f"rmse_z_zero_sequence_mm={rmse_zero[2] * 1e3:.2f} drag_median_us={dmed:.1f} drag_p99_us={dp99:.1f} "
+        f"drag_cpu_median_us={dcmed:.1f} drag_vs_nominal={dmed / med:.2f} drag_reference_median_us={drmed:.1f}"
     )
 
 

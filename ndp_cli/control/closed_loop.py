@@ -1,9 +1,11 @@
 """In-process closed loop: one NMPC, its trajectory server and the nominal model as the plant.
 
 The plant integrates the shared nominal model (RK4, inputs held over one
-control period) under a true disturbance force ``f_d(t)`` (world ENU, N). The
-controller is handed the disturbance sequence at its prediction nodes, either
-the true future one (a perfect predictor) or zeros (no prediction).
+control period) under a true disturbance force ``f_d(t)`` (world ENU, N) and,
+optionally, effects of its own (``plant_effects``: forces of the state and
+thrust the controller may or may not know, e.g. rotor drag). The controller is
+handed the disturbance sequence at its prediction nodes, either the true future
+one (a perfect predictor) or zeros (no prediction).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ndp_cli.control.model_effects import ModelEffects
 from ndp_cli.control.nmpc import Nmpc
 from ndp_cli.control.reference import TrajectoryServer
 from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
@@ -58,12 +61,18 @@ def simulate(
     disturbance: DisturbanceField | None = None,
     predict_disturbance: bool = True,
     x0: np.ndarray | None = None,
+    plant_effects: ModelEffects | None = None,
 ) -> ClosedLoopResult:
     """Run ``steps`` control periods from ``x0`` (default: the reference at t = 0)."""
     vehicle = controller.vehicle
     dt = controller.options.control_period_s
     offsets = controller.options.dt_pred_s * np.arange(controller.horizon + 1)
-    f = lambda x, u, fd: nmpc_derivative(x, u, vehicle, fd)  # noqa: E731
+    if plant_effects:
+        def f(x: np.ndarray, u: np.ndarray, fd: np.ndarray) -> np.ndarray:
+            return nmpc_derivative(x, u, vehicle, fd + plant_effects.state_force_W(x, u[0]))
+    else:
+        def f(x: np.ndarray, u: np.ndarray, fd: np.ndarray) -> np.ndarray:
+            return nmpc_derivative(x, u, vehicle, fd)
     x = server.reference(0.0).states[0].copy() if x0 is None else np.asarray(x0, dtype=float).copy()
     zeros = np.zeros((controller.horizon + 1, 3))
     n = steps

@@ -4,7 +4,8 @@
 it with ``gcc -O3 -march=native`` (plain ``-O3`` where that fails) into a
 shared library kept in a user cache folder (``$NDP_CACHE_DIR`` or
 ``$XDG_CACHE_HOME/ndp`` or ``~/.cache/ndp``) under the hash of the C source,
-the compiler and the host CPU, and returns one :class:`BoundFunction` per
+the compiler, the host CPU and an optional ``key_extra`` text (what the
+functions were built from, e.g. the model's effects), and returns one :class:`BoundFunction` per
 function. A bound function owns numpy buffers for every input and output (C-ordered
 ``(cols, rows)``, which is CasADi's column-major ``rows x cols``): fill the
 inputs in place, call it, read the outputs; no allocation or conversion on the
@@ -46,10 +47,11 @@ def _buffer(sp: ca.Sparsity) -> np.ndarray:
 class BoundFunction:
     """A CasADi function with its own input/output buffers, compiled or interpreted."""
 
-    def __init__(self, function: ca.Function, library: ctypes.CDLL | None = None):
+    def __init__(self, function: ca.Function, library: ctypes.CDLL | None = None, library_path: Path | None = None):
         self.function = function
         self.name = function.name()
         self.compiled = library is not None
+        self.library_path = library_path  # the cached shared library (None: evaluated in CasADi's VM)
         self.inputs = {function.name_in(i): _buffer(function.sparsity_in(i)) for i in range(function.n_in())}
         self.outputs = {function.name_out(i): _buffer(function.sparsity_out(i)) for i in range(function.n_out())}
         self._in_list = list(self.inputs.values())
@@ -124,19 +126,37 @@ def _host_signature() -> str:
 _FLAG_SETS = (["-O3", "-march=native"], ["-O3"])
 
 
-def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = True) -> dict[str, BoundFunction]:
-    """Bound functions for ``functions``, compiled once per distinct C source and cached on disk."""
+def _generate(functions: list[ca.Function], prefix: str, folder: str) -> Path:
+    gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False, "casadi_int": "long long int"})
+    for f in functions:
+        gen.add(f)
+    return Path(gen.generate(folder + os.sep))
+
+
+def _target(source: bytes, cc: str, prefix: str, key_extra: str) -> Path:
+    key = hashlib.sha256(source + cc.encode() + ca.__version__.encode() + _host_signature().encode()
+                         + key_extra.encode())
+    return cache_dir() / f"{prefix}_{key.hexdigest()[:20]}.so"
+
+
+def library_path(functions: list[ca.Function], prefix: str, key_extra: str = "") -> Path | None:
+    """Where :func:`compile_functions` keeps (or would keep) the library of ``functions`` (None: no compiler)."""
+    cc = _compiler()
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory(prefix="ndp_cg_") as tmp:
+        return _target(_generate(functions, prefix, tmp).read_bytes(), cc, prefix, key_extra)
+
+
+def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = True,
+                      key_extra: str = "") -> dict[str, BoundFunction]:
+    """Bound functions for ``functions``, compiled once per distinct C source (and ``key_extra``), cached on disk."""
     cc = _compiler() if use_c else None
     if cc is None:
         return {f.name(): BoundFunction(f) for f in functions}
     with tempfile.TemporaryDirectory(prefix="ndp_cg_") as tmp:
-        gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False, "casadi_int": "long long int"})
-        for f in functions:
-            gen.add(f)
-        src_path = Path(gen.generate(tmp + os.sep))
-        source = src_path.read_bytes()
-        key = hashlib.sha256(source + cc.encode() + ca.__version__.encode() + _host_signature().encode())
-        target = cache_dir() / f"{prefix}_{key.hexdigest()[:20]}.so"
+        src_path = _generate(functions, prefix, tmp)
+        target = _target(src_path.read_bytes(), cc, prefix, key_extra)
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             partial = target.with_name(f".{target.name}.{os.getpid()}.tmp")
@@ -151,4 +171,4 @@ def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = T
                 return {f.name(): BoundFunction(f) for f in functions}
             os.replace(partial, target)
     library = ctypes.CDLL(str(target))
-    return {f.name(): BoundFunction(f, library) for f in functions}
+    return {f.name(): BoundFunction(f, library, target) for f in functions}

@@ -3,7 +3,8 @@
 State ``x = [p (m), v (m/s), q]`` in world ENU with ``q = [w, x, y, z]`` body
 (FLU) to world; input ``u = [f_c (N), omega_B (rad/s)]``. The prediction model
 is the shared nominal model with a disturbance force ``f_d,k`` (world ENU, N)
-given per stage. Gauss-Newton SQP: in real-time-iteration mode one QP per
+given per stage, plus the vehicle file's ``[effects]`` that the NMPC can use
+(:mod:`ndp_cli.control.model_effects`; the others are refused). Gauss-Newton SQP: in real-time-iteration mode one QP per
 control step, warm-started from the previous solution shifted by one control
 period (interpolated between the ``dt_pred`` nodes); in full-SQP mode it
 iterates to convergence. The QP is solved by a compiled masked Riccati
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ndp_cli.control.codegen import compile_functions
+from ndp_cli.control.model_effects import ModelEffects, model_effects
 from ndp_cli.control.qp import QP_OK, BoxRiccatiQp, QpOutcome, QpSnapshot
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.vehicle import Vehicle
@@ -110,20 +112,33 @@ def _as_block(name: str, value: Any, rows: int, cols: int) -> np.ndarray:
     return arr[:rows]
 
 
+CODE_PREFIX = "ndp_nmpc"  # the generated library's name in the cache (codegen.library_path)
+
+
+def nmpc_functions(vehicle: Vehicle, opt: NmpcOptions, effects: ModelEffects) -> tuple[list[Any], dict[str, Any]]:
+    """The CasADi functions ``[lin, riccati]`` an :class:`Nmpc` compiles, and their matrix patterns."""
+    from ndp_cli.control.ocp import build_functions, state_weights
+
+    Q = state_weights(opt.q_position, opt.q_velocity, opt.q_attitude)
+    R = [opt.r_thrust, opt.r_rate, opt.r_rate, opt.r_rate]
+    fns, patterns = build_functions(vehicle, opt.horizon, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q], R,
+                                    effects)
+    return [fns["lin"], fns["riccati"]], patterns
+
+
 class Nmpc:
     """Real-time-iteration NMPC; ``step(x, reference, f_d_seq)`` returns an :class:`NmpcResult`."""
 
-    def __init__(self, vehicle: Vehicle, options: NmpcOptions | None = None):
-        from ndp_cli.control.ocp import build_functions, state_weights
-
+    def __init__(self, vehicle: Vehicle, options: NmpcOptions | None = None, effects: ModelEffects | None = None):
+        """``effects``: the model's effects (None: those of ``vehicle.effects``, refused when unusable)."""
         self.vehicle = vehicle
         self.options = opt = options or NmpcOptions()
+        self.effects = effects if effects is not None else model_effects(vehicle)
         N = opt.horizon
         self.horizon = N
-        Q = state_weights(opt.q_position, opt.q_velocity, opt.q_attitude)
         R = [opt.r_thrust, opt.r_rate, opt.r_rate, opt.r_rate]
-        fns, self.patterns = build_functions(vehicle, N, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q], R)
-        bound = compile_functions([fns["lin"], fns["riccati"]], "ndp_nmpc", use_c=opt.compile_c)
+        functions, self.patterns = nmpc_functions(vehicle, opt, self.effects)
+        bound = compile_functions(functions, CODE_PREFIX, use_c=opt.compile_c, key_extra=self.effects.signature())
         self._lin = bound["ndp_lin"]
         self._ric = bound["ndp_riccati"]
         self.compiled = self._lin.compiled and self._ric.compiled
@@ -131,7 +146,7 @@ class Nmpc:
         t_max = vehicle.max_collective_thrust_n if opt.thrust_max_n is None else float(opt.thrust_max_n)
         self.u_min = np.array([opt.thrust_min_n, -opt.rate_max_radps, -opt.rate_max_radps, -opt.rate_max_radps])
         self.u_max = np.array([t_max, opt.rate_max_radps, opt.rate_max_radps, opt.rate_max_radps])
-        self.hover_input = np.array([vehicle.weight_n, 0.0, 0.0, 0.0])
+        self.hover_input = np.array([self.effects.hover_thrust_n(), 0.0, 0.0, 0.0])
         self._ric.inputs["r"][0] = R
         lin, ric = self._lin, self._ric
         lin.inputs["umin"][0] = self.u_min

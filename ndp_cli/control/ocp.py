@@ -2,7 +2,9 @@
 
 Multiple shooting over ``N`` RK4 intervals of the shared nominal model
 (:func:`ndp_cli.model.dynamics.nmpc_derivative`) with a disturbance force
-``f_d,k`` (world ENU, N) per stage. The Gauss-Newton cost is the paper's:
+``f_d,k`` (world ENU, N) per stage, plus the vehicle file's effects
+(:class:`~ndp_cli.control.model_effects.ModelEffects`, a force of the state and
+thrust) when it has any. The Gauss-Newton cost is the paper's:
 ``||p - p_r||^2_Qp + ||v - v_r||^2_Qv + ||V(q o q_r^-1)||^2_Qq + ||u - u_r||^2_R``
 per stage and the state part, scaled, at the end.
 
@@ -31,6 +33,7 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
+from ndp_cli.control.model_effects import ModelEffects
 from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
 from ndp_cli.model.frames import quat_error_vector
 from ndp_cli.model.vehicle import Vehicle
@@ -134,8 +137,12 @@ def build_functions(
     stage_weights: list[float],
     terminal_weights: list[float],
     input_weights: list[float],
+    effects: ModelEffects | None = None,
 ) -> tuple[dict[str, ca.Function], dict[str, Pattern]]:
-    """The CasADi functions ``lin`` and ``riccati`` (and their stage pieces) and the matrix patterns."""
+    """The CasADi functions ``lin`` and ``riccati`` (and their stage pieces) and the matrix patterns.
+
+    ``effects``: added to the dynamics at every RK4 stage (None or empty: the nominal model).
+    """
     N = horizon
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
@@ -143,7 +150,14 @@ def build_functions(
     ur = ca.SX.sym("ur", NU)
     fd = ca.SX.sym("fd", 3)
 
-    x_next = rk4_step(lambda xx, uu, ff: nmpc_derivative(xx, uu, vehicle, ff), x, dt_pred_s, u, fd)
+    if effects:
+        def derivative(xx: ca.SX, uu: ca.SX, ff: ca.SX) -> ca.SX:
+            return nmpc_derivative(xx, uu, vehicle, ff + effects.casadi_force_W(xx, uu))
+    else:
+        def derivative(xx: ca.SX, uu: ca.SX, ff: ca.SX) -> ca.SX:
+            return nmpc_derivative(xx, uu, vehicle, ff)
+
+    x_next = rk4_step(derivative, x, dt_pred_s, u, fd)
     residual = ca.vertcat(x[0:3] - xr[0:3], x[3:6] - xr[3:6], quat_error_vector(x[6:10], xr[6:10]))
     J = ca.jacobian(residual, x)
 

@@ -5,7 +5,11 @@ A trajectory is anything with ``flat_outputs(t_s) -> FlatOutputs``
 :class:`~ndp_cli.control.trajectory.FigureEight`). At each control instant ``t``
 the server evaluates it at ``t + k dt_pred`` (k = 0..N) and turns the flat
 outputs into the full reference state ``[p, v, q]`` and input ``[f_c, omega_B]``
-by differential flatness.
+by differential flatness. With the model's effects
+(:class:`~ndp_cli.control.model_effects.ModelEffects`) the feed-forward holds
+them too: their force at the reference state and thrust joins the disturbance
+the flatness map compensates, iterated to a fixed point (drag depends on the
+attitude and thrust it changes).
 """
 
 from __future__ import annotations
@@ -15,10 +19,17 @@ from typing import Protocol
 
 import numpy as np
 
-from ndp_cli.control.flatness import flat_to_state
+from ndp_cli.control.flatness import FlatState, flat_to_state
+from ndp_cli.control.model_effects import ModelEffects
 from ndp_cli.control.trajectory import FlatOutputs
 from ndp_cli.model.frames import quat_from_euler
 from ndp_cli.model.vehicle import Vehicle
+
+# Passes of the effects' force through the flatness map: rotor drag at 1.5 m/s moves by 0.03 N in the second
+# and 1e-4 N in the third, so two passes leave about 1e-4 N; an effect that does not depend on attitude or
+# thrust (a force bias) stops after one.
+_FEEDFORWARD_ITERATIONS = 2
+_FEEDFORWARD_TOL_N = 1e-9
 
 
 class FlatTrajectory(Protocol):
@@ -53,16 +64,42 @@ def hover_reference(
 class TrajectoryServer:
     """Samples a flat trajectory for one vehicle's NMPC."""
 
-    def __init__(self, trajectory: FlatTrajectory, vehicle: Vehicle, horizon: int = 20, dt_pred_s: float = 0.1):
+    def __init__(self, trajectory: FlatTrajectory, vehicle: Vehicle, horizon: int = 20, dt_pred_s: float = 0.1,
+                 effects: ModelEffects | None = None):
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.offsets_s = dt_pred_s * np.arange(horizon + 1)
+        self.effects = effects if effects else None
+        self._force = None
+        if self.effects is not None:
+            from ndp_cli.control.codegen import compile_functions
+
+            fn = self.effects.force_function(horizon + 1)
+            self._force = compile_functions([fn], "ndp_effects", key_extra=self.effects.signature())[fn.name()]
 
     def reference(self, t_s: float, f_d_seq_W_n: np.ndarray | None = None) -> Reference:
         """Reference at ``t_s + k dt_pred``; with ``f_d_seq_W_n`` (N+1, 3) the inputs compensate it."""
         times = t_s + self.offsets_s
-        flat = flat_to_state(self.trajectory.flat_outputs(times), self.vehicle, f_d_seq_W_n)
+        outputs = self.trajectory.flat_outputs(times)
+        flat = flat_to_state(outputs, self.vehicle, f_d_seq_W_n)
+        if self.effects is not None:
+            flat = self._with_effects(outputs, flat, f_d_seq_W_n)
         return Reference(times, flat.state, flat.input)
+
+    def _with_effects(self, outputs: FlatOutputs, flat: FlatState, f_d: np.ndarray | None) -> FlatState:
+        base = np.zeros((len(flat.t_s), 3)) if f_d is None else np.asarray(f_d, dtype=float)
+        fn = self._force
+        force = np.zeros_like(base)
+        for _ in range(_FEEDFORWARD_ITERATIONS):
+            np.copyto(fn.inputs["x"], flat.state)
+            fn.inputs["fc"][:, 0] = flat.input[:, 0]
+            fn()
+            new = fn.outputs["F"]
+            if float(np.max(np.abs(new - force))) < _FEEDFORWARD_TOL_N:
+                break
+            force = new.copy()
+            flat = flat_to_state(outputs, self.vehicle, base + force)
+        return flat
 
     def sample(self, t_s: np.ndarray) -> Reference:
         """Reference states and inputs at arbitrary times (e.g. for logging the tracking error)."""
