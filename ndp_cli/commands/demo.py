@@ -15,17 +15,18 @@ def register(app: typer.Typer) -> None:
     @stage_errors
     def demo(
         out: Path = typer.Option(None, "--out", help="Output folder for every stage (default: runs/demo)."),
-        campaign_s: float = typer.Option(None, "--campaign-s", help="SITL campaign length (s; default 240)."),
+        campaign_s: float = typer.Option(None, "--campaign-s", help="SITL campaign length (s; default 300)."),
         rounds: int = typer.Option(None, "--rounds", help="Rounds per controller (default 3)."),
+        seed: int = typer.Option(None, "--seed", help="Seed of the campaign and of the flights (default 1)."),
         config: Path = typer.Option(None, "--config", help="Pipeline TOML with a [demo] table "
                                     "(default: pipelines/demo.toml)."),
     ) -> None:
         """Run the whole chain on the built-in defaults and print the RMSE table and the report path."""
         from ndp_cli.commands.fly import print_comparison, print_run_table
-        from ndp_cli.fly.demo import PIPELINES, DemoOptions, load_demo_options, run_demo
+        from ndp_cli.pipeline.demo import PIPELINES, DemoOptions, load_demo_options, run_demo
 
         cfg = config or (PIPELINES / "demo.toml")
-        overrides = {"out": out, "campaign_s": campaign_s, "rounds": rounds}
+        overrides = {"out": out, "campaign_s": campaign_s, "rounds": rounds, "seed": seed}
         options = (load_demo_options(cfg, **overrides) if cfg.is_file()
                    else DemoOptions(**{k: v for k, v in overrides.items() if v is not None}))
         t0 = time.perf_counter()
@@ -33,10 +34,32 @@ def register(app: typer.Typer) -> None:
         def progress(stage: str, message: str) -> None:
             console.print(f"[{time.perf_counter() - t0:6.1f} s] {stage}: {message}")
 
-        result = run_demo(options, progress)
+        if console.is_terminal:  # a bar on a terminal; a line per quarter of the campaign otherwise
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            with Progress(TextColumn("campaign"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+                          TimeRemainingColumn(), console=console, transient=True) as bar:
+                task = bar.add_task("campaign", total=1.0)
+                result = run_demo(options, progress,
+                                  lambda t, total: bar.update(task, completed=t, total=total))
+        else:
+            quarters: set[int] = set()
+
+            def campaign_lines(t_s: float, total_s: float) -> None:
+                q = int(4 * t_s / max(total_s, 1e-9))
+                if 0 < q < 4 and q not in quarters:
+                    quarters.add(q)
+                    progress("campaign", f"{t_s:.0f} / {total_s:.0f} s simulated")
+
+            result = run_demo(options, progress, campaign_lines)
         console.print("")
         for summary in result.summaries.values():
             print_run_table(summary)
         print_comparison(result.comparison)
+        if result.coverage is not None:
+            from ndp_cli.campaign.coverage import Coverage, CoverageOptions
+
+            cov = Coverage(**(result.coverage | {"options": CoverageOptions(**result.coverage["options"])}))
+            console.print(f"coverage of the plan by the labels: {cov.describe()}", soft_wrap=True)
         console.print(f"total {time.perf_counter() - t0:.1f} s; artifacts in {result.out}")
         console.print(f"report: {result.report_html}")

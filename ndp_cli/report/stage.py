@@ -343,8 +343,14 @@ def _sweep_section(sw: TrainSweep, fig_dir: Path, rel) -> sections.Section:
         figs.append(
             sections.Figure(rel(_copy_figure(png, fig_dir, f"train_{_slug(sw.name)}")), f"{sw.name}: {png.name}")
         )
-    paragraphs = (f"Training sweep {sw.path} with {len(sw.bundles)} model bundle(s).",)
-    return sections.Section(f"Training sweep {sw.name}", paragraphs, tuple(tables), tuple(figs))
+    paragraphs = [f"Training sweep {sw.path} with {len(sw.bundles)} model bundle(s)."]
+    coverage = sw.metrics.get("coverage") if isinstance(sw.metrics, dict) else None
+    if isinstance(coverage, dict) and coverage.get("summary"):
+        paragraphs.append(f"Coverage of the experiment plan {coverage.get('plan', '')}: {coverage['summary']}.")
+    incomplete = sw.metrics.get("incomplete") if isinstance(sw.metrics, dict) else None
+    if incomplete:
+        paragraphs.append(f"Incomplete (stopped by the wall cap, not the schedule's model): {', '.join(incomplete)}.")
+    return sections.Section(f"Training sweep {sw.name}", tuple(paragraphs), tuple(tables), tuple(figs))
 
 
 def _diagnose_section(dg: DiagnoseFolder, fig_dir: Path, rel) -> sections.Section:

@@ -3,7 +3,7 @@
 import pytest
 
 from ndp_cli.errors import InputDataError
-from ndp_cli.fly.demo import PIPELINES, DemoOptions, load_demo_options
+from ndp_cli.pipeline.demo import PIPELINES, DemoOptions, load_demo_options
 
 
 def test_shipped_demo_pipeline_trains_on_unbiased_labels_with_balanced_batches():
@@ -11,6 +11,7 @@ def test_shipped_demo_pipeline_trains_on_unbiased_labels_with_balanced_batches()
     assert o.label_zero_phase and o.label_tau_s == 0.0  # central differences: no smoothing bias at the peak
     assert o.train_focus_weight == DemoOptions().train_focus_weight > 1.0
     assert o.campaign_s == DemoOptions().campaign_s and o.fly_gamma in o.gammas
+    assert o.campaign_style == "cover" and o.plan.name == "paper_experiment.toml"  # designed from the plan
     assert load_demo_options(PIPELINES / "demo.toml", campaign_s=60.0).campaign_s == 60.0
 
 
@@ -21,3 +22,5 @@ def test_demo_options_refuse_bad_values(tmp_path):
         load_demo_options(bad)
     with pytest.raises(InputDataError, match="campaign"):
         DemoOptions(campaign_s=10.0)
+    with pytest.raises(InputDataError, match="campaign_style"):
+        DemoOptions(campaign_style="pilots")
