@@ -141,3 +141,27 @@ def test_this_platform_uses_the_kernel_signal():
     code = "import os; from ndp_cli.execution.lifetime import die_with_parent; print(die_with_parent(os.getppid()))"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.stdout.strip() == "pdeathsig"
+
+
+def test_a_worker_does_not_write_for_a_job_that_is_gone(tmp_path, monkeypatch):
+    """In a pool worker: no rename once the parent process or the job's folder has gone."""
+    from ndp_cli.execution import Task, executor
+
+    (tmp_path / "slowtask.py").write_text(SLOW_TASK)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    job = tmp_path / "job"
+    job.mkdir()
+    task = Task("t", "slowtask:sleep_task", {"seconds": 0.0, "marks": str(marks)}, job / "t")
+    monkeypatch.setattr(executor, "_job_parent", os.getppid() + 10_000_000)  # a parent that is not ours
+    with pytest.raises(executor.TaskAbandoned, match="is gone"):
+        executor.run_task(task)
+    monkeypatch.setattr(executor, "_job_parent", os.getppid())
+    job.rmdir()
+    with pytest.raises(executor.TaskAbandoned, match="job folder"):
+        executor.run_task(task)
+    assert not job.exists()  # not made again for a job that is gone
+    job.mkdir()
+    assert executor.run_task(task)["value"] == {"slept_s": 0.0}
+    assert (job / "t" / "result.txt").is_file()
