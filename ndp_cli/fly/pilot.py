@@ -42,7 +42,7 @@ class PilotOptions:
     hover_throttle_guess: float = 0.3
     min_throttle: float = 0.05
     max_throttle: float = 0.9
-    observer_bandwidth_radps: tuple[float, float, float] = (0.0, 0.0, 10.0)  # world x, y, z; 0: no observer
+    observer_bandwidth_radps: tuple[float, float, float] = (0.0, 0.0, 14.0)  # world x, y, z; 0: no observer
     observer_limit_mps2: float = 6.0
 
 
