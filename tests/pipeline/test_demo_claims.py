@@ -1,0 +1,39 @@
+"""The headline of the default demo, end to end (claims: run by the README's test command and CI).
+
+The README's first command: a campaign designed from the experiment plan, labels, training, NMPC
+against NDP-NMPC in the lockstep SITL, report. The model is learned from the campaign's logs only;
+the SITL's mean field is read here, after the fact, to score it.
+"""
+
+import json
+import math
+
+import pytest
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+def test_default_demo_beats_the_paper_with_a_field_that_matches_the_air(tmp_path):
+    from ndp_cli.fly.plan import load_plan
+    from ndp_cli.learn.bundle import load_bundle
+    from ndp_cli.model.vehicle import load_vehicle
+    from ndp_cli.pipeline.demo import PIPELINES, load_demo_options, run_demo
+    from ndp_cli.sim.fidelity import score_field
+    from ndp_cli.sim.scenario import load_scenario
+
+    options = load_demo_options(PIPELINES / "demo.toml", out=tmp_path / "demo")
+    result = run_demo(options)
+    c = result.comparison
+    # the paper's 75.37 % z-RMSE reduction under downwash, as a mean over the demo's three rounds
+    assert c["vehicle"] == "uav0" and c["baseline"] == "nmpc" and c["controller"] == "ndp-nmpc"
+    assert c["reduction_pct"] >= 75.0, c
+    assert c["reduction_min_pct"] >= 72.0, c  # every round
+    demo = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert demo["coverage"]["fraction"] >= 0.90  # the plan's relative states lie inside the training support
+    # the learned field against the SITL's own mean field: the strong, narrow core is not washed out
+    fid = score_field(load_bundle(tmp_path / "demo" / "train" / "gamma_4").predict, load_plan(options.plan),
+                      load_vehicle(), load_scenario().disturbances.downwash)
+    assert 0.85 <= fid.peak_ratio(0.5) <= 1.15 and 0.85 <= fid.peak_ratio(0.6) <= 1.15, fid
+    assert fid.rmse_plan_n <= 0.5 * 1.211, fid  # half of the earlier demo model's 1.211 N on the plan's states
+    assert math.isfinite(fid.far_n)
+    assert max(result.stage_wall_s.values()) < 600 and sum(result.stage_wall_s.values()) < 600
