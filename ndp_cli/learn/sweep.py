@@ -161,7 +161,7 @@ def train_gamma(
     predictor = Bundle(target, result.weights, {"gamma": gamma})
     sigmas = layer_sigmas(result.weights)
     bound = lipschitz_bound(result.weights)
-    support = check_support(predictor.predict, data.x_train, data.y_train, options.support)
+    support = check_support(predictor.predict, data.x_train, data.y_train, options.support.for_labels(data.path))
     row = {
         "gamma": result.gamma,
         "seed": options.seed,
@@ -304,7 +304,7 @@ def run_sweep(
 
         first_seed = [r for r in ordered if r.get("seed", seeds[0]) == seeds[0]]
         predictors = [(r["gamma"], load_bundle(staging / r["bundle"]).predict) for r in first_seed]
-        write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train, options.heights_m)
+        write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train, options.heights_m, y_train=data.y_train)
         metrics = _metrics(data, options, seeds, n_proc, threads, time.perf_counter() - t0, ordered, failures,
                            recommendation)
         if coverage is not None:
