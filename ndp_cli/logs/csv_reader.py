@@ -236,7 +236,9 @@ def _group_values(frame: Any, fields: dict, group: str, map_path: Path) -> tuple
     if not present:
         return None
     if len(present) != len(cols):
-        raise InputDataError(f"a {group} needs all of {list(cols)}, got {present}", path=map_path, field="fields")
+        missing = [c for c in cols if c not in fields]
+        raise InputDataError(f"a {group} needs all of {list(cols)}, got {present}", path=map_path,
+                             field=f"fields.{missing[0]}")
     specs = [fields[c] for c in cols]
     frame_names = {str(s.get("frame", frame0)).lower() for s in specs}
     if len(frame_names) != 1:

@@ -147,3 +147,26 @@ def test_hover_thresholds_scale_with_the_vehicle():
     assert _Scale.of(LabelOptions(hover_min_height_m=0.3), paper).hover_min_height_m == 0.3
     with pytest.raises(InputDataError, match="unknown split"):
         label("nowhere", "out", options=LabelOptions(split="shuffle"))
+
+
+def test_a_small_vehicle_hovering_at_its_own_heights_gets_its_bias(tmp_path):
+    """A 32 g vehicle hovering 0.3 m up: the paper's rule (0.5 m, 0.1 m/s) found 0 hover samples."""
+    from pathlib import Path
+
+    from ndp_cli.fly.pilot import PilotOptions
+    from ndp_cli.sim.scenario import load_scenario
+
+    data = Path(__file__).resolve().parents[2] / "datasets" / "csv" / "small_quad"
+    scenario = load_scenario(data / "scenario.toml", vehicles=1, initial_positions_m=((0.0, 0.0, 0.0),))
+    ref = lissajous((0.0, 0.0, 0.3), amplitude_m=(0.05, 0.05, 0.0), period_s=(20.0, 25.0, 9.0), start_s=3.0)
+    flown = fly(scenario, [ref], 15.0, pilot=PilotOptions(hover_throttle_guess=0.52))
+    ingest([write_mavros_log(tmp_path / "f.bag", flown.streams, "bag")], tmp_path / "flight")
+    vfile = data / "vehicle.toml"
+    res = label(tmp_path / "flight", tmp_path / "labels", vfile, LabelOptions(plots=False))
+    bias = res.manifest["bias"]["uav0"]
+    assert bias["samples"] > 500 and bias["removed"]
+    assert res.manifest["thresholds"]["hover_min_height_m"] == pytest.approx(0.184, abs=0.001)
+    old = label(tmp_path / "flight", tmp_path / "old", vfile,
+                LabelOptions(plots=False, hover_min_height_m=0.5, hover_speed_mps=0.1))
+    assert old.manifest["bias"]["uav0"]["samples"] == 0
+    assert "none of them was at least 0.5 m above the floor" in old.manifest["bias"]["uav0"]["why_no_hover"]

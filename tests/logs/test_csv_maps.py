@@ -141,3 +141,35 @@ def test_topics_on_their_own_rows_are_merged(tmp_path):
     err = np.abs(merged[cols].to_numpy() - merged[[c + "_ref" for c in cols]].to_numpy())
     assert err.max() < 2e-3  # one 10 ms interpolation step of a smooth attitude
     assert np.nanmax(np.abs(merged.vbat_v - merged.vbat_v_ref)) < 1e-3
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: m.replace('column = "id"', 'column = "id"\nname = "x"'), "vehicle.name"),
+        (lambda m: m.replace('column = "id"', 'file_pattern = "cf"'), "vehicle.file_pattern"),
+        (lambda m: m.replace('column = "id"', 'file_pattern = "(cf"'), "vehicle.file_pattern"),
+        (lambda m: m.replace('column = "id"', 'colour = "red"'), "vehicle.colour"),
+        (lambda m: m.replace("[fields]", "[derived]\nthrust1 = 3\n[fields]"), "derived"),
+        (lambda m: m.replace("[fields]", '[derived]\nm0 = "m1 * 2"\n[fields]'), "derived.m0"),
+        (lambda m: m.replace('column = "vn", unit = "m/s", frame = "ned" }',
+                             'column = "vn", unit = "m/s", frame = "ned", gravity = "removed" }'), "fields.vx_mps"),
+        (lambda m: m.replace('column = "a0", unit = "g", frame = "frd" }',
+                             'column = "a0", unit = "g", frame = "frd", gravity = "removed" }')
+         .replace('column = "a1", unit = "g", frame = "frd" }', 'column = "a1", unit = "g", frame = "frd", '
+                  'gravity = "removed" }').replace('column = "a2", unit = "g", frame = "frd" }',
+                                                   'column = "a2", unit = "g", frame = "frd", gravity = "removed" }'),
+         "fields.ax_mps2.gravity"),
+        (lambda m: m.replace("_krpm", "_thrust_n").replace('unit = "rpm"', 'unit = "N"').replace(
+            'column = "m0", unit = "N"', 'column = "m0", unit = "lbf"'), "fields.rotor1_thrust_n.unit"),
+        (lambda m: m.replace('rotor4_krpm = { column = "m3", unit = "rpm" }\n', ""), "fields.rotor4_krpm"),
+    ],
+)
+def test_bad_maps_name_the_field_in_one_line(tmp_path, one_vehicle_csv, edit, field):
+    log, _ = one_vehicle_csv
+    path = _map(tmp_path, edit(CSV_MAP))
+    res = runner.invoke(app, ["ingest", str(log), "--csv-map", str(path), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2, res.output
+    line = res.output.strip()
+    assert len(line.splitlines()) == 1 and f"field '{field}'" in line, line
+    assert not (tmp_path / "o").exists()
