@@ -68,3 +68,29 @@ def test_cover_campaign_plan_flies_with_ndp_fly_and_its_log_labels(tmp_path):
     labels = pd.read_parquet(tmp_path / "l" / "labels.parquet")
     under = labels[(labels.dpz_m > 0.3) & (np.hypot(labels.dpx_m, labels.dpy_m) < 0.3)]
     assert len(under) > 20 and under.fdz_n.mean() < -1.0  # it flew under the other vehicle and felt its downwash
+
+
+def test_an_interrupted_campaign_lands_both_vehicles_and_keeps_nothing(tmp_path, monkeypatch):
+    from ndp_cli.link.client import Px4Client
+    from ndp_cli.link.ports import free_port_bases
+    from ndp_cli.sim.campaign import CampaignOptions, run_campaign
+
+    landed = []
+    real_land = Px4Client.land
+
+    def land(self, *args, **kwargs):
+        landed.append(self.target_system)
+        return real_land(self, *args, **kwargs)
+
+    monkeypatch.setattr(Px4Client, "land", land)
+
+    def interrupt(t_s: float, total_s: float) -> None:
+        if t_s >= 4.0:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "c"
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(out, CampaignOptions(duration_s=60.0, formats=("mcap",), land_timeout_s=8.0),
+                     port_bases=free_port_bases(2), progress=interrupt)
+    assert sorted(landed) == [1, 2]
+    assert not out.exists() and list(tmp_path.iterdir()) == []  # no half-written log, no staging left
