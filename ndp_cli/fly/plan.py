@@ -23,6 +23,7 @@ A plan is a TOML file, world ENU, SI units::
     max_nmpc_failures = 10          # consecutive failed solves before the failsafe
     max_start_offset_m = 0.3        # pre-arm: every vehicle within this of its start_m
     min_separation_m = 0.5          # starts (and, pre-arm, the vehicles) at least this far apart
+    min_path_separation_m = 0.3     # every pair's planned positions, take-off to landing, at least this far apart
 
     [gating]
     horizontal_radius_m = 1.0       # the authors' gating of the predicted downwash
@@ -34,6 +35,8 @@ A plan is a TOML file, world ENU, SI units::
     start_m = [-1.5, 0.0, 0.0]
     waypoints_m = [[-1.5, 0.0, 1.0], [1.5, 0.0, 1.0], ...]
 
+Any number of vehicles (up to 8) fly in step; their starts keep ``min_separation_m`` and their
+planned paths ``min_path_separation_m`` between every pair (:mod:`ndp_cli.fly.separation`).
 Each vehicle's timeline is the same: take-off from ``start_m`` to its first
 waypoint, hover, the pattern through its waypoints (one leg of ``leg_s``, or of
 its ``leg_durations_s`` entry, per segment; smooth through the waypoints, or at
@@ -96,6 +99,9 @@ class SafetyLimits:
     max_nmpc_failures: int = 10
     max_start_offset_m: float = 0.3  # pre-arm: each vehicle at most this far from its plan start (3-D)
     min_separation_m: float = 0.5  # plan starts and, pre-arm, the vehicles at least this far apart (3-D)
+    # every pair of vehicles along the planned paths, at every control period from take-off to the end of the
+    # descent (3-D; :mod:`ndp_cli.fly.separation`)
+    min_path_separation_m: float = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,7 +224,7 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
 
     safety_d = _table(data, "safety", p)
     _check_keys(safety_d, {"max_tilt_deg", "link_timeout_s", "max_nmpc_failures", "max_start_offset_m",
-                           "min_separation_m"}, p, "safety.")
+                           "min_separation_m", "min_path_separation_m"}, p, "safety.")
     tilt = _number(safety_d, "max_tilt_deg", SafetyLimits.max_tilt_deg, p, "safety.")
     if tilt >= 90:
         raise _fail(p, "safety.max_tilt_deg", "a tilt limit below 90 deg", tilt)
@@ -228,7 +234,9 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
     safety = SafetyLimits(tilt, _number(safety_d, "link_timeout_s", SafetyLimits.link_timeout_s, p, "safety."),
                           failures,
                           _number(safety_d, "max_start_offset_m", SafetyLimits.max_start_offset_m, p, "safety."),
-                          _number(safety_d, "min_separation_m", SafetyLimits.min_separation_m, p, "safety."))
+                          _number(safety_d, "min_separation_m", SafetyLimits.min_separation_m, p, "safety."),
+                          _number(safety_d, "min_path_separation_m", SafetyLimits.min_path_separation_m, p,
+                                  "safety."))
 
     gating_d = _table(data, "gating", p)
     _check_keys(gating_d, {"horizontal_radius_m", "above_only", "min_height_m"}, p, "gating.")
@@ -309,6 +317,11 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
         leg_durations_s=durations,
         stop_at_waypoints=stop,
     )
+    from ndp_cli.fly.separation import separation_problem
+
+    problem = separation_problem(plan)
+    if problem:
+        raise PlanError(problem, path=p, field="safety.min_path_separation_m")
     return plan
 
 
