@@ -104,7 +104,8 @@ def test_px4_export_ingests_labels_and_passes_the_rotor_check(tmp_path, monkeypa
 
 
 def test_the_generator_makes_the_shipped_files(tmp_path):
-    """Regenerated from the SITL, the logs match the shipped ones (the SITL is deterministic)."""
+    """Regenerated from the SITL, the logs match the shipped ones (the SITL is deterministic). After a change of
+    the SITL or its position pilot this fails: regenerate them with datasets/csv/generate.py."""
     sys.path.insert(0, str(DATA))
     try:
         import generate
