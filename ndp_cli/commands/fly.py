@@ -23,6 +23,12 @@ def _fmt(x: float, scale: float = 100.0, digits: int = 2) -> str:
 def print_run_table(summary: dict) -> None:
     """Per vehicle: z, 3-D RMSE and jump (cm), mean and range over rounds."""
     console.print(f"{summary['controller']}: {summary['rounds']} round(s) of {summary['plan']}")
+    effects = summary.get("effects") or {}
+    if effects.get("active") or effects.get("ignored"):
+        active = ", ".join(f"{n} ({', '.join(f'{k} {v:.4g}' for k, v in vals.items())})"
+                           for n, vals in effects.get("active", {}).items()) or "none"
+        ignored = f"; left out: {', '.join(effects['ignored'])}" if effects.get("ignored") else ""
+        console.print(f"model effects: {active}{ignored}", soft_wrap=True)
     console.print(f"{'vehicle':10} {'z RMSE cm (min-max)':>24} {'z in zone cm':>13} {'3-D RMSE cm':>12} "
                   f"{'jump cm':>8} {'missed':>7}")
     for name, v in summary["vehicles"].items():
@@ -69,7 +75,12 @@ def register(app: typer.Typer) -> None:
                                        help="Horizontal gating radius of the prediction (m)."),
         seed: int = typer.Option(1, "--seed", help="SITL seed of the first round."),
         scenario: Path = typer.Option(None, "--scenario", help="SITL scenario file."),
-        vehicle_file: Path = typer.Option(None, "--vehicle", help="The controller's vehicle file."),
+        vehicle_file: Path = typer.Option(None, "--vehicle", help="The controller's vehicle file; its [effects] "
+                                          "(e.g. augmented_model.toml from 'ndp diagnose') join the NMPC's model."),
+        ignore_effect: list[str] = typer.Option(None, "--ignore-effect", help="An effect of the vehicle file to "
+                                                "leave out of the NMPC's model (repeat; recorded in the manifest)."),
+        hover_estimator: bool = typer.Option(True, "--hover-estimator/--no-hover-estimator",
+                                             help="Update the hover-throttle estimator in flight."),
         baseline: Path = typer.Option(None, "--baseline", help="An earlier nmpc run folder to compare with."),
         bus_bind: str = typer.Option(None, "--bus-bind", help="Share plans over UDP: listen on host:port."),
         bus_peer: list[str] = typer.Option(None, "--bus-peer", help="UDP bus peer host:port (repeat)."),
@@ -91,6 +102,7 @@ def register(app: typer.Typer) -> None:
             transport="udp" if (udp or (sitl and not lockstep)) else "inprocess",
             connect=tuple(connect or ()), arm=arm, seed=seed, scenario=scenario, vehicle_file=vehicle_file,
             control_rate_hz=rate_hz, gating_radius_m=gating_m, bus_bind=bus_bind, bus_peers=tuple(bus_peer or ()),
+            ignore_effects=tuple(ignore_effect or ()), hover_estimator=hover_estimator,
         )
         if not (sitl or connect):
             raise typer.BadParameter("choose --sitl [--lockstep] or --connect URL")

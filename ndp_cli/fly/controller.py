@@ -9,7 +9,10 @@ sequence is the network's force at each node from the neighbours' shared
 states minus the ego's own predicted states (its previous solution); without
 one (NMPC) it is zero. The hover-throttle estimator is told the predicted
 force at node 0, so a compensated downwash is not mistaken for a throttle
-scale change.
+scale change. A vehicle file with ``[effects]`` puts them in the NMPC's model and
+the trajectory server's feed-forward (:mod:`ndp_cli.control.model_effects`);
+the estimator is told their force too, and the hover thrust is the one that
+holds the vehicle under them.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import time
 import numpy as np
 
 from ndp_cli.control.hover_throttle import HoverThrottleEstimator, HoverThrottleOptions
+from ndp_cli.control.model_effects import ModelEffects
 from ndp_cli.control.nmpc import Nmpc, NmpcOptions, NmpcResult
 from ndp_cli.control.reference import TrajectoryServer
 from ndp_cli.fly.bus import SharedPlan
@@ -40,6 +44,7 @@ class ControllerOptions:
     compensate_estimator: bool = True  # subtract the predicted force from the estimator's measurement
     prediction_lead_s: float = 0.0  # evaluate the predicted force this much ahead of each node (actuator lag)
     throttle_map: str = "rotor"  # "rotor": affine map fitted to ESC rpm (estimator until fitted); "estimator"
+    hover_estimator: bool = True  # False: the estimator is never updated (its prior stands in until the rotor map fits)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,15 +60,19 @@ class Command:
 
 class VehicleController:
     def __init__(self, name: str, vehicle: Vehicle, path, options: ControllerOptions,
-                 predictor: DownwashPredictor | None = None, nmpc_options: NmpcOptions | None = None):
+                 predictor: DownwashPredictor | None = None, nmpc_options: NmpcOptions | None = None,
+                 effects: ModelEffects | None = None):
+        """``effects``: the model's effects (None: those of ``vehicle.effects``; unusable ones are refused)."""
         self.name = name
         self.vehicle = vehicle
         self.options = options
         period = 1.0 / options.control_rate_hz
         self.nmpc_options = nmpc_options or NmpcOptions(control_period_s=period)
-        self.nmpc = Nmpc(vehicle, self.nmpc_options)
+        self.nmpc = Nmpc(vehicle, self.nmpc_options, effects)
+        self.effects = self.nmpc.effects
+        self.hover_thrust_n = self.effects.hover_thrust_n()
         N, dt = self.nmpc.horizon, self.nmpc_options.dt_pred_s
-        self.server = TrajectoryServer(path, vehicle, N, dt)
+        self.server = TrajectoryServer(path, vehicle, N, dt, effects=self.effects)
         self.offsets_s = dt * np.arange(N + 1)
         self.estimator = HoverThrottleEstimator(
             vehicle, HoverThrottleOptions(sample_period_s=period, initial_hover_throttle=options.initial_hover_throttle)
@@ -99,8 +108,8 @@ class VehicleController:
         return self.options.initial_hover_throttle
 
     def hover_throttle(self) -> float:
-        """The throttle that holds the vehicle's weight, as the throttle mapping stands now."""
-        return self.throttle(self.vehicle.weight_n)
+        """The throttle that holds the vehicle's weight (under the model's effects), as the mapping stands now."""
+        return self.throttle(self.hover_thrust_n)
 
     def update_estimator(self, vz_mps: float, q_WB: np.ndarray, in_air: bool, rpm=None) -> None:
         """Feed the estimator (and the rotor map) the throttle applied over the last period (only in the air).
@@ -112,7 +121,7 @@ class VehicleController:
             return
         if self.rotor_map is not None and rpm is not None and np.all(np.isfinite(np.asarray(rpm, dtype=float))):
             self.rotor_map.update(self.last_throttle, rpm, True)
-        if not in_air or self.last_throttle <= 0:
+        if not self.options.hover_estimator or not in_air or self.last_throttle <= 0:
             return
         cos_tilt = float(thrust_axis_world(q)[2])
         if cos_tilt <= 0.1:
@@ -140,6 +149,8 @@ class VehicleController:
         throttle = self.throttle(float(u[0]))
         self.last_throttle = throttle
         self.last_fd_z_n = float(fd[0, 2])
+        if self.effects and np.all(np.isfinite(x_meas)):  # the modelled effects are known forces too
+            self.last_fd_z_n += float(self.effects.state_force_W(x_meas, float(u[0]))[2])
         self.plan = SharedPlan(self.name, t_s, self.nmpc_options.dt_pred_s, res.predicted_states)
         return Command(u[1:4].copy(), throttle, float(u[0]), res, fd[0].copy(), ref.states[0, 0:3].copy(),
                        time.perf_counter() - t0)
@@ -160,7 +171,7 @@ class VehicleController:
 
         up_B = quat_rotate(quat_conjugate(q), np.array([0.0, 0.0, 1.0]))
         rate = 4.0 * np.array([-up_B[1], up_B[0], 0.0])  # e_z x up_B turns body z up
-        thrust = self.vehicle.weight_n / max(float(z[2]), 0.5)
+        thrust = self.hover_thrust_n / max(float(z[2]), 0.5)
         return np.clip(rate, -2.0, 2.0), self.throttle(thrust)
 
 

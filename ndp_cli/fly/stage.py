@@ -2,7 +2,8 @@
 
 Run folder (read by ``ndp report``)::
 
-    RUN/manifest.json                 stage "fly", controller, plan, rounds, model bundle + hash, ...
+    RUN/manifest.json                 stage "fly", controller, plan, rounds, model bundle + hash, the
+                                      vehicle file's effects in the NMPC's model (and those left out), ...
     RUN/rounds/round_XX/tracking.parquet
     RUN/rounds/round_XX/log.mcap      MAVROS layout (``ndp ingest`` reads it)
     RUN/rounds/round_XX/metrics.json
@@ -58,7 +59,10 @@ class FlyOptions:
     arm: bool = False  # allow arming vehicles that are not the built-in SITL
     seed: int = 1  # SITL seed of round 1 (round r uses seed + r - 1)
     scenario: Path | None = None  # SITL scenario file (default scenario when None)
-    vehicle_file: Path | None = None  # the controller's nominal vehicle (default: the paper's Table I)
+    vehicle_file: Path | None = None  # the controller's vehicle (default: the paper's Table I); its [effects] join
+    # the NMPC's model (one it cannot use is refused unless named in ignore_effects)
+    ignore_effects: tuple[str, ...] = ()  # effects of the vehicle file left out of the NMPC's model on purpose
+    hover_estimator: bool = True  # False: the hover-throttle estimator is never updated
     control_rate_hz: float | None = None  # None: the plan's
     gating_radius_m: float | None = None  # None: the plan's
     initial_hover_throttle: float = 0.5
@@ -69,6 +73,7 @@ class FlyOptions:
     realtime_priority: bool = True  # real time only: SCHED_FIFO for the control loop and the SITL process
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "ignore_effects", tuple(self.ignore_effects))
         if self.controller not in CONTROLLERS:
             raise InputDataError(f"unknown controller '{self.controller}'; expected one of {list(CONTROLLERS)}",
                                  field="controller")
@@ -221,14 +226,22 @@ class _Session:
             self.server.stop()
 
 
-def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredictor | None):
+def controller_model(options: FlyOptions):
+    """The controller's vehicle and the effects its NMPC holds (bad or unusable effects raise, naming the field)."""
+    from ndp_cli.control.model_effects import model_effects
     from ndp_cli.model.vehicle import load_vehicle
 
     vehicle = load_vehicle(options.vehicle_file)
+    return vehicle, model_effects(vehicle, options.vehicle_file, options.ignore_effects)
+
+
+def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredictor | None):
+    vehicle, effects = controller_model(options)
     copts = ControllerOptions(controller=options.controller, control_rate_hz=plan.control_rate_hz,
                               initial_hover_throttle=options.initial_hover_throttle,
-                              prediction_lead_s=options.prediction_lead_s)
-    return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor) for v in plan.vehicles]
+                              prediction_lead_s=options.prediction_lead_s, hover_estimator=options.hover_estimator)
+    return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor, effects=effects)
+            for v in plan.vehicles]
 
 
 def _bus(options: FlyOptions):
@@ -322,6 +335,7 @@ def fly(
                            field="arm")
     elif not options.sitl:
         raise InputDataError("choose --sitl or --connect URL", field="sitl")
+    effects_entry = controller_model(options)[1].manifest()  # bad effects: an error before anything flies
     predictor, model_entry = _predictor(plan, options)
     out = Path(out)
     owned = _owned_inputs(plan_path, options)
@@ -355,7 +369,7 @@ def fly(
                     break  # no further round after a failsafe, an abort or Ctrl-C
             status = "interrupted" if interrupted else ("failed" if failures else "complete")
             manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry, mode,
-                                                 interrupted, status, failures)
+                                                 interrupted, status, failures, effects_entry)
             if status != "complete" and not overwrite and is_complete_run(out):
                 written = _beside(out)  # a failed run never replaces a complete one
                 with atomic_dir(written, owned, stage=STAGE) as staging:
@@ -433,7 +447,8 @@ def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor
 
 def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_metrics: list[dict[str, Any]],
                      inputs: list, model_entry: dict | None, mode: str, interrupted: bool,
-                     status: str = "complete", failures: list[str] | tuple[str, ...] = ()):
+                     status: str = "complete", failures: list[str] | tuple[str, ...] = (),
+                     effects_entry: dict | None = None):
     """The run folder's manifest and summary, from the rounds' metrics."""
     manifest = make_manifest(
         STAGE, SCHEMA_VERSION, inputs=inputs,
@@ -443,9 +458,14 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
         gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
         interrupted=interrupted, status=status, failure=list(failures),
         vehicles=[v.name for v in plan.vehicles],
+        vehicle_file=None if options.vehicle_file is None else {
+            "path": str(options.vehicle_file), "sha256": sha256_file(options.vehicle_file)},
+        effects=effects_entry if effects_entry is not None else {"active": {}, "ignored": []},
+        hover_estimator=options.hover_estimator,
     )
     summary = summarize(plan, options.controller, round_metrics)
     summary["status"], summary["failure"] = status, list(failures)
+    summary["effects"] = manifest["effects"]
     write_json_atomic(tmp / "manifest.json", manifest)
     write_json_atomic(tmp / SUMMARY_NAME, summary)
     return manifest, summary
@@ -454,7 +474,7 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
 # FlyOptions fields a round task carries (the rest are fixed by lockstep in-process rounds: never connect, arm,
 # another transport or a bus).
 TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m", "initial_hover_throttle",
-                "prediction_lead_s")
+                "prediction_lead_s", "ignore_effects", "hover_estimator")
 
 
 def _owned_inputs(plan_path: Any, options: FlyOptions) -> list[Any]:
@@ -480,8 +500,9 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
         raise InputDataError("rounds run as parallel tasks only in the in-process lockstep SITL "
                              "(--sitl --lockstep)", field="executor")
     plan = effective_plan(load_plan(plan_path), options)
+    effects_entry = controller_model(options)[1].manifest()
     _, model_entry = _predictor(plan, options)
-    extra = {k: (str(v) if isinstance(v, Path) else v) for k in TASK_FIELDS
+    extra = {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k in TASK_FIELDS
              if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
     out = Path(out)
     rounds = range(options.first_round, options.first_round + plan.rounds)
@@ -509,7 +530,7 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
         shutil.rmtree(work)
         inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
         manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry,
-                                             "sitl-inprocess-lockstep-tasks", False)
+                                             "sitl-inprocess-lockstep-tasks", False, effects_entry=effects_entry)
     return FlyResult(out, manifest, summary, False)
 
 
