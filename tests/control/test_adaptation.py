@@ -1,0 +1,149 @@
+"""NDP-NMPC-adaptive's coefficients: convergence to known gains, freezing, clamps, divergence and bad options."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ndp_cli.control.adaptation import (
+    STATE_ADAPTING,
+    STATE_FALLBACK,
+    STATE_FROZEN,
+    AdaptationOptions,
+    CoefficientAdapter,
+    parse_overrides,
+)
+from ndp_cli.control.observer import ObserverOptions, TustinLowpass
+from ndp_cli.errors import InputDataError
+
+T = 0.02
+WEIGHT_N = 15.05
+
+
+def _passes(seconds: float, period_s: float = 6.0):
+    """The network's force on a lower vehicle (N): a -4 N z pulse (with a small x part) once per leg, zero
+    elsewhere; and a velocity going back and forth along x (m/s)."""
+    t = T * np.arange(int(round(seconds / T)))
+    phase = (t % period_s) - period_s / 2
+    pulse = np.where(np.abs(phase) < 0.8, np.exp(-0.5 * (phase / 0.3) ** 2), 0.0)
+    net = np.column_stack([0.3 * pulse, np.zeros_like(t), -4.0 * pulse])
+    v = np.column_stack([1.2 * np.sin(2 * np.pi * t / period_s), np.zeros_like(t), 0.2 * np.cos(t)])
+    return t, net, v
+
+
+def _fly(adapter, net, v, truth, noise_n=0.0, seed=0):
+    """Feed ``adapter`` the measurement of ``truth`` (N, world) through the same low-pass as the regressors."""
+    rng = np.random.default_rng(seed)
+    lp_meas, lp_net, lp_v = (TustinLowpass(4 * T, T) for _ in range(3))
+    states = []
+    for k in range(len(net)):
+        y = lp_meas.update(truth[k]).copy() + rng.normal(0, noise_n, 3)
+        states.append(adapter.update(y, lp_net.update(net[k]).copy(), lp_v.update(v[k]).copy(),
+                                     bool(np.any(net[k] != 0))))
+    return states
+
+
+def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
+    t, net, v = _passes(60.0)
+    gain, offset, drag = np.array([0.8, 1.0, 1.3]), np.array([0.0, 0.1, 0.45]), np.array([-0.4, 0.0, -0.15])
+    truth = net * gain + offset + drag * v
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    _fly(adapter, net, v, truth, noise_n=0.3)
+    assert adapter.gain[2] == pytest.approx(1.3, abs=0.02)
+    assert adapter.offset_n[2] == pytest.approx(0.45, abs=0.05)
+    assert adapter.drag_nspm[0] == pytest.approx(-0.4, abs=0.03)
+    assert adapter.fallbacks == 0
+    # the corrected sequence is g f_net + b + d v
+    seq = adapter.force(net[:5], v[:5])
+    np.testing.assert_allclose(seq, net[:5] * adapter.gain + adapter.offset_n + v[:5] * adapter.drag_nspm)
+
+
+def test_the_gain_converges_within_a_few_passes_without_noise():
+    t, net, v = _passes(13.0)  # two passes of the pulse
+    truth = net * 1.25
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    _fly(adapter, net, v, truth)
+    assert adapter.gain[2] == pytest.approx(1.25, abs=0.01)
+
+
+def test_gains_are_frozen_where_no_neighbour_is_in_range():
+    t, net, v = _passes(12.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    _fly(adapter, net[:150], v[:150], net[:150] * 1.4)  # into the first pass: the gain moves
+    g = adapter.gain.copy()
+    assert g[2] > 1.05
+    quiet = np.zeros((200, 3))
+    states = _fly(adapter, quiet, v[:200], np.tile([0.0, 0.0, 0.6], (200, 1)))  # a residual, no neighbour
+    assert set(states) == {STATE_FROZEN}
+    assert np.array_equal(adapter.gain, g)  # not a bit of it changed
+    assert adapter.offset_n[2] > 0.3  # the offset took the residual
+    assert np.all(adapter.P[:, 0, 1:] == 0)
+
+
+def test_a_gain_held_at_its_clamp_falls_back_to_plain_ndp_nmpc_and_resumes():
+    opts = AdaptationOptions(gain_max=1.5, clamp_timeout_s=0.5, fallback_hold_s=1.0)
+    t, net, v = _passes(30.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T, opts)
+    states = _fly(adapter, net, v, net * 3.0)  # three times the prediction: beyond the range
+    assert adapter.fallbacks >= 1 and STATE_FALLBACK in states
+    assert adapter.fallback_reasons[0] == "gain z at its clamp for more than 0.5 s"
+    first = states.index(STATE_FALLBACK)
+    held = states[first:first + int(round(1.0 / T))]
+    assert set(held) == {STATE_FALLBACK}  # plain NDP-NMPC for the hold
+    assert states[first + int(round(1.0 / T)) + 1] in (STATE_ADAPTING, STATE_FROZEN, STATE_FALLBACK)
+    assert STATE_ADAPTING in states[first + int(round(1.0 / T)):]  # and then adapting again
+    assert np.all(adapter.gain <= 1.5) and np.all(adapter.gain >= 0.5)
+
+
+def test_fallback_gives_the_network_force_unchanged():
+    adapter = CoefficientAdapter(WEIGHT_N, T, AdaptationOptions(fallback_hold_s=10.0))
+    net = np.tile([0.1, 0.0, -3.0], (21, 1))
+    adapter.update(np.array([np.nan, 0.0, 0.0]), net[0], np.zeros(3), True)  # a non-finite estimate
+    assert adapter.state == STATE_FALLBACK and adapter.fallback_reasons == ["a non-finite estimate"]
+    assert adapter.fallbacks == 1 and np.all(np.isfinite(adapter.theta))
+    out = adapter.force(net, np.ones((21, 3)))
+    assert np.array_equal(out, net)
+
+
+def test_reset_returns_to_the_prior():
+    t, net, v = _passes(8.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    _fly(adapter, net, v, net * 1.5 + 0.3)
+    adapter.reset()
+    assert np.array_equal(adapter.theta, np.tile([1.0, 0.0, 0.0], (3, 1)))
+    assert np.array_equal(adapter.P, np.tile(adapter.P0, (3, 1, 1)))
+
+
+def test_the_force_never_leaves_the_stated_ranges():
+    opts = AdaptationOptions(offset_max_fraction=0.1, drag_max_nspm=0.2)
+    t, net, v = _passes(20.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T, opts)
+    _fly(adapter, net, v, net * 0.2 - 5.0 + 3.0 * v)
+    assert np.all(np.abs(adapter.offset_n) <= 0.1 * WEIGHT_N + 1e-12)
+    assert np.all(np.abs(adapter.drag_nspm) <= 0.2 + 1e-12)
+    assert np.all(adapter.gain >= 0.5 - 1e-12)
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"gain_min": 1.2}, "adaptation.gain_min"),
+    ({"gain_min": 0.0}, "adaptation.gain_min"),
+    ({"gain_max": 0.9}, "adaptation.gain_max"),
+    ({"gain_max": math.inf}, "adaptation.gain_max"),
+    ({"clamp_timeout_s": 0.0}, "adaptation.clamp_timeout_s"),
+    ({"measurement_std_n": math.nan}, "adaptation.measurement_std_n"),
+    ({"offset_max_fraction": -0.1}, "adaptation.offset_max_fraction"),
+])
+def test_options_out_of_range_are_one_line_errors(changes, field):
+    with pytest.raises(InputDataError, match=f"field '{field}'"):
+        AdaptationOptions(**changes)
+
+
+def test_cli_overrides_are_parsed_and_checked():
+    assert parse_overrides(["gain_max=2.5", " gain_min = 0.7"], AdaptationOptions, "adaptation") == {
+        "gain_max": 2.5, "gain_min": 0.7}
+    with pytest.raises(InputDataError, match="field 'adaptation.gain'.*unknown key"):
+        parse_overrides(["gain=2"], AdaptationOptions, "adaptation")
+    with pytest.raises(InputDataError, match="field 'adaptation.gain_max'.*expected a number"):
+        parse_overrides(["gain_max=big"], AdaptationOptions, "adaptation")
+    with pytest.raises(InputDataError, match="field 'observer'.*KEY=VALUE"):
+        parse_overrides(["bandwidth_hz"], ObserverOptions, "observer")
