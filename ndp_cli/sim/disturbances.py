@@ -21,6 +21,14 @@ continuously at and above the upper vehicle. The field is evaluated at each
 rotor of the lower vehicle (a quarter each), which gives the torque. The
 source is the upper vehicle as it was ``dz / v_i`` ago (advection at the
 induced velocity); the result is modulated by band-limited turbulence.
+
+A scenario may scale the field (``downwash_scale``) or replace the formula by a
+model bundle's network (``downwash_bundle``, ``ndp train``'s format: a field
+learned elsewhere, e.g. from real flights): at each rotor of the lower vehicle a
+quarter of ``net([p_upper - p_rotor, v_upper - v_lower])`` (now, not delayed:
+a learned field holds its lag in its velocity dependence), faded out by the same
+smooth cutoffs at ``max_horizontal_m`` and ``max_vertical_m``, with the same
+turbulence.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import dataclasses
 
 import numpy as np
 
+from ndp_cli.errors import ArtifactError
 from ndp_cli.model.frames import quat_to_rotmat
 from ndp_cli.model.vehicle import Vehicle
 from ndp_cli.sim.scenario import DisturbanceOptions, DownwashOptions
@@ -73,6 +82,21 @@ def downwash_mean_force(
     return out
 
 
+def load_field_bundle(path):
+    """A model bundle usable as the true downwash field (features neighbour - ego position and velocity, world
+    ENU -> force on the ego, N); raises an :class:`~ndp_cli.errors.NdpError` naming the file and field."""
+    from ndp_cli.learn.bundle import load_bundle
+    from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+
+    bundle = load_bundle(path)
+    inputs = [d.get("name") for d in bundle.meta.get("inputs", [])] or list(LABEL_FEATURES)
+    outputs = [d.get("name") for d in bundle.meta.get("outputs", [])] or list(LABEL_TARGETS)
+    if list(inputs) != list(LABEL_FEATURES) or list(outputs) != list(LABEL_TARGETS):
+        raise ArtifactError(f"inputs {inputs} and outputs {outputs}; expected {list(LABEL_FEATURES)} -> "
+                            f"{list(LABEL_TARGETS)}", path=path, field="inputs")
+    return bundle
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
@@ -114,8 +138,11 @@ class _LowPassNoise:
 class DisturbanceField:
     """Stateful disturbance generator for ``n`` vehicles, updated once per frame of ``dt_s``."""
 
-    def __init__(self, options: DisturbanceOptions, vehicle: Vehicle, n: int, dt_s: float, seed: int):
+    def __init__(self, options: DisturbanceOptions, vehicle: Vehicle, n: int, dt_s: float, seed: int,
+                 downwash_scale: float = 1.0, downwash_bundle=None):
         self.options = options
+        self.downwash_scale = float(downwash_scale)
+        self.bundle = load_field_bundle(downwash_bundle) if downwash_bundle is not None else None
         self.vehicle = vehicle
         self.n = n
         self.dt_s = dt_s
@@ -138,8 +165,8 @@ class DisturbanceField:
         self._hist_s[self._hist_head] = thrust_ratio
         self._hist_count = min(self._hist_count + 1, self._hist_len)
 
-    def _downwash(self, p_W_m: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray, turb: np.ndarray,
-                  force_out: np.ndarray, torque_out: np.ndarray) -> None:
+    def _downwash(self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray,
+                  turb: np.ndarray, force_out: np.ndarray, torque_out: np.ndarray) -> None:
         """Sum, for every vehicle j, the downwash of every vehicle i above it (in range) into the outputs."""
         dw, n = self.options.downwash, self.n
         reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
@@ -151,10 +178,15 @@ class DisturbanceField:
                 dxy = p_W_m[j, :2] - p_W_m[i, :2]
                 if dxy[0] * dxy[0] + dxy[1] * dxy[1] > (reach_h + 0.5) ** 2:
                     continue
-                v_ind = dw.induced_velocity_mps * np.sqrt(max(thrust_ratio[i], 1e-3))
-                src_p, src_s = self._delayed_source(i, dz_now / v_ind / self.dt_s)
                 rotors_W = p_W_m[j] + self._rotor_B @ R[j].T  # (4, 3)
-                f_rot = 0.25 * downwash_mean_force(rotors_W - src_p, src_s, self.vehicle.weight_n, dw)
+                if self.bundle is not None:
+                    f_rot = 0.25 * self._bundle_force(p_W_m[i] - rotors_W, v_W_mps[i] - v_W_mps[j], dw)
+                else:
+                    v_ind = dw.induced_velocity_mps * np.sqrt(max(thrust_ratio[i], 1e-3))
+                    src_p, src_s = self._delayed_source(i, dz_now / v_ind / self.dt_s)
+                    f_rot = 0.25 * downwash_mean_force(rotors_W - src_p, src_s, self.vehicle.weight_n, dw)
+                if self.downwash_scale != 1.0:
+                    f_rot = self.downwash_scale * f_rot
                 f_mean = f_rot.sum(axis=0)
                 mod_z = 1.0 + dw.turbulence_fraction * turb[j, i, 2]
                 buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * abs(f_mean[2])
@@ -163,6 +195,18 @@ class DisturbanceField:
                 force_out[j, 2] += f_mean[2] * mod_z
                 f_rot_B = (f_rot * mod_z) @ R[j]  # rows: R^T f
                 torque_out[j] += _cross(self._rotor_B, f_rot_B).sum(axis=0)
+
+    def _bundle_force(self, rel_W_m: np.ndarray, rel_v_W_mps: np.ndarray, dw: DownwashOptions) -> np.ndarray:
+        """The bundle's force (4, 3) at points whose neighbour is ``rel_W_m`` (4, 3) away (neighbour - point),
+        faded out towards the field's range."""
+        x = np.empty((len(rel_W_m), 6))
+        x[:, 0:3] = rel_W_m
+        x[:, 3:6] = rel_v_W_mps
+        f = self.bundle.predict(x)
+        r = np.hypot(rel_W_m[:, 0], rel_W_m[:, 1])
+        fade = (_smooth_cutoff(r, 0.8 * dw.max_horizontal_m, dw.max_horizontal_m)
+                * _smooth_cutoff(rel_W_m[:, 2], 0.8 * dw.max_vertical_m, dw.max_vertical_m) * (rel_W_m[:, 2] > 0))
+        return f * fade[:, None]
 
     def _delayed_source(self, i: int, delay_frames: float) -> tuple[np.ndarray, float]:
         """Vehicle i's position and thrust ratio ``delay_frames`` ago (linear interpolation)."""
@@ -195,7 +239,7 @@ class DisturbanceField:
         gust = self._gust.step()
 
         if o.downwash.enabled and n > 1:
-            self._downwash(p_W_m, R, thrust_ratio, turb, forces["downwash"], torques["downwash"])
+            self._downwash(p_W_m, v_W_mps, R, thrust_ratio, turb, forces["downwash"], torques["downwash"])
 
         wind_W = np.zeros(3)
         if o.wind.enabled:

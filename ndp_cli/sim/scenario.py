@@ -7,9 +7,11 @@ overrides what it names. World ENU, body FLU, SI units. Layout of the file::
     seed = 1
     vehicle_file = "..."          # optional, else the paper's Table I vehicle
     initial_positions_m = [[0, 0, 0], [1.5, 0, 0]]
+    downwash_scale = 1.0          # the true downwash times this (0: none)
+    downwash_bundle = "DIR"       # optional: the true downwash from a model bundle instead of the formula
 
     [timing]      physics_hz, frame_hz, lockstep
-    [true_vehicle] mass_scale, k_t_scale, motor_time_constant_s, rotor_inertia_kgm2
+    [true_vehicle] vehicle_file, mass_scale, inertia_scale, k_t_scale, motor_time_constant_s, rotor_inertia_kgm2
     [autopilot]   thrust curve, battery sag, rate gains, failsafe
     [disturbances.downwash] / [disturbances.rotor_drag] / [disturbances.ground_effect] / [disturbances.wind]
     [sensors]     noise sigmas, latency
@@ -40,9 +42,15 @@ class TimingOptions:
 
 @dataclasses.dataclass(frozen=True)
 class TrueVehicleOptions:
-    """How the simulated vehicle differs from the nominal vehicle file (hidden truth)."""
+    """How the simulated vehicle differs from the nominal vehicle file (hidden truth).
 
+    ``vehicle_file``: another vehicle file the physics flies instead of the nominal one (mass, inertia,
+    rotor layout, k_t, k_q, rotor limits; the autopilot keeps the nominal one); the scales apply on top.
+    """
+
+    vehicle_file: str | None = None
     mass_scale: float = 1.0
+    inertia_scale: float = 1.0
     k_t_scale: float = 1.0
     motor_time_constant_s: float = 0.05
     rotor_inertia_kgm2: float = 2.0e-5  # rotor + propeller about its axis (gyroscopic term)
@@ -152,6 +160,11 @@ class Scenario:
     vehicle_file: str | None = None
     initial_positions_m: tuple[tuple[float, float, float], ...] | None = None
     initial_yaw_rad: float = 0.0
+    # The true downwash times this; with downwash_bundle the field is that bundle's network (ndp train's format,
+    # inputs neighbour - ego position and velocity, world ENU) evaluated at each rotor of the lower vehicle
+    # instead of the formula of ndp_cli.sim.disturbances (the same range, turbulence and scale apply).
+    downwash_scale: float = 1.0
+    downwash_bundle: str | None = None
     timing: TimingOptions = TimingOptions()
     true_vehicle: TrueVehicleOptions = TrueVehicleOptions()
     autopilot: AutopilotOptions = AutopilotOptions()
@@ -195,7 +208,9 @@ def _check(s: Scenario, path: str | Path) -> None:
         raise fail("initial_positions_m", f"{s.vehicles} positions [x, y, z]", s.initial_positions_m)
     if s.autopilot.failsafe_action not in ("hold_then_land", "land", "hold"):
         raise fail("autopilot.failsafe_action", "'hold_then_land', 'land' or 'hold'", s.autopilot.failsafe_action)
-    for name in ("mass_scale", "k_t_scale", "motor_time_constant_s"):
+    if not (math.isfinite(s.downwash_scale) and 0.0 <= s.downwash_scale <= 10.0):
+        raise fail("downwash_scale", "a number from 0 to 10", s.downwash_scale)
+    for name in ("mass_scale", "inertia_scale", "k_t_scale", "motor_time_constant_s"):
         if getattr(s.true_vehicle, name) <= 0:
             raise fail(f"true_vehicle.{name}", "a positive number", getattr(s.true_vehicle, name))
 
@@ -245,7 +260,7 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, path: Path, default:
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else name
         current = getattr(default, name)
-        if name == "vehicle_file":
+        if name in ("vehicle_file", "downwash_bundle"):
             if not isinstance(value, str):
                 raise ScenarioError(f"expected a path string, got {value!r}", path=path, field=key)
             p = Path(value)
@@ -267,7 +282,28 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, path: Path, default:
 
 
 def scenario_from_dict(data: Mapping[str, Any], path: str | Path = "<scenario>") -> Scenario:
-    return _build(Scenario, data, "", Path(path))
+    scenario = _build(Scenario, data, "", Path(path))
+    check_files(scenario, path)
+    return scenario
+
+
+def check_files(s: Scenario, path: str | Path = "<scenario>") -> None:
+    """The true vehicle's file and the downwash bundle a scenario names load (one-line error naming the field)."""
+    from ndp_cli.model.vehicle import load_vehicle
+
+    if s.true_vehicle.vehicle_file is not None:
+        try:
+            load_vehicle(s.true_vehicle.vehicle_file)
+        except NdpError as exc:
+            raise ScenarioError(f"not a usable vehicle file ({exc})", path=path,
+                                field="true_vehicle.vehicle_file") from None
+    if s.downwash_bundle is not None:
+        from ndp_cli.sim.disturbances import load_field_bundle
+
+        try:
+            load_field_bundle(s.downwash_bundle)
+        except NdpError as exc:
+            raise ScenarioError(f"not a usable model bundle ({exc})", path=path, field="downwash_bundle") from None
 
 
 def load_scenario(path: str | Path | None = None, **overrides: Any) -> Scenario:

@@ -29,15 +29,19 @@ from ndp_cli.sim.truth import TruthRecorder
 
 
 def true_vehicle(nominal: Vehicle, scenario: Scenario) -> Vehicle:
-    """The vehicle the physics simulates: the nominal one with the scenario's hidden changes."""
+    """The vehicle the physics simulates: the nominal one (or ``true_vehicle.vehicle_file``) with the
+    scenario's hidden changes."""
     tv = scenario.true_vehicle
-    return nominal.replace(
-        name=f"{nominal.name}_sitl_truth",
-        mass_kg=nominal.mass_kg * tv.mass_scale,
-        k_t_n_per_krpm2=nominal.k_t_n_per_krpm2 * tv.k_t_scale,
+    base = nominal if tv.vehicle_file is None else load_vehicle(tv.vehicle_file)
+    source = "nominal" if tv.vehicle_file is None else str(tv.vehicle_file)
+    return base.replace(
+        name=f"{base.name}_sitl_truth",
+        mass_kg=base.mass_kg * tv.mass_scale,
+        inertia_kgm2=tuple(i * tv.inertia_scale for i in base.inertia_kgm2),
+        k_t_n_per_krpm2=base.k_t_n_per_krpm2 * tv.k_t_scale,
         motor_time_constant_s=tv.motor_time_constant_s,
-        provenance={"mass_kg": f"nominal x {tv.mass_scale}", "k_t_n_per_krpm2": f"nominal x {tv.k_t_scale}",
-                    "motor_time_constant_s": "SITL scenario"},
+        provenance={"mass_kg": f"{source} x {tv.mass_scale}", "inertia_kgm2": f"{source} x {tv.inertia_scale}",
+                    "k_t_n_per_krpm2": f"{source} x {tv.k_t_scale}", "motor_time_constant_s": "SITL scenario"},
     )
 
 
@@ -73,7 +77,8 @@ class World:
             buf.set_res(k, memoryview(arr))
         self._buffer = buf
         self.commanders = [Commander(s.autopilot, self.nominal) for _ in range(n)]
-        self.field = DisturbanceField(s.disturbances, self.vehicle, n, self.dt_s, s.seed)
+        self.field = DisturbanceField(s.disturbances, self.vehicle, n, self.dt_s, s.seed,
+                                      downwash_scale=s.downwash_scale, downwash_bundle=s.downwash_bundle)
         self.sensors = SensorModel(s.sensors, n, self.dt_s, s.seed)
         self.truth = TruthRecorder(n) if record_truth else None
         self.frame = 0
