@@ -43,7 +43,7 @@ def register(app: typer.Typer) -> None:
             ("thrust/weight", f"{v.thrust_to_weight:.2f}"),
         ]
         if v.thrust_curve is not None:
-            rows.append(("thrust curve T_max per rotor", f"{v.thrust_curve.max_thrust_n:.4f} N"))
+            rows.append(("thrust curve, T_max/rotor", f"{v.thrust_curve.max_thrust_n:.4f} N"))
         for name, value in rows:
             console.print(f"  {name:<26} {value}")
         console.print("  allocation matrix G ([f_c, tau_x, tau_y, tau_z] = G [f_1..f_4]):")
@@ -62,7 +62,9 @@ def register(app: typer.Typer) -> None:
         vehicle: Path | None = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's)."),
         tau_s: float = typer.Option(0.05, "--tau", help="Low-pass time constant of the torque estimate (s)."),
     ) -> None:
-        """Test the declared rotor order and spins against the measured body rates and torques."""
+        """Test the declared rotor order and spins against the measured body rates and torques.
+
+        Exit status 1 when another ESC order or spin assignment explains the flight much better."""
         from ndp_cli.model.rotor_check import RotorCheckOptions, check_rotor_order
 
         result = check_rotor_order(flight, vehicle, RotorCheckOptions(tau_s=tau_s))
