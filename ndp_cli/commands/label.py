@@ -17,6 +17,11 @@ def register(app: typer.Typer) -> None:
             ..., help="Output folders of 'ndp ingest' (one or several), or a folder of them."
         ),
         vehicle: Path | None = typer.Option(None, "--vehicle", help="Vehicle TOML file (default: the paper's)."),
+        model: Path | None = typer.Option(
+            None, "--model", help="Augmented model (a vehicle file with [effects], e.g. augmented_model.toml from "
+            "'ndp diagnose'): label the residual beyond it. Its effects are subtracted, except the downwash, which "
+            "stays in the labels (the network learns it). It holds the vehicle: --vehicle, if given, must agree."
+        ),
         out: Path = typer.Option(..., "--out", help="Output folder (labels.parquet, manifest.json, plots/)."),
         tau_s: float | None = typer.Option(None, "--tau", help="Differentiator time constant (s); default 10 samples."),
         zero_phase: bool = typer.Option(False, "--zero-phase", help="Forward-backward filter (offline, no delay)."),
@@ -42,8 +47,14 @@ def register(app: typer.Typer) -> None:
             seed=seed,
             plots=plots,
         )
-        result = label(flight_dirs, out, vehicle, options, overwrite=overwrite)
+        result = label(flight_dirs, out, vehicle, options, overwrite=overwrite, model_file=model)
         m = result.manifest
+        if m.get("model"):
+            sub = m["model"]["subtracted"]
+            console.print(f"  beyond the model {m['model']['path']}: subtracted "
+                          f"{', '.join(sub) if sub else 'nothing'}"
+                          + (f"; left in the labels: {', '.join(m['model']['left_in_labels'])}"
+                             if m["model"]["left_in_labels"] else ""), soft_wrap=True)
         console.print(f"wrote {result.out} ({len(result.labels)} labelled samples, {m['kind']}, "
                       f"{len(m['flights'])} flight(s))")
         d = m["differentiator"]

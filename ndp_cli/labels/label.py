@@ -7,6 +7,9 @@ thrust from the table's per-rotor thrust, else ``k_t Omega^2`` of its rotor spee
 ``settle_taus`` time constants of each segment (and the last, for the zero-phase filter) dropped
 while the filter settles. Samples in ground contact (:func:`ndp_cli.labels.contact.ground_contact`,
 the rule ``ndp diagnose`` uses too) are not labelled: the floor's reaction is no disturbance to learn.
+With an augmented model (``model_file``, e.g. ``augmented_model.toml`` from ``ndp diagnose``) the labels
+are the residual beyond it: its effects join ``f_n`` (:mod:`ndp_cli.labels.model`), all but the
+downwash, which stays in the labels (it is what the network learns).
 
 Bias: the mean ``f_d`` over hover samples is subtracted per vehicle and flight (the vehicle's
 hover samples of all flights when a flight has none). A hover sample is slow (below ``hover_speed_arms_per_s``
@@ -55,6 +58,7 @@ from ndp_cli.labels.forces import (
     rotor_thrusts_n,
     thrust_source,
 )
+from ndp_cli.labels.model import LabelModel, load_label_model
 from ndp_cli.logs.flights import FlightDataset, load_flights
 from ndp_cli.model.effects import GROUND_HEIGHT_M
 from ndp_cli.model.vehicle import Vehicle, load_vehicle
@@ -136,7 +140,7 @@ def _velocity_noise_mps(rows: pd.DataFrame) -> float:
 
 
 def _vehicle_forces(
-    rows: pd.DataFrame, ns: str, vehicle: Vehicle, o: LabelOptions, source: Path
+    rows: pd.DataFrame, ns: str, vehicle: Vehicle, o: LabelOptions, source: Path, model: LabelModel | None = None
 ) -> tuple[pd.DataFrame, float, float]:
     """Disturbance (bias not yet removed) of one vehicle in one flight; returns it, tau and the removed delay."""
     rows = rows.sort_values("t_s").drop_duplicates("t_s")
@@ -172,7 +176,10 @@ def _vehicle_forces(
             if len(part) <= 2 * settle + 3:
                 continue
             q = part[list(tables.QUATERNION)].to_numpy()
-            f_n = nominal_force_from_thrusts_W_n(q, rotor_thrusts_n(part, vehicle), vehicle)
+            thrusts = rotor_thrusts_n(part, vehicle)
+            f_n = nominal_force_from_thrusts_W_n(q, thrusts, vehicle)
+            if model is not None:  # the augmented model's effects are part of the model, not of the label
+                f_n = f_n + model.force_W(part, thrusts, source)
             d = disturbance_tustin(
                 part["t_s"].to_numpy(), part[list(tables.VELOCITY)].to_numpy(), f_n, vehicle, tau_s, o.zero_phase
             )
@@ -413,8 +420,12 @@ def label(
     options: LabelOptions = LabelOptions(),
     *,
     overwrite: bool = False,
+    model_file: str | Path | None = None,
 ) -> LabelResult:
-    """Label the flights in ``flight_dir`` (one or more ingest folders, or a folder of them); write ``out/``."""
+    """Label the flights in ``flight_dir`` (one or more ingest folders, or a folder of them); write ``out/``.
+
+    ``model_file``: an augmented vehicle file whose effects (but the downwash) are subtracted from the labels.
+    """
     o = options
     if o.split not in SPLITS:
         raise InputDataError(f"unknown split '{o.split}'; expected one of {list(SPLITS)}", field="split")
@@ -429,8 +440,9 @@ def label(
     if not paths:
         raise InputDataError("no flight folders given")
     out = Path(out)
-    check_output_dir(out, [*paths, vehicle_file], stage=STAGE, overwrite=overwrite)
-    vehicle = load_vehicle(vehicle_file)
+    check_output_dir(out, [*paths, vehicle_file, model_file], stage=STAGE, overwrite=overwrite)
+    model = load_label_model(model_file, vehicle_file) if model_file is not None else None
+    vehicle = model.vehicle if model is not None else load_vehicle(vehicle_file)
     data: FlightDataset = load_flights(paths)
     table = data.table
     source = paths[0] if len(paths) == 1 else Path(data.flights[0]["table"])
@@ -445,7 +457,7 @@ def label(
         rows_f = table[table[tables.FLIGHT] == flight]
         src = Path(data.flights[flight]["table"])
         for ns in sorted(rows_f["vehicle"].unique()):
-            f, taus[ns], removed[ns] = _vehicle_forces(rows_f[rows_f["vehicle"] == ns], ns, vehicle, o, src)
+            f, taus[ns], removed[ns] = _vehicle_forces(rows_f[rows_f["vehicle"] == ns], ns, vehicle, o, src, model)
             f.insert(1, tables.FLIGHT, np.int64(flight))
             forces[(flight, ns)] = f
     bias = _remove_bias(forces, vehicle, o, sc)
@@ -487,7 +499,7 @@ def label(
     manifest = make_manifest(
         STAGE,
         tables.LABEL_TABLE_SCHEMA_VERSION,
-        inputs=list(data.table_files) + ([Path(vehicle_file)] if vehicle_file else []),
+        inputs=list(data.table_files) + [Path(p) for p in (vehicle_file, model_file) if p],
         parameters={k: v for k, v in dataclasses.asdict(o).items()},
         thresholds=dataclasses.asdict(sc) | {"contact": o.contact.resolved(vehicle)},
         table=LABEL_TABLE_NAME,
@@ -502,6 +514,7 @@ def label(
             sha256_file(p) for p in data.table_files],
         flights=list(data.flights),
         vehicle_file=None if vehicle_file is None else {"path": str(vehicle_file), "sha256": sha256_file(vehicle_file)},
+        model=None if model is None else model.manifest(),
         differentiator={
             "method": "tustin s/(tau s + 1)" + (" zero-phase (forward-backward)" if o.zero_phase else " causal"),
             "tau_s": taus,
@@ -512,7 +525,7 @@ def label(
         rows=rows,
         rows_by_split={s: int((labels.split == s).sum()) for s in ("train", "test")},
     )
-    with atomic_dir(out, [*paths, vehicle_file], stage=STAGE, overwrite=overwrite) as tmp:
+    with atomic_dir(out, [*paths, vehicle_file, model_file], stage=STAGE, overwrite=overwrite) as tmp:
         labels.to_parquet(tmp / LABEL_TABLE_NAME, index=False)
         if o.plots:
             (tmp / "plots").mkdir()
