@@ -136,6 +136,11 @@ def model_effects(vehicle: Vehicle, path: str | Path | None = None, ignore: Iter
     return ModelEffects(vehicle, tuple(effects), ignore)
 
 
+def unusable_effects(vehicle: Vehicle) -> dict[str, str]:
+    """The vehicle file's effects the NMPC cannot use, each with the reason (pass the names as ``ignore``)."""
+    return {name: why for name in vehicle.effects if name in EFFECTS and (why := refusal(EFFECTS[name])) is not None}
+
+
 def usable_effect_names() -> tuple[str, ...]:
     """The effects the NMPC's dynamics can hold."""
     return tuple(n for n, cls in EFFECTS.items() if refusal(cls) is None)

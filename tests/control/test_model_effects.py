@@ -132,7 +132,10 @@ def test_effects_the_nmpc_cannot_use_are_refused_naming_the_parameter(vehicle, n
     with pytest.raises(VehicleFileError, match=rf"field 'effects\.{name}\.{primary}'.*cannot use") as err:
         Nmpc(veh, NmpcOptions(compile_c=False))
     assert "\n" not in str(err.value)
-    kept = model_effects(veh, "aug.toml", ignore=[name])  # left out on purpose: listed, not dropped silently
+    from ndp_cli.control.model_effects import unusable_effects
+
+    assert list(unusable_effects(veh)) == [name]
+    kept = model_effects(veh, "aug.toml", ignore=unusable_effects(veh))  # left out on purpose: listed, not silent
     assert kept.names == ("rotor_drag",) and kept.manifest()["ignored"] == [name]
     assert name not in usable_effect_names()
 
