@@ -18,7 +18,15 @@ Compared in the same process, on the same QPs:
 - CasADi's HPIPM plugin (structured, ``inf`` 1e4) and OSQP plugin solving the
   stagewise QP that the compiled masked-Riccati active-set solver solves.
 
-Run: .venv/bin/python benchmarks/nmpc_rti.py [--steps 2000]
+With ``--neighbours K`` (a swarm of K + 1 vehicles): the same closed loop with NDP-NMPC's
+disturbance sequence computed every step from K neighbours' shared plans (the network of the paper's
+size, 6-128-64-128-3, random weights; K plans that follow the ego 0.6-1.2 m above it and within
+the gating radius, so every neighbour is gated at every node: the batch's worst case). Timed
+together: the prediction (the ego's own states at the nodes from its last solution, and the sum over
+the gated neighbours, one batch) and the NMPC step (the reference apart, as above); the prediction
+alone is timed too, and the loop with no neighbour runs in the same process.
+
+Run: .venv/bin/python benchmarks/nmpc_rti.py [--steps 2000] [--neighbours 4]
 """
 
 from __future__ import annotations
@@ -91,6 +99,69 @@ def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effect
     return wall, cpu, ref_wall, err, active, statuses, snapshots
 
 
+def _swarm_bundle(folder):
+    """A model bundle of the paper's size (6-128-64-128-3) with random weights (the timing does not depend on them)."""
+    from ndp_cli.learn.bundle import write_bundle
+    from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+
+    rng = np.random.default_rng(0)
+    sizes = [6, 128, 64, 128, 3]
+    weights = [(rng.normal(0.0, 1.0 / np.sqrt(i), (o, i)), np.zeros(o))
+               for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    meta = {"sizes": sizes, "activation": "relu", "gamma": 0.0, "inputs": [{"name": n} for n in LABEL_FEATURES],
+            "outputs": [{"name": n} for n in LABEL_TARGETS]}
+    return write_bundle(folder / "gamma_0", weights, meta)
+
+
+def _timed_swarm_loop(controller, server, steps, predictor, k, pace_s=0.0):
+    """Closed loop whose disturbance sequence is NDP-NMPC's from ``k`` neighbours' shared plans.
+
+    The neighbours' plans are the ego's last predicted states shifted 0.6-1.2 m up and within 0.5 m
+    sideways, stamped one control period earlier (as they arrive over the bus). Returns the wall time
+    of prediction + NMPC step (the reference timed apart, as in :func:`_timed_loop`), and of the
+    prediction alone (s).
+    """
+    from ndp_cli.fly.bus import SharedPlan
+    from ndp_cli.model.dynamics import nmpc_derivative, rk4_step
+
+    v = controller.vehicle
+    dt = controller.options.control_period_s
+    dtp = controller.options.dt_pred_s
+    offsets = dtp * np.arange(controller.horizon + 1)
+    shifts = [np.array([0.3 * np.cos(2.1 * j), 0.3 * np.sin(2.1 * j), 0.6 + 0.6 * j / max(k - 1, 1)])
+              for j in range(k)]
+    f = lambda x, u, fd: nmpc_derivative(x, u, v, fd)  # noqa: E731
+    x = server.reference(0.0).states[0].copy()
+    own = server.reference(0.0).states
+    own_plan = SharedPlan("uav0", -dt, dtp, own)
+    total = np.empty(steps)
+    predict = np.empty(steps)
+    gated = 0
+    for i in range(steps):
+        t = i * dt
+        neighbours = []
+        for j, shift in enumerate(shifts):
+            states = own.copy()
+            states[:, 0:3] += shift
+            neighbours.append(SharedPlan(f"uav{j + 1}", t - dt, dtp, states))
+        if pace_s:
+            time.sleep(pace_s)
+        w0 = time.perf_counter()
+        times = t + offsets
+        fd_seq = predictor.sequence(times, own_plan, neighbours)  # the ego from its last solution, as in flight
+        w1 = time.perf_counter()
+        ref = server.reference(t, fd_seq)  # timed apart, as in the loop without neighbours
+        w2 = time.perf_counter()
+        res = controller.step(x, ref, fd_seq)
+        w3 = time.perf_counter()
+        total[i], predict[i] = (w1 - w0) + (w3 - w2), w1 - w0
+        gated += int(np.count_nonzero(predictor.features(times, own_plan, neighbours)[1]))
+        own = res.predicted_states
+        own_plan = SharedPlan("uav0", t, dtp, own)
+        x = rk4_step(f, x, dt, res.u, fd_seq[0])
+    return total, predict, gated / steps
+
+
 def _plugin_qp_times(snapshots, solver: str, opts: dict) -> tuple[float, float]:
     """Median solve time (us) of a CasADi conic plugin on the snapshot QPs and max |du| difference."""
     import casadi as ca
@@ -118,6 +189,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--vm-steps", type=int, default=300)
     parser.add_argument("--pace-ms", type=float, default=1.0, help="sleep before each step (periodic task)")
+    parser.add_argument("--neighbours", type=int, default=0,
+                        help="also time the step with NDP-NMPC's prediction from this many neighbours")
     args = parser.parse_args()
     core = _pin_one_core()
 
@@ -201,6 +274,29 @@ def main() -> None:
         f"HPIPM plugin {hp_med:8.1f} us (max |du| diff {hp_diff:.1e}) | OSQP plugin {os_med:8.1f} us "
         f"(max |du| diff {os_diff:.1e})"
     )
+    swarm = ""
+    if args.neighbours > 0:
+        import tempfile
+        from pathlib import Path
+
+        from ndp_cli.fly.predict import DownwashPredictor
+
+        with tempfile.TemporaryDirectory() as tmp:
+            predictor = DownwashPredictor(_swarm_bundle(Path(tmp)))
+        base_wall, *_ = _timed_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps, pulse, args.pace_ms * 1e-3)
+        sw_total, sw_predict, rows = _timed_swarm_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps, predictor,
+                                                       args.neighbours, args.pace_ms * 1e-3)
+        smed, sp99 = _stats_us(sw_total)
+        pmed, pp99 = _stats_us(sw_predict)
+        b0med, b0p99 = _stats_us(base_wall)
+        print(f"with NDP-NMPC's prediction from {args.neighbours} neighbours ({rows:.0f} gated (neighbour, node) rows "
+              f"a step, one batch):")
+        print(f"  prediction + RTI step  wall median {smed:8.1f} us  p99 {sp99:8.1f} us "
+              f"(same process, RTI step with no neighbour: median {b0med:.1f} us p99 {b0p99:.1f} us)")
+        print(f"  prediction alone       wall median {pmed:8.1f} us  p99 {pp99:8.1f} us")
+        swarm = (f" neighbours={args.neighbours} swarm_median_us={smed:.1f} swarm_p99_us={sp99:.1f} "
+                 f"swarm_predict_median_us={pmed:.1f} swarm_predict_p99_us={pp99:.1f} swarm_gated_rows={rows:.0f} "
+                 f"swarm_baseline_median_us={b0med:.1f} swarm_baseline_p99_us={b0p99:.1f}")
     load1 = os.getloadavg()[0]
     print(f"  load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} cores: figures are noisy")
     print(
@@ -210,6 +306,7 @@ def main() -> None:
         f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f} "
         f"rmse_z_zero_sequence_mm={rmse_zero[2] * 1e3:.2f} drag_median_us={dmed:.1f} drag_p99_us={dp99:.1f} "
         f"drag_cpu_median_us={dcmed:.1f} drag_vs_nominal={dmed / med:.2f} drag_reference_median_us={drmed:.1f}"
+        + swarm
     )
 
 

@@ -116,3 +116,88 @@ def test_fly_refuses_a_bundle_with_a_nan_weight_before_arming(short_plan, tmp_pa
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"ERROR: {constant_bundle / 'model.npz'}: field 'W1'")
     assert "non-finite" in lines[0] and armed == [] and not (tmp_path / "new").exists()
+
+
+def _random_bundle(tmp_path, seed=0):
+    rng = np.random.default_rng(seed)
+    sizes = [6, 32, 16, 3]
+    weights = [(rng.normal(0, 0.5, (o, i)), rng.normal(0, 0.1, o)) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    meta = {"sizes": sizes, "activation": "relu", "gamma": 0.0, "inputs": [{"name": n} for n in LABEL_FEATURES],
+            "outputs": [{"name": n} for n in LABEL_TARGETS]}
+    return write_bundle(tmp_path / "b", weights, meta)
+
+
+def _loop_sequence(pred, t, own, neighbours):
+    """The per-neighbour reference: each plan through SharedPlan.at, the network on its gated nodes, summed."""
+    out = np.zeros((len(t), 3))
+    for nb in neighbours:
+        d = (nb.at(t) - own)[:, 0:6]
+        gate = np.hypot(d[:, 0], d[:, 1]) <= pred.gating_radius_m
+        if pred.above_only:
+            gate &= d[:, 2] > pred.min_height_m
+        if gate.any():
+            out[gate] += pred.bundle.predict(d[gate])
+    return out
+
+
+@pytest.mark.parametrize("above_only", [True, False])
+def test_batched_sequence_equals_the_sum_of_the_per_neighbour_predictions(tmp_path, above_only):
+    pred = DownwashPredictor(_random_bundle(tmp_path), gating_radius_m=1.0, above_only=above_only)
+    rng = np.random.default_rng(3)
+    t = 5.0 + 0.1 * np.arange(21)
+    own = np.zeros((21, 10))
+    own[:, 0] = np.linspace(-0.5, 0.5, 21)
+    own[:, 2] = 1.0
+    own[:, 6] = 1.0
+    neighbours = []
+    for k, (t0, rows) in enumerate([(4.93, 21), (5.0, 21), (5.31, 11), (4.2, 21)]):  # stale, fresh, short, old
+        states = np.zeros((rows, 10))
+        states[:, 0:3] = rng.uniform(-1.0, 1.0, 3) + np.outer(np.arange(rows) * 0.1, rng.uniform(-1, 1, 3))
+        states[:, 2] += 1.6 if k % 2 == 0 else 0.6
+        states[:, 3:6] = rng.normal(0.0, 0.5, (rows, 3))
+        states[:, 6] = 1.0
+        neighbours.append(SharedPlan(f"uav{k + 1}", t0, 0.1, states))
+    batched = pred.sequence(t, own, neighbours)
+    reference = _loop_sequence(pred, t, own, neighbours)
+    np.testing.assert_allclose(batched, reference, rtol=1e-5, atol=1e-6)  # several: one float32 batch
+    assert np.count_nonzero(np.any(batched != 0, axis=1)) > 0  # some neighbour was gated somewhere
+    for one in neighbours:  # one neighbour alone: its own prediction, bit for bit (two vehicles fly as before)
+        np.testing.assert_array_equal(pred.sequence(t, own, [one]), _loop_sequence(pred, t, own, [one]))
+    assert np.all(pred.sequence(t, own, []) == 0)
+
+
+def test_two_neighbours_above_add_up_and_one_below_adds_nothing(tmp_path):
+    pred = DownwashPredictor(_random_bundle(tmp_path, seed=1))
+    t = 0.1 * np.arange(21)
+    own = np.zeros((21, 10))
+    own[:, 2], own[:, 6] = 1.0, 1.0
+    above1, above2, below = (_plan(n, 0.0, z) for n, z in (("uav1", 1.6), ("uav2", 2.2), ("uav3", 0.4)))
+    for p in (above1, above2, below):
+        p.states[:, 0] = 0.0  # all on the ego's vertical line
+    s1, s2 = pred.sequence(t, own, [above1]), pred.sequence(t, own, [above2])
+    assert np.all(pred.sequence(t, own, [below]) == 0)
+    np.testing.assert_allclose(pred.sequence(t, own, [above1, above2, below]), s1 + s2, rtol=1e-5, atol=1e-6)
+
+
+def test_batched_states_are_the_shared_plans_interpolation(tmp_path):
+    pred = DownwashPredictor(_random_bundle(tmp_path), gating_radius_m=1e9, above_only=False)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        plans = [SharedPlan(f"uav{k}", rng.uniform(0.0, 30.0), 0.1, rng.normal(size=(int(rng.integers(1, 22)), 10)))
+                 for k in range(int(rng.integers(1, 5)))]
+        t = plans[0].t0_s + rng.uniform(-0.3, 2.5) + 0.1 * np.arange(21)
+        own = rng.normal(size=(21, 10))
+        d, gate = pred.features(t, own, plans)
+        assert gate.all()
+        for k, p in enumerate(plans):
+            np.testing.assert_allclose(d[k], (p.at(t) - own)[:, 0:6], rtol=0, atol=1e-12)
+
+
+def test_the_egos_own_plan_joins_the_batch(tmp_path):
+    pred = DownwashPredictor(_random_bundle(tmp_path, seed=2), above_only=False)
+    t = 3.0 + 0.1 * np.arange(21)
+    mine = _plan("uav0", 2.98, 1.0)
+    others = [_plan("uav1", 2.96, 1.5), _plan("uav2", 3.0, 1.9)]
+    for nbs in (others[:1], others):
+        np.testing.assert_allclose(pred.sequence(t, mine, nbs), pred.sequence(t, mine.at(t), nbs), atol=1e-6)
+    np.testing.assert_array_equal(pred.sequence(t, mine, others[:1]), pred.sequence(t, mine.at(t), others[:1]))
