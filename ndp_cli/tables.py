@@ -49,3 +49,15 @@ TRACKING_COLUMNS = (
     + REF_POSITION
     + ("in_downwash_zone", "solve_time_us", "deadline_missed", "solver_status")
 )
+# Besides TRACKING_COLUMNS `ndp fly` writes, per control step, the disturbance force the NMPC was given at node 0
+# (world ENU, N) and the online estimates of nmpc-observer and ndp-nmpc-adaptive (NaN where a controller has none;
+# their definitions: ndp_cli.fly.estimation.ESTIMATE_FIELDS).
+DISTURBANCE_GIVEN = ("fd_x_n", "fd_y_n", "fd_z_n")
+TRACKING_ESTIMATE_COLUMNS = DISTURBANCE_GIVEN + (
+    "fd_net_x_n", "fd_net_y_n", "fd_net_z_n",
+    "fd_meas_x_n", "fd_meas_y_n", "fd_meas_z_n",
+    "adapt_gain_x", "adapt_gain_y", "adapt_gain_z",
+    "adapt_offset_x_n", "adapt_offset_y_n", "adapt_offset_z_n",
+    "adapt_drag_x_nspm", "adapt_drag_y_nspm", "adapt_drag_z_nspm",
+    "adapt_state", "adapt_fallbacks",
+)

@@ -42,6 +42,9 @@ def print_run_table(summary: dict) -> None:
             f"{_fmt(o['inside_zone.z_m']['mean']):>13} {_fmt(o['all.xyz_m']['mean']):>12} "
             f"{_fmt(o['jump.jump_m']['mean']):>8} {missed:>7.1f}"
         )
+    if "adaptation_fallbacks" in summary:
+        counts = ", ".join(f"{v} {n}" for v, n in summary["adaptation_fallbacks"].items())
+        console.print(f"adaptation fallbacks to plain ndp-nmpc: {counts}")
 
 
 def print_comparison(c: dict) -> None:
@@ -57,8 +60,11 @@ def register(app: typer.Typer) -> None:
     @stage_errors
     def fly(
         plan: Path = typer.Argument(..., help="Experiment plan (TOML), e.g. pipelines/paper_experiment.toml."),
-        controller: str = typer.Option("nmpc", "--controller", help="nmpc or ndp-nmpc."),
-        model: Path = typer.Option(None, "--model", help="Model bundle from 'ndp train' (ndp-nmpc)."),
+        controller: str = typer.Option("nmpc", "--controller", help="nmpc, nmpc-observer (NMPC with an online "
+                                       "disturbance estimate), ndp-nmpc or ndp-nmpc-adaptive (the network's "
+                                       "prediction corrected online)."),
+        model: Path = typer.Option(None, "--model", help="Model bundle from 'ndp train' (ndp-nmpc, "
+                                   "ndp-nmpc-adaptive)."),
         rounds: int = typer.Option(None, "--rounds", help="Rounds to fly (default: the plan's)."),
         out: Path = typer.Option(..., "--out", help="Run folder to write."),
         sitl: bool = typer.Option(False, "--sitl", help="Start the built-in SITL world."),
@@ -81,6 +87,10 @@ def register(app: typer.Typer) -> None:
                                                 "leave out of the NMPC's model (repeat; recorded in the manifest)."),
         hover_estimator: bool = typer.Option(True, "--hover-estimator/--no-hover-estimator",
                                              help="Update the hover-throttle estimator in flight."),
+        observer: list[str] = typer.Option(None, "--observer", help="KEY=VALUE of the residual-force observer "
+                                           "(nmpc-observer, ndp-nmpc-adaptive), e.g. bandwidth_hz=2 (repeat)."),
+        adapt: list[str] = typer.Option(None, "--adapt", help="KEY=VALUE of ndp-nmpc-adaptive's adaptation, "
+                                        "e.g. gain_max=2.5 (repeat)."),
         baseline: Path = typer.Option(None, "--baseline", help="An earlier nmpc run folder to compare with."),
         bus_bind: str = typer.Option(None, "--bus-bind", help="Share plans over UDP: listen on host:port."),
         bus_peer: list[str] = typer.Option(None, "--bus-peer", help="UDP bus peer host:port (repeat)."),
@@ -91,6 +101,8 @@ def register(app: typer.Typer) -> None:
         overwrite: bool = overwrite_option(),
     ) -> None:
         """Fly the plan's rounds; write tracking tables, MAVROS logs, metrics and a summary."""
+        from ndp_cli.control.adaptation import AdaptationOptions, parse_overrides
+        from ndp_cli.control.observer import ObserverOptions
         from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, read_summary
         from ndp_cli.fly.stage import fly as run_fly
 
@@ -103,6 +115,8 @@ def register(app: typer.Typer) -> None:
             connect=tuple(connect or ()), arm=arm, seed=seed, scenario=scenario, vehicle_file=vehicle_file,
             control_rate_hz=rate_hz, gating_radius_m=gating_m, bus_bind=bus_bind, bus_peers=tuple(bus_peer or ()),
             ignore_effects=tuple(ignore_effect or ()), hover_estimator=hover_estimator,
+            observer=parse_overrides(observer, ObserverOptions, "observer") or None,
+            adaptation=parse_overrides(adapt, AdaptationOptions, "adaptation") or None,
         )
         if not (sitl or connect):
             raise typer.BadParameter("choose --sitl [--lockstep] or --connect URL")

@@ -9,7 +9,10 @@ sequence is the network's force at each node from the neighbours' shared
 states minus the ego's own predicted states (its previous solution); without
 one (NMPC) it is zero. The hover-throttle estimator is told the predicted
 force at node 0, so a compensated downwash is not mistaken for a throttle
-scale change. A vehicle file with ``[effects]`` puts them in the NMPC's model and
+scale change. NMPC-observer and NDP-NMPC-adaptive add an online estimate from the
+measured residual force (:mod:`ndp_cli.fly.estimation`): the observer's force
+held over the horizon, or the network's sequence corrected by adapted gains,
+offsets and drag. A vehicle file with ``[effects]`` puts them in the NMPC's model and
 the trajectory server's feed-forward (:mod:`ndp_cli.control.model_effects`);
 the estimator is told their force too, and the hover thrust is the one that
 holds the vehicle under them.
@@ -23,17 +26,21 @@ import time
 
 import numpy as np
 
+from ndp_cli.control.adaptation import AdaptationOptions
 from ndp_cli.control.hover_throttle import HoverThrottleEstimator, HoverThrottleOptions
 from ndp_cli.control.model_effects import ModelEffects
 from ndp_cli.control.nmpc import Nmpc, NmpcOptions, NmpcResult
+from ndp_cli.control.observer import ObserverOptions
 from ndp_cli.control.reference import TrajectoryServer
 from ndp_cli.fly.bus import SharedPlan
+from ndp_cli.fly.estimation import ADAPTIVE, NAN_ROW, ONLINE_CONTROLLERS, OnlineDisturbance, rotor_thrust_n
 from ndp_cli.fly.predict import DownwashPredictor
 from ndp_cli.fly.throttle import RotorThrottleMap
 from ndp_cli.model.dynamics import thrust_axis_world
 from ndp_cli.model.vehicle import Vehicle
 
-CONTROLLERS = ("nmpc", "ndp-nmpc")
+CONTROLLERS = ("nmpc", "nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive")
+NETWORK_CONTROLLERS = ("ndp-nmpc", "ndp-nmpc-adaptive")  # those that fly a model bundle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +52,8 @@ class ControllerOptions:
     prediction_lead_s: float = 0.0  # evaluate the predicted force this much ahead of each node (actuator lag)
     throttle_map: str = "rotor"  # "rotor": affine map fitted to ESC rpm (estimator until fitted); "estimator"
     hover_estimator: bool = True  # False: the estimator is never updated (its prior stands in until the rotor map fits)
+    observer: ObserverOptions | None = None  # nmpc-observer and ndp-nmpc-adaptive: the residual measurement
+    adaptation: AdaptationOptions | None = None  # ndp-nmpc-adaptive: ranges and rates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +65,7 @@ class Command:
     f_d_W_n: np.ndarray  # predicted force at node 0
     reference_m: np.ndarray  # reference position at t
     step_time_s: float  # state in -> command out
+    estimate: np.ndarray = dataclasses.field(default_factory=NAN_ROW.copy)  # this step's ESTIMATE_FIELDS
 
 
 class VehicleController:
@@ -82,6 +92,9 @@ class VehicleController:
         self.plan: SharedPlan | None = None
         self.last_throttle = 0.0
         self.last_fd_z_n = 0.0
+        self.last_thrust_n = self.hover_thrust_n
+        self.online = (OnlineDisturbance(options.controller, vehicle, period, options.observer, options.adaptation)
+                       if options.controller in ONLINE_CONTROLLERS else None)
 
     def spinup_throttle(self, fraction: float, margin: float) -> float:
         """The ground spin-up ramp at ``fraction`` in [0, 1]: from 40 % to 100 % of ``margin`` times the
@@ -137,15 +150,33 @@ class VehicleController:
         times = t_s + self.offsets_s + self.options.prediction_lead_s
         if self.predictor is None or not neighbours:
             return np.zeros((len(times), 3))
-        own = self.plan.at(times) if self.plan is not None else self.server.reference(t_s).states
+        own = self.plan if self.plan is not None else self.server.reference(t_s).states  # interpolated in the batch
         return self.predictor.sequence(times, own, neighbours)
 
-    def step(self, t_s: float, x_meas: np.ndarray, neighbours: list[SharedPlan]) -> Command:
+    def reset_estimates(self) -> None:
+        """Online estimates back to their priors (after a failsafe or a hover command)."""
+        if self.online is not None:
+            self.online.reset()
+
+    def step(self, t_s: float, x_meas: np.ndarray, neighbours: list[SharedPlan], rpm=None,
+             in_air: bool = True) -> Command:
+        """``rpm``: the rotors' telemetry now (for the measured residual force); ``in_air``: not on the ground."""
         t0 = time.perf_counter()
         fd = self.disturbance_sequence(t_s, neighbours)
-        ref = self.server.reference(t_s, fd if self.predictor is not None else None)
+        if self.online is not None:
+            thrust = rotor_thrust_n(rpm, self.vehicle)
+            thrust = thrust if math.isfinite(thrust) else self.last_thrust_n
+            known = (self.effects.state_force_W(x_meas, thrust) if self.effects and np.all(np.isfinite(x_meas))
+                     else None)
+            own_v = None
+            if self.options.controller == ADAPTIVE:
+                times = t_s + self.offsets_s
+                own_v = (self.plan.at(times) if self.plan is not None else self.server.reference(t_s).states)[:, 3:6]
+            fd = self.online.step(x_meas, thrust, in_air, fd, own_v, known)
+        ref = self.server.reference(t_s, fd if (self.predictor is not None or self.online is not None) else None)
         res = self.nmpc.step(x_meas, ref, fd)
         u = res.u
+        self.last_thrust_n = float(u[0])
         throttle = self.throttle(float(u[0]))
         self.last_throttle = throttle
         self.last_fd_z_n = float(fd[0, 2])
@@ -153,7 +184,7 @@ class VehicleController:
             self.last_fd_z_n += float(self.effects.state_force_W(x_meas, float(u[0]))[2])
         self.plan = SharedPlan(self.name, t_s, self.nmpc_options.dt_pred_s, res.predicted_states)
         return Command(u[1:4].copy(), throttle, float(u[0]), res, fd[0].copy(), ref.states[0, 0:3].copy(),
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, self.online.row() if self.online is not None else NAN_ROW)
 
     def hover_command(self, q_WB: np.ndarray) -> tuple[np.ndarray, float]:
         """Level the vehicle and hold its weight: the command after an NMPC failure (always finite).

@@ -1,13 +1,17 @@
 """What a round leaves on disk: tracking table, MAVROS flight log, metrics.
 
-``round_XX/tracking.parquet`` has :data:`ndp_cli.tables.TRACKING_COLUMNS`, one
+``round_XX/tracking.parquet`` has :data:`ndp_cli.tables.TRACKING_COLUMNS` and
+:data:`ndp_cli.tables.TRACKING_ESTIMATE_COLUMNS` (the force the NMPC was given at
+node 0 and the online estimates, NaN where the controller has none), one
 row per control step per vehicle over the plan's pattern, ``t_s`` from the
 start of the take-off; the downwash zone is the authors' gating applied to the
 flown positions (a neighbour higher and within the radius horizontally).
 ``round_XX/log.mcap`` holds the whole flight in the MAVROS layout (bare MCAP,
-so ``ndp ingest`` reads it back). ``round_XX/metrics.json`` holds every number
-of :func:`ndp_cli.report.metrics.tracking_metrics` per vehicle, plus events and the round's status
-("complete", "failed" or "interrupted") with the reasons it failed.
+so ``ndp ingest`` reads it back), and the same estimates per step on
+``/<ns>/ndp/...`` topics (:data:`ESTIMATE_TOPICS`, geometry_msgs/Vector3Stamped).
+``round_XX/metrics.json`` holds every number of
+:func:`ndp_cli.report.metrics.tracking_metrics` per vehicle, plus events and the
+round's status ("complete", "failed" or "interrupted") with the reasons it failed.
 """
 
 from __future__ import annotations
@@ -27,14 +31,34 @@ from ndp_cli.logs.streams import (
     EscStream,
     ImuStream,
     OdometryStream,
+    Vector3Stream,
     VehicleStreams,
 )
 from ndp_cli.report import metrics as m
-from ndp_cli.tables import TRACKING_COLUMNS
+from ndp_cli.tables import DISTURBANCE_GIVEN, TRACKING_COLUMNS, TRACKING_ESTIMATE_COLUMNS
 
 TRACKING_NAME = "tracking.parquet"
 LOG_NAME = "log.mcap"
 METRICS_NAME = "metrics.json"
+# Vector3Stamped topics under /<ns>/ (x, y, z = the tracking table's columns named here).
+ESTIMATE_TOPICS = {
+    "ndp/disturbance_given": DISTURBANCE_GIVEN,
+    "ndp/disturbance_network": ("fd_net_x_n", "fd_net_y_n", "fd_net_z_n"),
+    "ndp/disturbance_measured": ("fd_meas_x_n", "fd_meas_y_n", "fd_meas_z_n"),
+    "ndp/adaptation/gain": ("adapt_gain_x", "adapt_gain_y", "adapt_gain_z"),
+    "ndp/adaptation/offset": ("adapt_offset_x_n", "adapt_offset_y_n", "adapt_offset_z_n"),
+    "ndp/adaptation/drag": ("adapt_drag_x_nspm", "adapt_drag_y_nspm", "adapt_drag_z_nspm"),
+    "ndp/adaptation/state": ("adapt_state", "adapt_fallbacks", "adapt_fallbacks"),  # x state code, y = z fallbacks
+}
+COLUMNS = TRACKING_COLUMNS + TRACKING_ESTIMATE_COLUMNS
+
+
+def estimate_columns(a: dict[str, np.ndarray], sel=slice(None)) -> dict[str, np.ndarray]:
+    """The :data:`TRACKING_ESTIMATE_COLUMNS` of a vehicle's log arrays (rows ``sel``)."""
+    given = np.asarray(a["fd_pred_W_n"], dtype=float).reshape(-1, 3)[sel]
+    est = np.asarray(a["estimate"], dtype=float).reshape(len(a["t_s"]), -1)[sel]
+    values = np.concatenate([given, est], axis=1)
+    return {c: values[:, k] for k, c in enumerate(TRACKING_ESTIMATE_COLUMNS)}
 
 
 def tracking_table(plan: FlightPlan, record: RoundRecord) -> pd.DataFrame:
@@ -71,10 +95,11 @@ def tracking_table(plan: FlightPlan, record: RoundRecord) -> pd.DataFrame:
             "solve_time_us": a["solve_time_us"][sel].astype(float),
             "deadline_missed": a["deadline_missed"][sel].astype(bool),
             "solver_status": a["solver_status"][sel].astype(str),
+            **estimate_columns(a, sel),
         }))
     if not parts:
-        return pd.DataFrame({c: [] for c in TRACKING_COLUMNS})
-    return pd.concat(parts, ignore_index=True)[list(TRACKING_COLUMNS)]
+        return pd.DataFrame({c: [] for c in COLUMNS})
+    return pd.concat(parts, ignore_index=True)[list(COLUMNS)]
 
 
 def vehicle_streams(record: RoundRecord) -> list[VehicleStreams]:
@@ -92,8 +117,11 @@ def vehicle_streams(record: RoundRecord) -> list[VehicleStreams]:
         if np.all(np.isfinite(sub["specific_force_B_mps2"])):
             imu = ImuStream(t, sub["q_WB"], sub["omega_B_radps"], sub["specific_force_B_mps2"])
         battery = BatteryStream(t, sub["battery_v"]) if np.all(np.isfinite(sub["battery_v"])) else None
+        est = estimate_columns(sub)
+        vectors = tuple(Vector3Stream(topic, t, np.stack([est[c] for c in cols], axis=1))
+                        for topic, cols in ESTIMATE_TOPICS.items() if np.any(np.isfinite(est[cols[0]])))
         out.append(VehicleStreams(
-            ns=name,
+            ns=name, vectors=vectors,
             odometry=OdometryStream(t, sub["position_W_m"], sub["q_WB"], sub["velocity_B_mps"],
                                     sub["omega_B_radps"]),
             esc=EscStream(t, sub["rpm"].astype(np.int64)),
@@ -130,6 +158,12 @@ def round_metrics(plan: FlightPlan, record: RoundRecord, table: pd.DataFrame) ->
             entry["fallbacks"] = int(np.sum(np.char.startswith(a["solver_status"].astype(str), "fallback")))
             entry["final_throttle_scale_n"] = float(a["throttle_scale_n"][-1])
             entry["max_predicted_fd_down_n"] = float(max(0.0, -np.min(a["fd_pred_W_n"][:, 2])))
+            est = estimate_columns(a)
+            if np.any(np.isfinite(est["adapt_state"])):  # ndp-nmpc-adaptive
+                entry["adaptation_fallbacks"] = int(np.nanmax(est["adapt_fallbacks"]))
+                entry["final_gain"] = [float(est[f"adapt_gain_{c}"][-1]) for c in "xyz"]
+                entry["final_offset_n"] = [float(est[f"adapt_offset_{c}_n"][-1]) for c in "xyz"]
+                entry["final_drag_nspm"] = [float(est[f"adapt_drag_{c}_nspm"][-1]) for c in "xyz"]
         per_vehicle[name] = entry
     lower = lower_vehicle(per_vehicle)
     return {"vehicles": per_vehicle, "lower_vehicle": lower, "events": record.events,

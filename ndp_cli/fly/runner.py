@@ -75,7 +75,7 @@ _ROW_KEYS = (
     "t_s", "vehicle_t_s", "position_W_m", "velocity_W_mps", "velocity_B_mps", "q_WB", "omega_B_radps",
     "specific_force_B_mps2", "rpm", "battery_v", "reference_m", "rate_cmd_B_radps", "thrust_normalized",
     "thrust_n", "fd_pred_W_n", "solve_time_us", "step_time_us", "deadline_missed", "solver_status",
-    "throttle_scale_n", "verdict", "latency_us", "late_us",
+    "throttle_scale_n", "verdict", "latency_us", "late_us", "estimate",
 )
 
 
@@ -311,22 +311,28 @@ class _Flight:
                     continue
                 if verdict.action == sf.FAILSAFE:
                     self.active[i] = False
+                    ctl.reset_estimates()
                     _event(events, t, name, "failsafe_land", verdict.reason)
                     _safe(events, t, name, "land", link.land)
                     continue
                 ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
                 x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
-                cmd = ctl.step(t, x, bus.neighbours(name))
+                fallbacks = ctl.online.fallbacks if ctl.online is not None else 0
+                cmd = ctl.step(t, x, bus.neighbours(name), s.rpm, not s.on_ground)  # rpm, in the air
+                if ctl.online is not None and ctl.online.fallbacks > fallbacks:
+                    _event(events, t, name, "adaptation_fallback", ctl.online.adapter.fallback_reasons[-1])
                 verdict = monitor.check(now, self.last_rx[i], s.position_W_m, s.q_WB, cmd.result.fallback)
                 rates, thrust = cmd.rate_B_radps, cmd.thrust_normalized
                 if verdict.action == sf.FAILSAFE:
                     self.active[i] = False
+                    ctl.reset_estimates()
                     _event(events, t, name, "failsafe_hold", verdict.reason)
                     _safe(events, t, name, "hold", link.hold)
                     continue
                 if verdict.action == sf.HOVER:
                     rates, thrust = ctl.hover_command(s.q_WB)
                     ctl.last_throttle = thrust
+                    ctl.reset_estimates()
                     _event(events, t, name, "hover_command", verdict.reason)
                 link.guard.hover_throttle = ctl.hover_throttle()
                 if not link.set_body_rates(rates, thrust):
@@ -345,7 +351,7 @@ class _Flight:
                     step_time_us=cmd.step_time_s * 1e6, deadline_missed=bool(sent - tick + max(late_s, 0.0) > period),
                     latency_us=(sent - tick + max(late_s, 0.0)) * 1e6, late_us=max(late_s, 0.0) * 1e6,
                     solver_status=res.status if verdict.action != sf.HOVER else "hover_command",
-                    throttle_scale_n=ctl.estimator.scale_n, verdict=verdict.action,
+                    throttle_scale_n=ctl.estimator.scale_n, verdict=verdict.action, estimate=cmd.estimate,
                 )
 
     # --- the end of every round -----------------------------------------------------------------

@@ -33,7 +33,7 @@ from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, sha25
 from ndp_cli.errors import ArtifactError, InputDataError, NdpError
 from ndp_cli.fly import outputs
 from ndp_cli.fly.bus import LocalBus, UdpBus
-from ndp_cli.fly.controller import CONTROLLERS, ControllerOptions, VehicleController
+from ndp_cli.fly.controller import CONTROLLERS, NETWORK_CONTROLLERS, ControllerOptions, VehicleController
 from ndp_cli.fly.links import clear_realtime_priority, set_realtime_priority
 from ndp_cli.fly.path import FlightPath
 from ndp_cli.fly.plan import FlightPlan, load_plan
@@ -50,7 +50,7 @@ HEADLINE_KEY = "all.z_m"
 @dataclasses.dataclass(frozen=True)
 class FlyOptions:
     controller: str = "nmpc"
-    model: Path | None = None  # model bundle (required for ndp-nmpc)
+    model: Path | None = None  # model bundle (required for ndp-nmpc and ndp-nmpc-adaptive)
     rounds: int | None = None  # None: the plan's
     sitl: bool = True
     lockstep: bool = True
@@ -63,6 +63,8 @@ class FlyOptions:
     # the NMPC's model (one it cannot use is refused unless named in ignore_effects)
     ignore_effects: tuple[str, ...] = ()  # effects of the vehicle file left out of the NMPC's model on purpose
     hover_estimator: bool = True  # False: the hover-throttle estimator is never updated
+    observer: dict[str, float] | None = None  # ObserverOptions fields to change (nmpc-observer, ndp-nmpc-adaptive)
+    adaptation: dict[str, float] | None = None  # AdaptationOptions fields to change (ndp-nmpc-adaptive)
     control_rate_hz: float | None = None  # None: the plan's
     gating_radius_m: float | None = None  # None: the plan's
     initial_hover_throttle: float = 0.5
@@ -77,12 +79,22 @@ class FlyOptions:
         if self.controller not in CONTROLLERS:
             raise InputDataError(f"unknown controller '{self.controller}'; expected one of {list(CONTROLLERS)}",
                                  field="controller")
-        if self.controller == "ndp-nmpc" and self.model is None:
-            raise InputDataError("ndp-nmpc needs a model bundle (--model DIR from 'ndp train')", field="model")
+        if self.controller in NETWORK_CONTROLLERS and self.model is None:
+            raise InputDataError(f"{self.controller} needs a model bundle (--model DIR from 'ndp train')",
+                                 field="model")
+        self.estimator_options()  # adaptation and observer options out of their ranges: an error before flight
         if self.transport not in ("inprocess", "udp"):
             raise InputDataError(f"unknown transport '{self.transport}'", field="transport")
         if self.rounds is not None and self.rounds < 1:
             raise InputDataError(f"expected rounds >= 1, got {self.rounds}", field="rounds")
+
+
+    def estimator_options(self):
+        """``(ObserverOptions, AdaptationOptions)`` from the overrides (one-line errors naming the key)."""
+        from ndp_cli.control.adaptation import AdaptationOptions, options_from
+        from ndp_cli.control.observer import ObserverOptions
+
+        return options_from(ObserverOptions, self.observer), options_from(AdaptationOptions, self.adaptation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,9 +249,11 @@ def controller_model(options: FlyOptions):
 
 def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredictor | None):
     vehicle, effects = controller_model(options)
+    observer, adaptation = options.estimator_options()
     copts = ControllerOptions(controller=options.controller, control_rate_hz=plan.control_rate_hz,
                               initial_hover_throttle=options.initial_hover_throttle,
-                              prediction_lead_s=options.prediction_lead_s, hover_estimator=options.hover_estimator)
+                              prediction_lead_s=options.prediction_lead_s, hover_estimator=options.hover_estimator,
+                              observer=observer, adaptation=adaptation)
     return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor, effects=effects)
             for v in plan.vehicles]
 
@@ -436,7 +450,7 @@ def _beside(out: Path) -> Path:
 
 def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor | None, dict | None]:
     """NDP-NMPC's predictor and the manifest's model entry (path, hash, γ); (None, None) for plain NMPC."""
-    if options.controller != "ndp-nmpc":
+    if options.controller not in NETWORK_CONTROLLERS:
         return None, None
     predictor = DownwashPredictor(options.model, plan.gating.horizontal_radius_m, plan.gating.above_only,
                                   plan.gating.min_height_m)
@@ -462,19 +476,34 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
             "path": str(options.vehicle_file), "sha256": sha256_file(options.vehicle_file)},
         effects=effects_entry if effects_entry is not None else {"active": {}, "ignored": []},
         hover_estimator=options.hover_estimator,
+        estimators=_estimators_entry(options),
     )
     summary = summarize(plan, options.controller, round_metrics)
     summary["status"], summary["failure"] = status, list(failures)
+    if options.controller == "ndp-nmpc-adaptive":  # divergences that fell back to plain ndp-nmpc
+        summary["adaptation_fallbacks"] = {
+            v.name: sum(int(rm["vehicles"].get(v.name, {}).get("adaptation_fallbacks", 0)) for rm in round_metrics)
+            for v in plan.vehicles}
     summary["effects"] = manifest["effects"]
     write_json_atomic(tmp / "manifest.json", manifest)
     write_json_atomic(tmp / SUMMARY_NAME, summary)
     return manifest, summary
 
 
+def _estimators_entry(options: FlyOptions) -> dict[str, Any] | None:
+    """Every setting of the online estimates a controller flew (None for nmpc and ndp-nmpc)."""
+    observer, adaptation = options.estimator_options()
+    if options.controller == "nmpc-observer":
+        return {"observer": dataclasses.asdict(observer)}
+    if options.controller == "ndp-nmpc-adaptive":
+        return {"observer": dataclasses.asdict(observer), "adaptation": dataclasses.asdict(adaptation)}
+    return None
+
+
 # FlyOptions fields a round task carries (the rest are fixed by lockstep in-process rounds: never connect, arm,
 # another transport or a bus).
 TASK_FIELDS = ("scenario", "vehicle_file", "control_rate_hz", "gating_radius_m", "initial_hover_throttle",
-                "prediction_lead_s", "ignore_effects", "hover_estimator")
+                "prediction_lead_s", "ignore_effects", "hover_estimator", "observer", "adaptation")
 
 
 def _owned_inputs(plan_path: Any, options: FlyOptions) -> list[Any]:

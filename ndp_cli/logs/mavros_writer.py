@@ -8,7 +8,9 @@ Topics per vehicle (namespace ``ns``), as MAVROS publishes them:
 - ``/<ns>/mavros/imu/data`` sensor_msgs/Imu: attitude, body rates, specific force (body FLU);
 - ``/<ns>/mavros/setpoint_raw/attitude`` mavros_msgs/AttitudeTarget: type_mask 128 (attitude
   ignored), body rates, normalized thrust;
-- ``/<ns>/mavros/battery`` sensor_msgs/BatteryState: voltage.
+- ``/<ns>/mavros/battery`` sensor_msgs/BatteryState: voltage;
+- ``/<ns>/<suffix>`` geometry_msgs/Vector3Stamped for each of the streams' further vectors
+  (``VehicleStreams.vectors``, e.g. ``ndp fly``'s disturbance estimates).
 
 Header stamps and bag receive times are the stream times (s on the log's clock). Messages
 are encoded in bulk: one sample is serialized by rosbags and the rest are copies with the
@@ -33,6 +35,7 @@ from ndp_cli.logs.typestore import mavros_typestore
 FORMATS = ("mcap", "db3", "bag")
 ATTITUDE_TARGET_IGNORE_ATTITUDE = 128
 N_ESC = 4
+VECTOR3_TYPE = "geometry_msgs/msg/Vector3Stamped"
 
 
 def _stamp_fields(t_s: np.ndarray, prefix: str) -> dict[str, np.ndarray]:
@@ -160,6 +163,12 @@ def _stream_messages(
             present=True,
         )
         out.append(("battery", STREAM_TYPES["battery"], tmpl, values, bat.t_s))
+
+    for vec in streams.vectors:
+        values = _stamp_fields(vec.t_s, "header.")
+        values |= _vec("vector", vec.values)
+        tmpl = _template(store, VECTOR3_TYPE, header=_header(store, ODOM_FRAME_ID))
+        out.append((f"vector:{vec.suffix}", VECTOR3_TYPE, tmpl, values, vec.t_s))
     return out
 
 
@@ -198,7 +207,9 @@ def encode_streams(
                         f"{vs.ns}/{stream}: '{key}' has {np.shape(col)[0]} samples, times have {len(t_s)}", field=key
                     )
             rows = encode_fixed(bytes(raw), lay, values, len(t_s))
-            out.append((layout.topic(vs.ns, stream), msgtype, _to_ns(t_s), rows))
+            topic = (f"/{vs.ns}/{stream.removeprefix('vector:').strip('/')}" if stream.startswith("vector:")
+                     else layout.topic(vs.ns, stream))
+            out.append((topic, msgtype, _to_ns(t_s), rows))
     return out
 
 

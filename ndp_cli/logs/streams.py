@@ -59,6 +59,15 @@ class BatteryStream:
 
 
 @dataclasses.dataclass(frozen=True)
+class Vector3Stream:
+    """A logged 3-vector per sample (geometry_msgs/Vector3Stamped on ``/<ns>/<suffix>``), e.g. an estimate."""
+
+    suffix: str  # topic after /<ns>/
+    t_s: np.ndarray  # (n,)
+    values: np.ndarray  # (n, 3); NaN where there is no value
+
+
+@dataclasses.dataclass(frozen=True)
 class VehicleStreams:
     """Everything logged for one vehicle (namespace ``ns``, e.g. ``uav0``)."""
 
@@ -69,3 +78,4 @@ class VehicleStreams:
     setpoint: AttitudeSetpointStream | None = None
     battery: BatteryStream | None = None
     thrust: RotorThrustStream | None = None
+    vectors: tuple[Vector3Stream, ...] = ()  # further per-sample vectors (written by the MAVROS log writer)

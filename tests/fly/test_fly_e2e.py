@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ndp_cli.fly.stage import FlyOptions, fly
-from ndp_cli.tables import TRACKING_COLUMNS
+from ndp_cli.tables import TRACKING_COLUMNS, TRACKING_ESTIMATE_COLUMNS
 from tests.fly.test_bus_predict import constant_bundle  # noqa: F401 - fixture
 
 
@@ -20,7 +20,7 @@ def _check_run(out, rounds=1):
     run = read_fly_run(out)  # what ndp report reads
     assert len(run.rounds) == rounds and run.vehicles == ("uav0", "uav1")
     table = pd.read_parquet(out / "rounds" / "round_01" / "tracking.parquet")
-    assert tuple(table.columns) == TRACKING_COLUMNS
+    assert tuple(table.columns) == TRACKING_COLUMNS + TRACKING_ESTIMATE_COLUMNS
     return manifest, table
 
 
