@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from ndp_cli.campaign.stacked import Stacker, StackOptions
 from ndp_cli.campaign.states import Encounter, plan_encounters
 from ndp_cli.errors import InputDataError
 from ndp_cli.fly.plan import FlightPlan, VehiclePlan
@@ -47,10 +48,10 @@ class CoverOptions:
     seed: int = 0
     min_spacing_m: float = 0.4  # the closest vertical spacing (upper above lower) of any leg
     max_spacing_m: float = 1.6
-    plan_fraction: float = 0.5  # plan-like passes
+    plan_fraction: float = 0.625  # plan-like passes
     slow_fraction: float = 0.25  # slow passes with a hover-over (the rest are broad passes)
-    plan_jitter_m: float = 0.04  # sigma of a plan-like pass's spacing and sideways offset around the plan's
-    speed_scale: tuple[float, float] = (0.8, 1.15)  # of the plan's velocities, for plan-like passes
+    plan_jitter_m: float = 0.03  # sigma of a plan-like pass's spacing and sideways offset around the plan's
+    speed_scale: tuple[float, float] = (0.85, 1.15)  # of the plan's velocities, for plan-like passes
     slow_band_m: tuple[float, float] = (-0.15, 0.25)  # spacing of a slow pass around the plan's
     clear_gating: tuple[float, float] = (1.5, 1.7)  # start and end of a pass this many gating radii apart
     lateral_max_m: float = 0.6  # sideways offset of broad and some slow passes
@@ -67,6 +68,8 @@ class CoverOptions:
     slow_start_m: tuple[float, float] = (0.35, 0.6)  # a slow pass slows from this far out
     takeoff_s: float = 6.0
     settle_s: float = 2.0
+    vehicles: int = 2  # more: uav2, ... stacked above the pair (:mod:`ndp_cli.campaign.stacked`)
+    stack: StackOptions = StackOptions()
 
     def __post_init__(self) -> None:
         def need(ok: bool, field: str, expected: str, value) -> None:
@@ -86,6 +89,10 @@ class CoverOptions:
             need(lo <= hi, name, "a range [low, high]", (lo, hi))
         need(self.clear_gating[0] >= 1.0, "clear_gating", "passes that start outside the gating radius",
              self.clear_gating)
+        need(isinstance(self.vehicles, int) and not isinstance(self.vehicles, bool) and 2 <= self.vehicles <= 8,
+             "vehicles", "2 to 8 vehicles", self.vehicles)
+        need(0.0 <= self.stack.apart_fraction <= 1.0, "stack.apart_fraction", "a fraction in [0, 1]",
+             self.stack.apart_fraction)
 
 
 @dataclasses.dataclass
@@ -114,9 +121,14 @@ class _Designer:
         self.kinds: list[str] = []
         self.last_relative_m: np.ndarray | None = None  # upper - lower, horizontal, at the end of the last encounter
         self.broad_kinds: list[int] = []
+        self.reserve_m = 0.0  # height left free above the upper vehicle for stacked ones
         if self.hi[2] - self.lo[2] < options.min_spacing_m:
             raise InputDataError(f"the room is too low for two vehicles {options.min_spacing_m:g} m apart above "
                                  f"{options.min_height_m:g} m", path=plan.source, field="room.max_m")
+        if self.hi[2] - self.lo[2] < (options.vehicles - 1) * options.min_spacing_m:
+            raise InputDataError(f"the room is too low to stack {options.vehicles} vehicles "
+                                 f"{options.min_spacing_m:g} m apart above {options.min_height_m:g} m",
+                                 path=plan.source, field="cover.vehicles")
 
     # -- draws
     def _stratified_height(self) -> float:
@@ -137,10 +149,10 @@ class _Designer:
 
     def _broad_lower_speed(self, dv: float) -> float:
         """The lower vehicle's speed for a relative speed ``dv``, cycling through crossing (the two in opposite
-        directions), overtaking (both one way), the lower one moving under a hovering upper one, and the
-        upper one passing over a hovering lower one."""
-        if not self.broad_kinds:
-            self.broad_kinds = [int(k) for k in self.rng.permutation(4)]
+        directions), the lower one moving under a hovering upper one, then overtaking (both one way) and the
+        upper one passing over a hovering lower one in either order."""
+        if not self.broad_kinds:  # popped from the end: crossing, the lower one moving, then the other two
+            self.broad_kinds = [[1, 3][int(k)] for k in self.rng.permutation(2)] + [2, 0]
         k = self.broad_kinds.pop()
         if k == 0:
             return -self.rng.uniform(0.2, 0.5) * dv
@@ -187,7 +199,7 @@ class _Designer:
     def _heights(self, enc: Encounter, dz: float) -> tuple[float, float]:
         o = self.o
         z_l = enc.ego_height_m + self.rng.uniform(-o.ego_height_jitter_m, o.ego_height_jitter_m)
-        z_l = float(np.clip(z_l, self.lo[2], self.hi[2] - dz))
+        z_l = float(np.clip(z_l, self.lo[2], self.hi[2] - dz - self.reserve_m))
         return z_l, z_l + dz
 
     def encounter(self, near_m: np.ndarray) -> list[_Leg] | None:
@@ -211,7 +223,7 @@ class _Designer:
             label = "plan_pass"
         else:  # broad: any spacing, offset, direction, relative and own speed
             u = self._random_direction() if rng.uniform() < o.oblique_fraction else self._plan_direction(enc)
-            dv = rng.uniform(0.3, 1.2 * self.max_dv) * self._side(u)
+            dv = rng.uniform(0.5, 1.2 * self.max_dv) * self._side(u)  # slow relative passes are the slow kind
             v_l = self._broad_lower_speed(dv)
             v_u = v_l + dv
             dz = self._stratified_height()
@@ -241,7 +253,10 @@ class _Designer:
         return None
 
     def _clip_spacing(self, dz: float) -> float:
-        return float(np.clip(dz, self.o.min_spacing_m, self.o.max_spacing_m))
+        top = self.o.max_spacing_m
+        if self.reserve_m > 0:  # the stacked vehicles' room above the upper one
+            top = max(min(top, self.hi[2] - self.lo[2] - self.reserve_m), self.o.min_spacing_m)
+        return float(np.clip(dz, self.o.min_spacing_m, top))
 
     def _slow_pass(self, u, e, clear, z_l, z_u, near_m) -> list[_Leg] | None:
         o, rng = self.o, self.rng
@@ -282,15 +297,24 @@ class CampaignPlan:
 
 
 def design_cover_campaign(plan: FlightPlan, options: CoverOptions = CoverOptions()) -> CampaignPlan:
-    """A two-vehicle campaign whose passes cover the relative states ``plan`` visits.
+    """A campaign whose passes cover the relative states ``plan`` visits: two vehicles, or with
+    ``options.vehicles`` more, the others stacked above the pair (:mod:`ndp_cli.campaign.stacked`).
 
     Raises :class:`InputDataError` (naming the plan) when its vehicles never come within the gating range.
     """
     d = _Designer(plan, options)
+    stacker = None
+    if options.vehicles > 2:
+        stacker = Stacker(options.vehicles, d.encounters, d.lo, d.hi, plan.gating.horizontal_radius_m,
+                          options.min_spacing_m, options.max_spacing_m, options.max_speed_mps, options.seed,
+                          options.stack)
+        d.reserve_m = stacker.reserve_m
     legs: list[_Leg] = []
+    extra_legs: list[list[np.ndarray]] = []  # per leg: every stacked vehicle's waypoint at its end
     t = 0.0
     cur_l: np.ndarray | None = None
     cur_u: np.ndarray | None = None
+    cur_x: list[np.ndarray] = []
     failures = 0
     while True:
         near = cur_l if cur_l is not None else 0.5 * (d.lo + d.hi)
@@ -302,27 +326,61 @@ def design_cover_campaign(plan: FlightPlan, options: CoverOptions = CoverOptions
                                      path=plan.source, field="room")
             continue
         first = enc[0]
+        extras: list[np.ndarray] = []
+        if stacker is not None:
+            extras = stacker.encounter(np.array([leg.lower_m for leg in enc]), np.array([leg.upper_m for leg in enc]),
+                                       np.array([leg.duration_s for leg in enc]))
         if cur_l is not None:
             first.duration_s = d.turn_duration(cur_l, cur_u, first.lower_m, first.upper_m)
+            if stacker is not None:
+                first.duration_s = max(first.duration_s, stacker.turn_duration(
+                    cur_x, [x[0] for x in extras], options.turn_speed_mps, options.min_leg_s))
         block = sum(leg.duration_s for leg in (enc if cur_l is not None else enc[1:]))
         if t + block > options.duration_s and legs:
             break
-        legs.extend(enc if cur_l is not None else enc[1:])
+        skip = 0 if cur_l is not None else 1
+        legs.extend(enc[skip:])
+        extra_legs.extend([x[k] for x in extras] for k in range(skip, len(enc)))
         if cur_l is None:
             start_l, start_u = first.lower_m, first.upper_m
+            start_x = [x[0] for x in extras]
         t += block
         cur_l, cur_u = enc[-1].lower_m, enc[-1].upper_m
+        cur_x = [x[-1] for x in extras]
         d.last_relative_m = (cur_u - cur_l)[:2]
+    if stacker is not None:  # the stacked vehicles move clear of the others' descents, at their heights
+        spots = stacker.landing_spots(cur_x, [cur_l, cur_u])
+        legs.append(_Leg(stacker.turn_duration(cur_x, spots, options.turn_speed_mps, options.min_leg_s),
+                         cur_l.copy(), cur_u.copy(), "separate"))
+        extra_legs.append(spots)
     mm = lambda pts: tuple(tuple(round(float(c), 3) for c in p) for p in pts)  # noqa: E731
     lower = mm([start_l] + [leg.lower_m for leg in legs])
     upper = mm([start_u] + [leg.upper_m for leg in legs])
-    vehicles = (
+    vehicles = [
         VehiclePlan(LOWER, (lower[0][0], lower[0][1], 0.0), lower),
         VehiclePlan(UPPER, (upper[0][0], upper[0][1], 0.0), upper),
-    )
+    ]
+    path_separation = plan.safety.min_path_separation_m
+    if stacker is not None:
+        path_separation = min(path_separation, 0.9 * options.min_spacing_m)
+        placed = [(np.asarray(v.start_m), np.asarray(v.waypoints_m[0])) for v in vehicles]
+        for m in range(stacker.extras):
+            way = mm([start_x[m]] + [row[m] for row in extra_legs])
+            first_m = np.asarray(way[0])
+            try:
+                spot = stacker.start_spot(first_m, placed, plan.safety.min_separation_m, path_separation)
+            except ValueError:
+                raise InputDataError(f"no take-off spot for stacked vehicle uav{m + 2} in the room",
+                                     path=plan.source, field="room") from None
+            start = (round(float(spot[0]), 3), round(float(spot[1]), 3), 0.0)
+            placed.append((np.asarray(start), first_m))
+            vehicles.append(VehiclePlan(f"uav{m + 2}", start, way))
+    safety = plan.safety
+    if path_separation != safety.min_path_separation_m:
+        safety = dataclasses.replace(safety, min_path_separation_m=path_separation)
     campaign = FlightPlan(
         name=f"cover_{plan.name}",
-        vehicles=vehicles,
+        vehicles=tuple(vehicles),
         rounds=1,
         control_rate_hz=plan.control_rate_hz,
         takeoff_s=options.takeoff_s,
@@ -331,7 +389,7 @@ def design_cover_campaign(plan: FlightPlan, options: CoverOptions = CoverOptions
         landing_height_m=plan.landing_height_m,
         descent_s=plan.descent_s,
         room=plan.room,
-        safety=plan.safety,
+        safety=safety,
         gating=plan.gating,
         source=None,
         leg_durations_s=tuple(round(float(leg.duration_s), 3) for leg in legs),

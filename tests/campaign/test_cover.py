@@ -73,7 +73,7 @@ def test_campaign_covers_the_plan_with_both_vehicles_moving(experiment, campaign
     paper_feats = np.vstack([np.hstack([q_up - q_low, w_up - w_low]), np.hstack([q_low - q_up, w_low - w_up])])
     assert coverage(states.features, paper_feats).fraction < cov.fraction - 0.2
     kinds = campaign.kind_counts()
-    assert kinds["plan_pass"] >= 8 and kinds["hover_over"] >= 3 and kinds["broad_pass"] >= 3
+    assert kinds["plan_pass"] >= 10 and kinds["hover_over"] >= 3 and kinds["broad_pass"] >= 2
     assert np.abs(v_low[:, 0]).max() > 0.7  # the lower vehicle moves: overtaking and crossing, not parked
     near = np.hypot(*(p_up - p_low)[:, :2].T) < 0.5
     crossing = near & (np.sum(v_low * v_up, axis=1) < -0.05)  # opposite directions, one over the other
