@@ -5,19 +5,22 @@ each a few legs at rest at both ends (minimum snap, so both vehicles move along
 straight lines with the same time profile and their relative position moves on a
 straight line too):
 
-- **plan-like passes**: the pair of world velocities of one of the plan's encounters
-  (:func:`ndp_cli.campaign.states.plan_encounters`), scaled, so overtaking and
-  co-moving look as they will in flight, advection of the wake included;
-- **broad passes**: a relative speed and a lower-vehicle speed drawn over the
-  plan's range, which gives crossing, overtaking, co-moving and the lower vehicle
-  moving under a hovering upper one;
-- **slow passes with a hover-over**: the upper vehicle slows over the lower one,
-  holds over it for a dwell, and leaves, where the field is strong and steep.
+- **plan-like passes** (``plan_fraction``): the pair of world velocities of one of
+  the plan's encounters (:func:`ndp_cli.campaign.states.plan_encounters`), scaled by
+  ``speed_scale``, at its spacing and offset within ``plan_jitter_m``, so overtaking
+  and co-moving look as they will in flight, advection of the wake included;
+- **slow passes with a hover-over** (``slow_fraction``): the upper vehicle slows over
+  the lower one, holds over it for a dwell, and leaves, where the field is strong and
+  steep, at spacings around the plan's (``slow_band_m``);
+- **broad passes** (the rest): relative speeds over the plan's range at spacings over
+  ``[min_spacing_m, max_spacing_m]``, sideways offsets up to ``lateral_max_m`` (some
+  at the field's edge), along the plan's or (``oblique_fraction``) any direction:
+  crossing, the lower vehicle moving under a hovering upper one, overtaking and the
+  upper one passing over a hovering lower one.
 
-Every pass runs from ``clear_gating`` gating radii apart horizontally (outside the gating range) to as
-far on the other side, along the plan's direction or (``oblique_fraction``) any
-horizontal direction, at a vertical spacing drawn mostly near the plan's own
-(``near_fraction``) and otherwise over ``[min_spacing_m, max_spacing_m]``. Turns
+Kinds come in shuffled runs of eight in these proportions. Every pass runs from
+``clear_gating`` gating radii apart horizontally (outside the gating range) to as
+far on the other side, starting on the side where the last one ended. Turns
 between encounters change heights and offsets while the vehicles are apart; the
 upper vehicle is above the lower one by at least ``min_spacing_m`` at every
 instant, since every leg interpolates both positions with one profile. The
