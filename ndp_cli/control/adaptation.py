@@ -23,7 +23,9 @@ Bounds:
 - every coefficient is clamped to its stated range (:class:`AdaptationOptions`);
 - the gains are frozen (no update, no process noise, no correlation with the
   others) while no neighbour is in range (the network's node-0 force is zero):
-  there is nothing to learn them from; the offset and drag go on adapting;
+  there is nothing to learn them from; the offset and drag adapt then, and are
+  frozen in turn while a neighbour is in range (the network's error there is the
+  gains' to take: an offset learned under a downwash would stay on after it);
 - a gain held at its clamp for longer than ``clamp_timeout_s`` of adapting
   (a neighbour in range; the clock stops while it is frozen), or any estimate
   that is not finite, is a divergence: the coefficients return to the prior and
@@ -42,8 +44,8 @@ import numpy as np
 from ndp_cli.errors import InputDataError
 
 STATE_OFF = "off"
-STATE_ADAPTING = "adapting"  # every coefficient adapting (a neighbour in range)
-STATE_FROZEN = "frozen"  # gains frozen (no neighbour in range); offset and drag adapting
+STATE_ADAPTING = "adapting"  # a neighbour in range: the gains adapting (offset and drag frozen)
+STATE_FROZEN = "frozen"  # no neighbour in range: gains frozen, offset and drag adapting
 STATE_FALLBACK = "fallback"  # diverged: plain NDP-NMPC for a while
 STATE_CODES = {STATE_OFF: 0, STATE_ADAPTING: 1, STATE_FROZEN: 2, STATE_FALLBACK: 3}
 
@@ -139,7 +141,7 @@ class CoefficientAdapter:
         self.q = np.array([opt.gain_random_walk_per_sqrt_s**2, opt.offset_random_walk_n_per_sqrt_s**2,
                            opt.drag_random_walk_nspm_per_sqrt_s**2]) * self.T
         self.r = opt.measurement_std_n**2
-        self._diag = np.arange(3)
+        self._gain, self._residual = np.array([0]), np.array([1, 2])  # columns of theta
         self._phi = np.ones((3, 3))  # regressor rows per axis: [LP f_net, 1, LP v]
         self.fallbacks = 0
         self.fallback_reasons: list[str] = []
@@ -182,21 +184,24 @@ class CoefficientAdapter:
                 return self.state
             self._reset_state()
         P = self.P
-        if neighbour_in_range:
-            P[:, self._diag, self._diag] += self.q
-        else:  # freeze the gains: no process noise, no correlation with the coefficients that move
-            P[:, 0, 1:] = 0.0
-            P[:, 1:, 0] = 0.0
-            P[:, self._diag[1:], self._diag[1:]] += self.q[1:]
+        # What cannot be learned here is frozen (no process noise, no correlation with what moves): the gains
+        # while no neighbour is in range; the residual terms while one is (the network's error there is the
+        # gains' to take: an offset learned under a downwash would stay on after it).
+        mv, fr = (self._gain, self._residual) if neighbour_in_range else (self._residual, self._gain)
+        P[:, mv[:, None], fr[None, :]] = 0.0
+        P[:, fr[:, None], mv[None, :]] = 0.0
+        P[:, mv, mv] += self.q[mv]
         if measured_n is not None:
             phi = self._phi
-            phi[:, 0] = net_lp_n if neighbour_in_range else 0.0
+            phi[:, 0] = net_lp_n
+            phi[:, 1] = 1.0
             vmax = self.options.max_speed_mps
             phi[:, 2] = np.minimum(np.maximum(v_lp_mps, -vmax), vmax)
+            innovation = measured_n - (phi * self.theta).sum(axis=1)  # against the whole model
+            phi[:, fr] = 0.0  # but only what moves is corrected
             Pphi = (P @ phi[:, :, None])[:, :, 0]
             S = (phi * Pphi).sum(axis=1) + self.r
             K = Pphi / S[:, None]
-            innovation = measured_n - (phi * self.theta).sum(axis=1)
             self.theta += K * innovation[:, None]
             P -= K[:, :, None] * Pphi[:, None, :]
         np.minimum(np.maximum(self.theta, self.lo, out=self.theta), self.hi, out=self.theta)

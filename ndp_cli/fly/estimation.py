@@ -34,7 +34,8 @@ ONLINE_CONTROLLERS = (OBSERVER, ADAPTIVE)
 
 # One row per control step (the runner logs the force given at node 0 itself): the network's force at node 0
 # (before any correction), the measured residual force (causal, delayed by about tau), the coefficients, the
-# state (0 off, 1 adapting, 2 gains frozen: no neighbour in range, 3 fallback to plain NDP-NMPC) and the
+# state (0 off, 1 a neighbour in range: gains adapting, 2 none: gains frozen, offset and drag adapting, 3 fallback
+# to plain NDP-NMPC) and the
 # divergences so far this round.
 ESTIMATE_FIELDS = TRACKING_ESTIMATE_COLUMNS[len(DISTURBANCE_GIVEN):]
 NAN_ROW = np.full(len(ESTIMATE_FIELDS), np.nan)

@@ -51,7 +51,7 @@ def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
     _fly(adapter, net, v, truth, noise_n=0.3)
     assert adapter.gain[2] == pytest.approx(1.3, abs=0.02)
     assert adapter.offset_n[2] == pytest.approx(0.45, abs=0.05)
-    assert adapter.drag_nspm[0] == pytest.approx(-0.4, abs=0.03)
+    assert adapter.drag_nspm[0] == pytest.approx(-0.4, abs=0.1)  # a random walk under 0.3 N of noise
     assert adapter.fallbacks == 0
     # the corrected sequence is g f_net + b + d v
     seq = adapter.force(net[:5], v[:5])
@@ -64,6 +64,24 @@ def test_the_gain_converges_within_a_few_passes_without_noise():
     adapter = CoefficientAdapter(WEIGHT_N, T)
     _fly(adapter, net, v, truth)
     assert adapter.gain[2] == pytest.approx(1.25, abs=0.01)
+    t, net, v = _passes(40.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    _fly(adapter, net, v, net * 1.25 + [0.0, 0.0, 0.3] - 0.4 * v)
+    assert adapter.gain[2] == pytest.approx(1.25, abs=0.01)
+    assert adapter.gain[0] == pytest.approx(1.25, abs=0.03)  # x: a weaker regressor (0.3 N pulses)
+    np.testing.assert_allclose(adapter.offset_n, [0.0, 0.0, 0.3], atol=0.01)
+    assert adapter.drag_nspm[0] == pytest.approx(-0.4, abs=0.01)
+    assert adapter.drag_nspm[2] == pytest.approx(-0.4, abs=0.03)  # z: 0.2 m/s of excitation
+    assert adapter.drag_nspm[1] == 0.0  # y: never excited, never moved
+
+
+def test_under_a_downwash_only_the_gains_move():
+    t, net, v = _passes(7.0)
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    states = _fly(adapter, net[130:170], v[130:170], net[130:170] * 1.5 + 0.5)  # in the pulse all along
+    assert set(states) == {STATE_ADAPTING}
+    assert adapter.gain[2] > 1.1
+    assert np.array_equal(adapter.offset_n, [0.0, 0.0, 0.0]) and np.array_equal(adapter.drag_nspm, [0.0] * 3)
 
 
 def test_gains_are_frozen_where_no_neighbour_is_in_range():
