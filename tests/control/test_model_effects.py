@@ -120,7 +120,7 @@ def test_generated_code_is_cached_per_effect_values(vehicle):
 @pytest.mark.parametrize(
     ("name", "values"),
     [
-        ("downwash", {"force_n": 3.0, "decay_length_m": 0.8, "radius_m": 0.35}),
+        ("downwash", {p.name: p.initial for p in EFFECTS["downwash"].parameters}),
         ("motor_lag", {"time_constant_s": 0.04}),
         ("latency", {"delay_s": 0.02}),
         ("battery_sag", {"thrust_per_volt_1pv": 0.01, "reference_voltage_v": 15.2}),

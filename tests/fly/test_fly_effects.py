@@ -16,7 +16,7 @@ from ndp_cli.model.effects import EFFECTS, effects_table
 from tests.fly.conftest import write_plan
 
 DRAG = {"d_xy_nspm": 0.39, "d_z_nspm": 0.17}  # of the size ndp diagnose fits on the SITL
-DOWNWASH = {"force_n": 2.0, "decay_length_m": 0.7, "radius_m": 0.4}
+DOWNWASH = {p.name: p.initial for p in EFFECTS["downwash"].parameters}
 
 
 def _vehicle_file(tmp_path, vehicle, name="aug.toml", **effects):
@@ -44,7 +44,7 @@ def test_fly_with_an_augmented_vehicle_records_the_effects(short_plan, tmp_path,
 @pytest.mark.parametrize(
     ("effects", "field"),
     [
-        ({"rotor_drag": DRAG, "downwash": DOWNWASH}, "effects.downwash.force_n"),
+        ({"rotor_drag": DRAG, "downwash": DOWNWASH}, f"effects.downwash.{EFFECTS['downwash'].primary}"),
         ({"motor_lag": {"time_constant_s": 0.04}}, "effects.motor_lag.time_constant_s"),
         ({"latency": {"delay_s": 0.03}}, "effects.latency.delay_s"),
         ({"rotor_drag": {"d_xy_nspm": 4.0, "d_z_nspm": 0.1}}, "effects.rotor_drag.d_xy_nspm"),

@@ -96,7 +96,7 @@ def test_labels_beyond_the_augmented_model_are_the_rest(drag_flight, tmp_path, v
 def test_the_downwash_stays_in_the_labels(drag_flight, tmp_path, vehicle):
     tmp, _, _ = drag_flight
     plain = label(tmp / "flight", tmp_path / "plain", None, OPTS)
-    dw = {"force_n": 3.0, "decay_length_m": 0.8, "radius_m": 0.4}
+    dw = {p.name: p.initial for p in EFFECTS["downwash"].parameters}
     kept = label(tmp / "flight", tmp_path / "kept", None, OPTS, model_file=_aug(vehicle, tmp_path, downwash=dw))
     np.testing.assert_array_equal(_forces(kept)[1], _forces(plain)[1])
     assert kept.manifest["model"]["subtracted"] == {} and kept.manifest["model"]["left_in_labels"] == ["downwash"]
