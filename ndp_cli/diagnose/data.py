@@ -41,6 +41,8 @@ class Piece:
     vehicle: str
     segment: str
     inputs: EffectInputs
+    command_thrust: np.ndarray | None = None  # (n,) the commanded normalized collective thrust, NaN where none
+
 
     @property
     def duration_s(self) -> float:
@@ -55,9 +57,14 @@ class FlightData:
     has_rotor_speed: bool
     has_specific_force: bool
     has_battery: bool
-    vehicles: tuple[str, ...]
+    vehicles: tuple[str, ...]  # every vehicle in the table (the diagnosed ones and their potential neighbours)
     dropped_s: float  # time in pieces too short to use
     excluded: dict[str, int] = dataclasses.field(default_factory=dict)  # ground-contact samples left out, by reason
+    diagnosed: tuple[str, ...] = ()  # the vehicles whose pieces these are
+
+    @property
+    def has_setpoints(self) -> bool:
+        return any(p.command_thrust is not None and np.isfinite(p.command_thrust).any() for p in self.pieces)
 
     @property
     def duration_s(self) -> float:
@@ -168,11 +175,17 @@ def _neighbor_dp(df: pd.DataFrame, ego: str, t_s: np.ndarray, p_W: np.ndarray) -
 
 
 def load_flight_data(
-    path: str | Path, vehicle: Vehicle, min_piece_s: float = 1.0, contact: ContactOptions = ContactOptions()
+    path: str | Path, vehicle: Vehicle, min_piece_s: float = 1.0, contact: ContactOptions = ContactOptions(),
+    vehicle_name: str | None = None,
 ) -> FlightData:
     """Read and split a flight table; ground contact is left out and pieces shorter than ``min_piece_s``
-    are dropped (both counted)."""
+    are dropped (both counted). ``vehicle_name``: only that vehicle's pieces (every other vehicle stays a
+    potential neighbour); None: every vehicle's."""
     df, table_file = read_flight_table(path)
+    names = [str(v) for v in df["vehicle"].unique()]
+    if vehicle_name is not None and vehicle_name not in names:
+        raise InputDataError(f"no vehicle {vehicle_name!r} in the flight table (it holds {names})",
+                             path=table_file, field="vehicle")
     if not all(c in df.columns for c in T.ROTOR_SPEED) and all(c in df.columns for c in T.ROTOR_THRUST):
         thrust = df[list(T.ROTOR_THRUST)].to_numpy(float)
         df = df.assign(**{c: np.sqrt(np.clip(thrust[:, i], 0.0, None) / vehicle.k_t_n_per_krpm2)
@@ -197,7 +210,10 @@ def load_flight_data(
     dropped = 0.0
     excluded = dict.fromkeys(CONTACT_REASONS, 0)
     vehicles = tuple(str(v) for v in df["vehicle"].unique())
+    has_cmd = T.SETPOINT[0] in df.columns and bool(df[T.SETPOINT[0]].notna().any())
     for (flight, name, segment), g in df.groupby([T.FLIGHT, "vehicle", "segment"], sort=False):
+        if vehicle_name is not None and str(name) != vehicle_name:
+            continue
         same_flight = df[df[T.FLIGHT] == flight]
         segment = f"{flight}:{segment}" if df[T.FLIGHT].nunique() > 1 else segment
         g = g.sort_values("t_s").drop_duplicates("t_s")
@@ -235,7 +251,8 @@ def load_flight_data(
                 neighbor_dp_W=_neighbor_dp(same_flight, name, t, p),
                 thrust_override_n=thrust,
             )
-            pieces.append(Piece(str(name), str(segment), inputs))
+            cmd = rows[T.SETPOINT[0]].to_numpy(float) if has_cmd else None
+            pieces.append(Piece(str(name), str(segment), inputs, cmd))
     if not has_rotor and not has_imu:
         raise InputDataError(
             "neither rotor speeds (ESC telemetry) nor IMU specific force: the model's thrust cannot be evaluated",
@@ -243,6 +260,7 @@ def load_flight_data(
             field=T.ROTOR_SPEED[0],
         )
     first = Path(path[0]) if isinstance(path, (list, tuple)) else Path(path)
+    diagnosed = tuple(dict.fromkeys(p.vehicle for p in pieces))
     return FlightData(
-        first, table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped, excluded
+        first, table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped, excluded, diagnosed
     )

@@ -118,11 +118,41 @@ def regimes(inputs: EffectInputs, th: RegimeThresholds | None = None) -> dict[st
     }
 
 
-def noise_floor(residuals: np.ndarray, hover: np.ndarray, min_samples: int = 100) -> tuple[np.ndarray, str]:
-    """Per-channel 1-sigma noise of the residual (6,): its spread in quiet hover, else from sample differences."""
-    if hover.sum() >= min_samples:
-        return np.std(residuals[hover], axis=0), "hover"
-    return np.std(np.diff(residuals, axis=0), axis=0) / np.sqrt(2.0), "sample differences (too little hover)"
+def noise_floor(
+    t_s: Sequence[np.ndarray], residuals: Sequence[np.ndarray], quiet: Sequence[np.ndarray], window_s: float = 0.5,
+    min_windows: int = 8,
+) -> tuple[np.ndarray, dict]:
+    """Per-channel 1-sigma noise (6,) of the residual, from quiet segments of the flight itself.
+
+    The flight is cut into windows of ``window_s``; in each the residual's spread about its own straight-line
+    trend is what no slowly varying effect explains. The floor is the median spread over the windows in which
+    every sample is ``quiet`` (hover, no neighbour near); with fewer than ``min_windows`` of them, the median over
+    the quietest fifth of all windows (by their force spread). Returns the floor and how it was found.
+    """
+    spreads, calm = [], []
+    for t, r, q in zip(t_s, residuals, quiet, strict=True):
+        period = float(np.median(np.diff(t))) if len(t) > 1 else window_s
+        k = max(int(round(window_s / period)), 4)
+        for s in range(0, len(t) - k + 1, k):
+            seg, tt = r[s : s + k], t[s : s + k] - t[s]
+            A = np.column_stack([np.ones(k), tt])
+            coef, *_ = np.linalg.lstsq(A, seg, rcond=None)
+            spreads.append(np.std(seg - A @ coef, axis=0) * np.sqrt(k / max(k - 2, 1)))
+            calm.append(bool(np.all(q[s : s + k])))
+    if not spreads:
+        return np.full(6, np.nan), {"source": "none (no window)", "windows": 0}
+    spreads_a = np.asarray(spreads)
+    calm_a = np.asarray(calm)
+    if calm_a.sum() >= min_windows:
+        return np.median(spreads_a[calm_a], axis=0), {
+            "source": f"quiet hover segments ({int(calm_a.sum())} windows of {window_s:g} s)",
+            "windows": int(calm_a.sum())}
+    force = np.linalg.norm(spreads_a[:, :3], axis=-1)
+    n = max(len(force) // 5, 1)
+    quietest = np.argsort(force)[:n]
+    return np.median(spreads_a[quietest], axis=0), {
+        "source": f"the quietest fifth of the flight ({n} windows of {window_s:g} s; too little hover)",
+        "windows": int(n)}
 
 
 def rms(x: np.ndarray) -> float:

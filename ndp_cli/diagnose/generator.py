@@ -6,8 +6,8 @@ knows only the nominal vehicle. The true world adds the case's hidden
 effects: a thrust-coefficient or mass error (a different true vehicle), rotor
 drag, ground effect and a neighbour's downwash (forces of
 :mod:`ndp_cli.model.effects` at the true state), motor lag (the rotors follow
-the logged commands through a first-order lag) or latency (rotor speeds logged
-with late stamps). Every case also has small turbulent gusts. The flight is
+their commands through a first-order lag) or latency (the commands reach the
+rotors late); the log holds the rotor speeds and the commanded thrust. Every case also has small turbulent gusts. The flight is
 written as a canonical flight table with sensor noise, a clock offset between
 the vehicles, a gap, and optionally no ESC telemetry.
 
@@ -87,14 +87,14 @@ def truth_parameters(case: str, rng: np.random.Generator, vehicle: Vehicle) -> d
         "rotor_drag": lambda: {"d_xy_nspm": rng.uniform(0.25, 0.45), "d_z_nspm": rng.uniform(0.1, 0.25)},
         "ground_effect": lambda: {"rotor_radius_m": rng.uniform(0.12, 0.16)},
         "downwash": lambda: {
-            "force_n": rng.uniform(3.0, 5.0),
-            "decay_length_m": rng.uniform(0.6, 1.0),
-            "radius_m": rng.uniform(0.3, 0.4),
+            "force_fraction": rng.uniform(0.15, 0.25),
+            "width_m": rng.uniform(0.25, 0.35),
+            "core_m": rng.uniform(0.2, 0.4),
         },
         "motor_lag": lambda: {"time_constant_s": rng.uniform(0.03, 0.06)},
         "thrust_coefficient_error": lambda: {"relative_error": sign * rng.uniform(0.06, 0.12)},
         "mass_error": lambda: {"mass_error_kg": sign * rng.uniform(0.08, 0.16)},
-        "latency": lambda: {"delay_s": rng.uniform(0.02, 0.05)},
+        "latency": lambda: {"delay_s": rng.uniform(0.03, 0.07)},
     }
     return {name: draws[name]() for name in CASES[case]}
 
@@ -231,6 +231,8 @@ def generate_flights(
         else None
     )
     lag_s = _per_vehicle(truths, "motor_lag", "time_constant_s") if "motor_lag" in hidden else None
+    delay_steps = (np.round(_per_vehicle(truths, "latency", "delay_s") / dt).astype(int)
+                   if "latency" in hidden else np.zeros(n_veh, int))
     kt_effect = EFFECTS["thrust_coefficient_error"]()
 
     x = np.stack([np.concatenate([p_ref[i, 0], np.zeros(3), [1.0, 0, 0, 0], np.zeros(3)]) for i in range(n_veh)])
@@ -263,14 +265,17 @@ def generate_flights(
     commands = np.zeros((n, n_veh, 4))
     rotors = np.zeros((n, n_veh, 4))
     accel = np.zeros((n, n_veh, 3))
+    sent = np.zeros((n, n_veh, 4))
     for k in range(n):
         states[k] = x
         integ = np.clip(integ + (p_ref[:, k] - x[:, 0:3]) * dt, -2.0, 2.0)
-        cmd = _controller(x, p_ref[:, k], v_ref[:, k], a_ref[:, k], integ, vehicle)
+        sent[k] = _controller(x, p_ref[:, k], v_ref[:, k], a_ref[:, k], integ, vehicle)
+        # the command reaches the rotors after the link's latency
+        cmd = sent[np.maximum(k - delay_steps, 0), np.arange(n_veh)]
         # rotors ramp over the step to the command (through the lag where there is one)
         target = actual + alpha * (cmd - actual) if alpha is not None else cmd
         mid = 0.5 * (actual + target)
-        commands[k], rotors[k] = cmd, actual
+        commands[k], rotors[k] = sent[k], actual
         k1 = derivative(x, actual, t[k], gust)
         accel[k] = k1[:, 3:6]
         k2 = derivative(x + 0.5 * dt * k1, mid, t[k] + 0.5 * dt, gust)
@@ -281,18 +286,12 @@ def generate_flights(
         actual = target
         gust = gust * gust_decay + gust_kicks[:, k]
 
-    logged = commands if alpha is not None else rotors
+    # the commanded collective thrust, normalized by the vehicle's maximum (as a rate-and-thrust setpoint)
+    cmd_thrust = vehicle.k_t_n_per_krpm2 * np.sum(commands**2, axis=-1) / vehicle.max_collective_thrust_n
     flights = []
     for s_idx, (seed, rng, truth) in enumerate(zip(seeds, rngs, truths, strict=True)):
         pair = slice(2 * s_idx, 2 * s_idx + 2)
-        log = logged[:, pair]
-        delay_s = truth.get("latency", {}).get("delay_s", 0.0)
-        if delay_s:  # the rotor-speed log is stamped late: the value logged at t was spun at t - delay
-            log = np.stack(
-                [np.stack([np.interp(t - delay_s, t, log[:, i, j]) for j in range(4)], axis=-1) for i in range(2)],
-                axis=1,
-            )
-        table = _table(t, states[:, pair], log, accel[:, pair], vehicle, rng, opts)
+        table = _table(t, states[:, pair], rotors[:, pair], accel[:, pair], vehicle, rng, opts, cmd_thrust[:, pair])
         flights.append(GeneratedFlight(case=case, seed=seed, table=table, truth=truth))
     return flights
 
@@ -305,6 +304,7 @@ def _table(
     vehicle: Vehicle,
     rng: np.random.Generator,
     opts: GeneratorOptions,
+    cmd_thrust: np.ndarray,
 ) -> pd.DataFrame:
     frames = []
     g = vehicle.gravity_mps2
@@ -336,6 +336,7 @@ def _table(
             for j, c in enumerate(names):
                 cols[c] = values[:, j]
         cols["vbat_v"] = 16.4 - 0.02 * t + rng.normal(0, 0.01, n)
+        cols[T.SETPOINT[0]] = cmd_thrust[:, i]
         df = pd.DataFrame(cols)
         if opts.gap_s is not None and name == "a":
             df = df[(df.t_s < opts.gap_s[0]) | (df.t_s >= opts.gap_s[1])]

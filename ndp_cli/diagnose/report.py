@@ -42,57 +42,100 @@ def markdown(s: Mapping[str, Any]) -> str:
         "",
         f"Noise floor ({nf['source']}, 1 sigma): force {nf['fx_n']:.3g} / {nf['fy_n']:.3g} / {nf['fz_n']:.3g} N, "
         f"torque {nf['tx_nm']:.2g} / {nf['ty_nm']:.2g} / {nf['tz_nm']:.2g} N m; effective sample fraction "
-        f"{s['effective_sample_fraction']:.3g}.",
+        f"{s['effective_sample_fraction']:.3g}. {s.get('scoring', '').capitalize()}.",
         "",
     ]
+    tc = s.get("torque_check", {})
+    if tc.get("alarm"):
+        lines += [f"**Torque: {tc['message']}.**", ""]
     for e in s["named"]:
-        lines += [
-            f"## {e['name']}",
-            "",
-            e["description"],
-            "",
-            f"- held-out variance explained: {e['heldout_variance_explained']:.1%} (cross-validated gain "
-            f"{e['cv_gain']:.1%}, delta BIC {e['delta_bic']:.1f})",
-            f"- acts mostly in: {e['regime']}",
-            f"- margin over the runner-up ({e['runner_up']}): {e['margin_over_runner_up']:.1%}",
-            "",
-            "| parameter | value | 95 % CI | unit | physical range |",
-            "|---|---|---|---|---|",
-        ]
+        lines += [f"## {e['name']}", "", e["description"], ""]
+        if e.get("kind") == "command":
+            lines += [f"- against the setpoints: cross-validated gain {e['cv_gain']:.1%}, held-out gain "
+                      f"{e['heldout_variance_explained']:.1%} of the commanded-thrust residual", ""]
+        else:
+            where = e.get("heldout_gain_where_it_acts")
+            tq = e.get("torque_heldout_gain")
+            lines += [
+                f"- held-out variance explained: {e['heldout_variance_explained']:.1%}"
+                + (f" ({where:.1%} where it acts)" if where is not None else "")
+                + f"; cross-validated gain {e['cv_gain']:.1%}, delta BIC {e['delta_bic']:.1f}",
+                f"- acts mostly in: {e['regime']}",
+                f"- margin over the runner-up ({e['runner_up']}): {e['margin_over_runner_up']:.1%}",
+            ]
+            if tq is not None:
+                lines.append(f"- torque channels (reported, not used to choose): held-out gain {tq:.1%}")
+            for alt, vals in e.get("ambiguous_with", {}).items():
+                fitted = ", ".join(f"{k} = {v:.4g}" for k, v in vals.items())
+                lines.append(f"- **ambiguous**: {alt} ({fitted}) explains the same residual; the flight cannot tell "
+                             "them apart (one explanation)")
+            lines.append("")
+        lines += ["| parameter | value | 95 % CI | unit | physical range |", "|---|---|---|---|---|"]
         for name, p in e["parameters"].items():
             ci = p["ci95_halfwidth"]
             lines.append(
                 f"| {name} | {p['value']:.4g} | ± {_fmt(ci)} | {p['unit']} | [{p['range'][0]}, {p['range'][1]}] |"
             )
+        if e["name"] == "downwash" and s.get("downwash_reference"):
+            ref = s["downwash_reference"]
+            span = ref["data_dz_m"]
+            lines.append("")
+            lines.append(f"Strength stated at dz_ref = {ref['reference_dz_m']:.3g} m (4 arm lengths); the flight's "
+                         "separations under the neighbour: "
+                         + (f"{span[0]:.2f}..{span[1]:.2f} m (5-95 %)" if span else "none")
+                         + (", dz_ref inside them." if ref["inside_data"] else ", dz_ref outside them."))
         lines.append("")
     if not s["named"] and "no_discrepancy_evidence" in s:
         ev = s["no_discrepancy_evidence"]
         lines += [
             "## No significant discrepancy",
             "",
-            f"The best candidate, {ev['best_candidate']}, removes {ev['best_cv_gain']:.1%} of the held-out residual "
-            f"(threshold {ev['min_gain']:.0%}), wins {ev['fold_wins']} folds, delta BIC {ev['delta_bic']:.1f}.",
+            f"The best candidate, {ev['best_candidate']}, removes {ev['best_cv_gain']:.1%} of the cross-validated "
+            f"force residual (threshold {ev['min_gain']:.0%}), wins {ev['fold_wins']} folds, delta BIC "
+            f"{ev['delta_bic']:.1f}: {ev.get('reason') or 'rejected'}.",
             "",
         ]
     if s["untestable"]:
         lines += ["## Candidates that cannot be tested with this log", ""]
         lines += [f"- {k}: {v}" for k, v in s["untestable"].items()]
         lines.append("")
-    lines += [
-        "## Candidates (first round)",
-        "",
-        "| candidate | CV gain | CV gain where it acts (samples) | fold wins | delta BIC | passes |",
-        "|---|---|---|---|---|---|",
-    ]
-    if s["rounds"]:
-        for c in s["rounds"][0]["candidates"]:
+    for k, r in enumerate(s["rounds"]):
+        lines += [
+            f"## Candidates, round {k + 1}" + (f" (chose {r['chosen']})" if r["chosen"] else " (none passes)"),
+            "",
+            "| candidate | CV gain | where it acts (samples) | fold wins | delta BIC | held-out gain | verdict |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for c in r["candidates"]:
+            ho = c.get("heldout_gain")
             lines.append(
                 f"| {c['name']} | {c['cv_gain']:.1%} | {c.get('local_cv_gain', float('nan')):.1%} "
                 f"({c.get('acting_samples', 0)}) | "
-                + (f"{c['fold_wins']}/{c['folds']}" if c["folds"] else "not run (training gains too small)")
-                + f" | {c['delta_bic']:.1f} | "
-                f"{'yes' if c['passes'] else 'no'} |"
+                + (f"{c['fold_wins']}/{c['folds']}" if c["folds"] else "-")
+                + f" | {c['delta_bic']:.1f} | {_fmt(ho) if ho is None else f'{ho:.1%}'} | "
+                + ("**named**" if c["reason"] == "chosen" else c["reason"]) + " |"
             )
+        lines.append("")
+    cr = s.get("command_response")
+    if cr:
+        lines += ["## Motor lag and latency against the setpoints", ""]
+        if not cr["available"]:
+            lines += [f"Untestable: {cr['reason']}.", ""]
+        else:
+            decl = cr["declared_time_constant_s"]
+            lines += [f"{cr['samples']} samples; thrust from {cr['thrust_source']}; the vehicle file's motor time "
+                      f"constant: {'none' if decl is None else f'{decl:.3g} s'}.", "",
+                      "| candidate | value | CV gain | held-out gain | verdict |", "|---|---|---|---|---|"]
+            for c in cr["candidates"]:
+                lines.append(f"| {c['name']} | {c['value']:.4g} s | {c['cv_gain']:.1%} | {c['heldout_gain']:.1%} | "
+                             + ("**passes**" if c["passes"] else c["reason"]) + " |")
+            lines.append("")
+    if tc.get("available"):
+        lines += ["## Torque channels", "",
+                  "Held-out torque residual after the named effects (roll / pitch / yaw): "
+                  + " / ".join(f"{x:.3g}" for x in tc["heldout_rms_nm"]) + " N m, "
+                  + " / ".join(f"{x:.1f}" for x in tc["ratio_to_floor"]) + " times the noise floor"
+                  + (f" — {tc['message']}." if tc.get("alarm") else "."), ""]
     h = s["heldout"]
     lines += [
         "",
@@ -155,7 +198,7 @@ def write_figures(
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []
-    test = fs.masks([0])
+    test = fs.masks([0])  # on each piece's grid (fs.index)
 
     # per-regime bars
     h = summary["heldout"]
@@ -179,7 +222,7 @@ def write_figures(
     ax.plot(t, np.linalg.norm(before[i][:, :3], axis=-1), lw=0.7, label="before")
     ax.plot(t, np.linalg.norm(after[i][:, :3], axis=-1), lw=0.7, label="after")
     held = np.where(test[i], 1.0, np.nan)
-    ax.plot(t, held * 0.0, lw=4, color="k", alpha=0.3, label="held-out blocks")
+    ax.plot(t[fs.index[i]], held * 0.0, lw=4, color="k", alpha=0.3, label="held-out blocks")
     ax.set_xlabel(f"t (s), vehicle {data.pieces[i].vehicle}")
     ax.set_ylabel("|force residual| (N)")
     ax.legend(loc="upper right")
@@ -196,13 +239,14 @@ def write_figures(
             u = np.divide(pred, norm, out=np.zeros_like(pred), where=norm > 1e-9)
             if not np.any(norm > 1e-9):
                 u = np.tile(np.array([0.0, 0.0, 1.0]), (len(pred), 1))
-            x = regressor_values(e, piece.inputs)
+            x = regressor_values(e, piece.inputs)[fs.index[j]]
             m = test[j] & np.isfinite(x)
+            b_j, a_j = before[j][fs.index[j]], after[j][fs.index[j]]
             step = max(int(m.sum() // 800), 1)
             idx = np.flatnonzero(m)[::step]
             lab = j == 0
-            ax.scatter(x[idx], np.sum(before[j][idx, :3] * u[idx], -1), s=3, c="0.6", label="before" if lab else None)
-            ax.scatter(x[idx], np.sum(after[j][idx, :3] * u[idx], -1), s=3, c="C0", label="after" if lab else None)
+            ax.scatter(x[idx], np.sum(b_j[idx, :3] * u[idx], -1), s=3, c="0.6", label="before" if lab else None)
+            ax.scatter(x[idx], np.sum(a_j[idx, :3] * u[idx], -1), s=3, c="C0", label="after" if lab else None)
             ax.scatter(x[idx], np.sum(pred[idx] * u[idx], -1), s=3, c="C3", label="effect" if lab else None)
         ax.set_xlabel(e.regressor or "regressor")
         ax.set_ylabel("residual along the effect (N)")

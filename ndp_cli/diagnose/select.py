@@ -1,19 +1,35 @@
-"""Fitting candidate effects and choosing among them by held-out power.
+"""Fitting candidate effects and choosing among them by held-out power, with guards against harmful discoveries.
 
-Samples are cut into contiguous blocks (``block_s``); block ``b`` belongs to
-fold ``b mod n_folds``. Fold 0 is the held-out test set, never used to choose;
-folds 1.. are the cross-validation folds. Residuals are weighted per channel
-by the hover noise floor, so force and torque channels count alike.
+Samples are cut into contiguous blocks (``block_s``); block ``b`` belongs to fold
+``b mod n_folds``. Fold 0 is the held-out fifth: it never shapes a fit and only
+vetoes. Folds 1.. are the cross-validation folds. Every ``stride``-th sample
+enters (the filtered residual is band-limited).
 
-Forward selection: each round, every remaining candidate is fitted jointly
-with the effects already chosen; it is accepted when it wins in most folds,
-the BIC with the effective sample size of the autocorrelated residual
-(``n_eff = n / (1 + 2 sum rho_k)``, of the residual the candidate leaves)
-prefers it, and its cross-validated held-out error falls by at least
-``min_gain`` of the whole residual, or by at least ``min_local_gain`` on the
-samples where it acts (its fitted wrench above the noise floor in some
-channel; at least ``min_support`` of them): an effect confined to part of
-the flight, such as rotor drag during fast passes, is judged where it acts.
+Force and torque channels are scored apart. Candidates are fitted and chosen on
+the force channels (world, each weighted by its noise floor); their effect on
+the torque channels is reported beside, so that a torque the model cannot
+explain (a wrong rotor order, rotor inertia) never hides a force effect.
+
+Forward selection: each round, every remaining candidate is fitted to the
+residual the effects already chosen leave (their values held) and
+cross-validated on it. A candidate passes when
+
+- its cross-validated gain is at least ``min_gain`` of the force residual, or at
+  least ``min_local_gain`` where it acts (its fitted force above the noise floor
+  in some channel; at least ``min_support`` samples) with a positive overall gain;
+  it wins in most folds and the BIC with the effective sample size of the
+  autocorrelated residual (``n_eff = n / (1 + 2 sum rho_k)``) prefers it;
+- refitted jointly with the chosen effects, every parameter lies strictly
+  inside its range (within ``bound_margin`` of the range from a bound is "at
+  bound": a finding about the candidate library, not a discovery);
+- no parameter of it correlates beyond ``max_correlation`` with a parameter of
+  a chosen effect (the pair cannot be told apart);
+- the joint fit reduces the residual on the held-out fifth, overall and on the
+  held-out samples where the candidate acts.
+
+Candidates whose fitted force correlates beyond ``ambiguity_correlation`` with
+the one chosen, and that pass too, are one ambiguous explanation: they are
+reported with it and not tested again. Each rejected candidate carries its reason.
 """
 
 from __future__ import annotations
@@ -22,34 +38,40 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, lsq_linear
 
 from ndp_cli.diagnose.gap import smooth
 from ndp_cli.model.effects import Effect, EffectInputs
 
+FORCE = slice(0, 3)
+TORQUE = slice(3, 6)
+
 # Starting points for the effects whose fit is not convex; the best of them seeds the local fit.
 _STARTS: dict[str, list[list[float]]] = {
-    "motor_lag": [[0.01], [0.03], [0.06], [0.12], [0.25]],
-    "latency": [[-0.1], [-0.04], [-0.01], [0.01], [0.04], [0.1]],
     "ground_effect": [[0.05], [0.1], [0.15], [0.25]],
-    "downwash": [[2.0, l, s] for l in (0.3, 0.8, 2.0) for s in (0.15, 0.35, 0.8)],
+    "downwash": [[a, w, c] for a in (0.05, 0.3) for w in (0.12, 0.3, 0.7) for c in (0.1, 0.4, 1.2)],
     "battery_sag": [[0.0, 12.0], [0.0, 15.2], [0.0, 20.0]],
+    "mass_error": [[-0.2], [0.0], [0.2]],
 }
 
 
 @dataclasses.dataclass(frozen=True)
 class SelectOptions:
     block_s: float = 1.0
-    n_folds: int = 5  # fold 0 is the test set
-    min_gain: float = 0.05  # fraction of the held-out weighted residual energy a candidate must remove
+    n_folds: int = 5  # fold 0 is the held-out test set
+    min_gain: float = 0.05  # fraction of the cross-validated weighted force residual a candidate must remove
     max_effects: int = 3
-    max_nfev: int = 30
+    max_nfev: int = 40
     tie_gain: float = 0.01  # candidates this close to the best gain are told apart by BIC
     min_local_gain: float = 0.3  # fraction removed where the candidate acts (see the module docstring)
     min_support: int = 100  # fitted samples where it acts, for the local test
+    bound_margin: float = 1e-3  # a parameter this close to a bound (fraction of its range) is at the bound
+    max_correlation: float = 0.95  # |correlation| of a candidate's parameter with a chosen effect's
+    ambiguity_correlation: float = 0.98  # fitted force signatures this alike are one explanation
+    stride: int = 5
 
 
-# Effects whose force and torque are linear in their parameters: predicted from a cached basis.
+# Effects whose force and torque are linear in their parameters: predicted from a cached basis, fitted in closed form.
 LINEAR_EFFECTS = frozenset(
     {"thrust_coefficient_error", "rotor_drag", "rotor_drag_scaled", "quadratic_drag", "force_bias"}
 )
@@ -57,52 +79,77 @@ LINEAR_EFFECTS = frozenset(
 
 @dataclasses.dataclass
 class FitSet:
-    """Weighted targets and fold labels of every piece; the residual the candidates must explain."""
+    """Weighted targets and fold labels of every piece on the stride grid; the residual the candidates must explain.
+
+    ``targets[i]`` (m, 6) and ``folds[i]`` (m,) are at ``index[i]`` (every ``stride``-th sample of piece ``i``).
+    ``weight`` (6,) is 1 / noise floor (0 for channels that carry nothing).
+    """
 
     inputs: list[EffectInputs]
-    targets: list[np.ndarray]  # (n, 6) residual of the current model
-    folds: list[np.ndarray]  # (n,) fold of each sample
-    weight: np.ndarray  # (6,) 1 / noise floor (0 for channels that carry nothing)
+    targets: list[np.ndarray]
+    folds: list[np.ndarray]
+    weight: np.ndarray
+    stride: int = 5
+    index: list[np.ndarray] = dataclasses.field(default_factory=list)
+    # per-sample weight factors (grid): below 1 where a chosen effect acts and leaves more spread than the floor
+    sample_weight: list[np.ndarray] = dataclasses.field(default_factory=list)
     _cache: dict = dataclasses.field(default_factory=dict, repr=False)
 
-    stride: int = 5  # every stride-th sample enters the fits (the filtered residual is band-limited)
+    @classmethod
+    def build(cls, inputs: list[EffectInputs], residuals: list[np.ndarray], folds: list[np.ndarray],
+              weight: np.ndarray, stride: int) -> FitSet:
+        index = [np.arange(0, x.n, stride) for x in inputs]
+        return cls(inputs, [r[i] for r, i in zip(residuals, index, strict=True)],
+                   [f[i] for f, i in zip(folds, index, strict=True)], np.asarray(weight, float), stride, index,
+                   [np.ones(len(i)) for i in index])
 
     def masks(self, folds: Sequence[int]) -> list[np.ndarray]:
-        return [np.isin(f, folds) & (np.arange(len(f)) % self.stride == 0) for f in self.folds]
+        return [np.isin(f, folds) for f in self.folds]
+
+    def on_grid(self, piece: int, full: np.ndarray) -> np.ndarray:
+        return full[self.index[piece]]
 
     def prediction(self, piece: int, effect: Effect, theta: np.ndarray) -> np.ndarray:
-        """Filtered (n, 6) wrench of one effect on one piece (cached; linear effects from a basis)."""
+        """Filtered (m, 6) wrench of one effect on one piece at the grid (cached; linear effects from a basis)."""
         inputs = self.inputs[piece]
+        theta = np.asarray(theta, float)
         if effect.name in LINEAR_EFFECTS:
-            key = (piece, effect.name, "basis")
-            if key not in self._cache:
-                basis = []
-                for i in range(len(effect.parameters)):
-                    unit = np.zeros(len(effect.parameters))
-                    unit[i] = 1.0
-                    f, t = effect.wrench(inputs, unit)
-                    basis.append(smooth(inputs.t_s, np.concatenate([f, t], axis=-1)))
-                self._cache[key] = np.stack(basis, axis=-1)
-            return self._cache[key] @ theta
+            return self.basis(piece, effect) @ theta
         key = (piece, effect.name, theta.tobytes())
         if key not in self._cache:
             if len(self._cache) > 4096:
-                self._cache.clear()
+                self._cache = {k: v for k, v in self._cache.items() if k[2] == "basis"}
             f, t = effect.wrench(inputs, theta)
-            self._cache[key] = smooth(inputs.t_s, np.concatenate([f, t], axis=-1))
+            self._cache[key] = _smooth_grid(inputs.t_s, np.concatenate([f, t], axis=-1), self.index[piece])
         return self._cache[key]
+
+    def basis(self, piece: int, effect: Effect) -> np.ndarray:
+        """(m, 6, k): the filtered wrench per unit of each parameter of a linear effect."""
+        key = (piece, effect.name, "basis")
+        if key not in self._cache:
+            inputs = self.inputs[piece]
+            cols = []
+            for i in range(len(effect.parameters)):
+                unit = np.zeros(len(effect.parameters))
+                unit[i] = 1.0
+                f, t = effect.wrench(inputs, unit)
+                cols.append(_smooth_grid(inputs.t_s, np.concatenate([f, t], axis=-1), self.index[piece]))
+            self._cache[key] = np.stack(cols, axis=-1)
+        return self._cache[key]
+
+
+def _smooth_grid(t_s: np.ndarray, wrench: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``smooth`` of the channels that carry anything, at the grid."""
+    out = np.zeros((len(index), wrench.shape[1]))
+    live = np.flatnonzero(np.any(wrench != 0.0, axis=0))
+    if len(live):
+        out[:, live] = smooth(t_s, wrench[:, live])[index]
+    return out
 
 
 def assign_folds(t_s: np.ndarray, block_s: float, n_folds: int, offset: int) -> tuple[np.ndarray, int]:
     blocks = np.floor((t_s - t_s[0]) / block_s).astype(int)
     return (blocks + offset) % n_folds, offset + int(blocks[-1]) + 1
-
-
-def _predict(fs: FitSet, piece: int, effects: Sequence[Effect], thetas: Sequence[np.ndarray]) -> np.ndarray:
-    total = np.zeros((fs.inputs[piece].n, 6))
-    for e, th in zip(effects, thetas, strict=True):
-        total = total + fs.prediction(piece, e, np.asarray(th, float))
-    return total
 
 
 def _split(effects: Sequence[Effect], flat: np.ndarray) -> list[np.ndarray]:
@@ -114,19 +161,35 @@ def _split(effects: Sequence[Effect], flat: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def weighted_errors(fs: FitSet, effects: Sequence[Effect], flat: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
+def predict(fs: FitSet, piece: int, effects: Sequence[Effect], flat: np.ndarray | None = None) -> np.ndarray:
+    """(m, 6) summed prediction of ``effects`` (their held values, or ``flat``) on one piece's grid."""
+    total = np.zeros((len(fs.index[piece]), 6))
+    thetas = _split(effects, flat) if flat is not None else [e.theta for e in effects]
+    for e, th in zip(effects, thetas, strict=True):
+        total = total + fs.prediction(piece, e, th)
+    return total
+
+
+def weighted_errors(fs: FitSet, effects: Sequence[Effect], flat: np.ndarray, masks: list[np.ndarray],
+                    targets: list[np.ndarray] | None = None, channels: slice = FORCE,
+                    sample_weights: bool = True) -> np.ndarray:
+    """Weighted errors (flattened) of ``targets`` (default: the fit set's) minus the effects' prediction
+    (``sample_weights=False``: without the per-sample factors of :func:`reweigh`)."""
     parts = []
-    thetas = _split(effects, flat)
-    for i, (y, m) in enumerate(zip(fs.targets, masks, strict=True)):
+    targets = fs.targets if targets is None else targets
+    w = fs.weight[channels]
+    for i, (y, m) in enumerate(zip(targets, masks, strict=True)):
         if not m.any():
             continue
-        pred = _predict(fs, i, effects, thetas) if effects else 0.0
-        parts.append(((y - pred)[m] * fs.weight).ravel())
+        pred = predict(fs, i, effects, flat)[m, channels] if effects else 0.0
+        sw = fs.sample_weight[i][m, None] if sample_weights else 1.0
+        parts.append(((y[m, channels] - pred) * w * sw).ravel())
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def sse(fs: FitSet, effects: Sequence[Effect], flat: np.ndarray, masks: list[np.ndarray]) -> float:
-    e = weighted_errors(fs, effects, flat, masks)
+def sse(fs: FitSet, effects: Sequence[Effect], flat: np.ndarray, masks: list[np.ndarray],
+        targets: list[np.ndarray] | None = None, channels: slice = FORCE) -> float:
+    e = weighted_errors(fs, effects, flat, masks, targets, channels)
     return float(e @ e)
 
 
@@ -139,13 +202,37 @@ class Fit:
     jacobian: np.ndarray | None
 
 
-def fit(fs: FitSet, effects: Sequence[Effect], masks: list[np.ndarray], x0: np.ndarray, opts: SelectOptions) -> Fit:
-    """Weighted least squares of the joint parameters within their physical ranges."""
+def _linear_fit(fs: FitSet, effects: Sequence[Effect], masks: list[np.ndarray], targets: list[np.ndarray],
+                lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bounded linear least squares of linear effects: (x, residual, design matrix)."""
+    rows, rhs = [], []
+    w = fs.weight[FORCE]
+    for i, (y, m) in enumerate(zip(targets, masks, strict=True)):
+        if not m.any():
+            continue
+        A = np.concatenate([fs.basis(i, e)[m][:, FORCE, :] for e in effects], axis=-1)  # (mm, 3, K)
+        sw = fs.sample_weight[i][m]
+        rows.append((A * w[None, :, None] * sw[:, None, None]).reshape(-1, A.shape[-1]))
+        rhs.append((y[m, FORCE] * w * sw[:, None]).ravel())
+    A = np.concatenate(rows)
+    b = np.concatenate(rhs)
+    res = lsq_linear(A, b, bounds=(lo, hi), method="bvls" if A.shape[1] <= 6 else "trf")
+    return res.x, b - A @ res.x, A
+
+
+def fit(fs: FitSet, effects: Sequence[Effect], masks: list[np.ndarray], x0: np.ndarray, opts: SelectOptions,
+        targets: list[np.ndarray] | None = None) -> Fit:
+    """Weighted least squares (force channels) of the joint parameters within their physical ranges."""
+    targets = fs.targets if targets is None else targets
     lo = np.concatenate([e.bounds[0] for e in effects])
     hi = np.concatenate([e.bounds[1] for e in effects])
-    x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    if all(e.name in LINEAR_EFFECTS for e in effects):
+        x, r, A = _linear_fit(fs, effects, masks, targets, lo, hi)
+        fitted = tuple(e.with_values(th) for e, th in zip(effects, _split(effects, x), strict=True))
+        return Fit(fitted, x, float(r @ r), len(r), -A)
+    x0 = np.clip(x0, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
     res = least_squares(
-        lambda x: weighted_errors(fs, effects, x, masks),
+        lambda x: weighted_errors(fs, effects, x, masks, targets),
         x0,
         bounds=(lo, hi),
         x_scale=(hi - lo) / 10.0,
@@ -160,13 +247,11 @@ def start_points(effect: Effect) -> list[np.ndarray]:
     return [np.asarray(s, float) for s in _STARTS.get(effect.name, [])] or [effect.theta.copy()]
 
 
-def best_start(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, masks: list[np.ndarray]) -> np.ndarray:
-    base = np.concatenate([e.theta for e in chosen]) if chosen else np.zeros(0)
-    effects = [*chosen, candidate]
-    starts = [np.concatenate([base, s]) for s in start_points(candidate)]
-    if len(starts) == 1:
+def best_start(fs: FitSet, candidate: Effect, masks: list[np.ndarray], targets: list[np.ndarray]) -> np.ndarray:
+    starts = start_points(candidate)
+    if len(starts) == 1 or candidate.name in LINEAR_EFFECTS:
         return starts[0]
-    costs = [sse(fs, effects, s, masks) for s in starts]
+    costs = [sse(fs, [candidate], s, masks, targets) for s in starts]
     return starts[int(np.argmin(costs))]
 
 
@@ -191,20 +276,34 @@ def effective_sample_size(errors: np.ndarray, n_channels: int, max_lag: int = 40
 @dataclasses.dataclass(frozen=True)
 class CandidateScore:
     name: str
-    gain: float  # cross-validated fraction of held-out weighted residual energy removed (training, when n_folds 0)
+    gain: float  # cross-validated fraction of the weighted force residual removed (training, when n_folds 0)
     fold_wins: int
-    n_folds: int  # 0: not cross-validated, its training gains already fell short
+    n_folds: int  # 0: not cross-validated (its training gains already fell short, or it sits at a bound)
     delta_bic: float
     accepted: bool
-    fit: Fit  # on all training folds
+    fit: Fit  # the candidate alone on the residual the chosen effects leave, all training folds
     local_gain: float = 0.0  # as ``gain``, on the samples where the candidate acts
     support: int = 0  # fitted samples where it acts
+    reason: str = ""  # why it was rejected ("" when accepted)
+    joint: Fit | None = None  # refitted with the chosen effects (when it got that far): every effect's values
+    part: Fit | None = None  # the refit itself: the candidate and the chosen own-vehicle effects (interaction held)
+    test_gain: float | None = None  # on the held-out fifth, overall (joint fit against the chosen effects)
+    test_local_gain: float | None = None  # on the held-out samples where it acts
+    torque_test_gain: float | None = None  # the same on the torque channels (reported, not used to choose)
+    at_bound: tuple[str, ...] = ()
+    max_correlation: tuple[str, str, float] | None = None  # its parameter, a chosen effect's, |correlation|
+    ambiguous_with: tuple[str, ...] = ()  # passing candidates with the same force signature
+
+    @property
+    def values(self) -> dict[str, float]:
+        src = self.joint if self.joint is not None else self.fit
+        return dict(next(e for e in src.effects if e.name == self.name).values)
 
 
 def acting(fs: FitSet, effect: Effect, masks: list[np.ndarray]) -> list[np.ndarray]:
-    """Within ``masks``: the samples where ``effect``'s weighted wrench exceeds the noise floor in some channel."""
+    """Within ``masks``: the samples where ``effect``'s weighted force exceeds the noise floor in some channel."""
     return [
-        m & (np.max(np.abs(fs.prediction(i, effect, effect.theta) * fs.weight), axis=-1) > 1.0)
+        m & (np.max(np.abs(fs.prediction(i, effect, effect.theta)[:, FORCE] * fs.weight[FORCE]), axis=-1) > 1.0)
         for i, m in enumerate(masks)
     ]
 
@@ -213,94 +312,211 @@ def _and(a: list[np.ndarray], b: list[np.ndarray]) -> list[np.ndarray]:
     return [x & y for x, y in zip(a, b, strict=True)]
 
 
-def score_candidate(
-    fs: FitSet,
-    chosen: Sequence[Effect],
-    candidate: Effect,
-    base_cv_flats: list[np.ndarray],
-    base_train_flat: np.ndarray,
-    opts: SelectOptions,
-) -> CandidateScore:
-    """Fit ``candidate`` with ``chosen`` and cross-validate it against ``chosen`` refitted per fold."""
+def _gain(after: float, before: float) -> float:
+    return 1.0 - after / before if before > 0 else 0.0
+
+
+def _at_bound(effect: Effect, margin: float) -> list[str]:
+    out = []
+    for p, v in zip(effect.parameters, effect.theta, strict=True):
+        span = p.high - p.low
+        if v <= p.low + margin * span or v >= p.high - margin * span:
+            out.append(f"{p.name} = {v:.4g} {p.unit} at its bound [{p.low:g}, {p.high:g}]")
+    return out
+
+
+def _correlations(fit_: Fit) -> np.ndarray | None:
+    J = fit_.jacobian
+    if J is None or J.shape[1] < 2:
+        return None
+    cov = np.linalg.pinv(J.T @ J)
+    d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    return cov / np.outer(d, d)
+
+
+def _residual_after(fs: FitSet, chosen: Sequence[Effect]) -> list[np.ndarray]:
+    if not chosen:
+        return fs.targets
+    return [y - predict(fs, i, chosen) for i, y in enumerate(fs.targets)]
+
+
+def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opts: SelectOptions,
+                    resid: list[np.ndarray] | None = None) -> CandidateScore:
+    """Fit ``candidate`` to what ``chosen`` leave, cross-validate it there, then check it jointly with them."""
+    resid = _residual_after(fs, chosen) if resid is None else resid
     train_folds = list(range(1, opts.n_folds))
     train = fs.masks(train_folds)
-    effects = [*chosen, candidate]
-    x0 = best_start(fs, chosen, candidate, train)
-    full = fit(fs, effects, train, x0, opts)
-    errors = weighted_errors(fs, effects, full.flat, train)
-    n_eff = max(effective_sample_size(errors, 6), 2.0)
-    base_train_sse = sse(fs, chosen, base_train_flat, train)
+    x0 = best_start(fs, candidate, train, resid)
+    full = fit(fs, [candidate], train, x0, opts, resid)
+    fitted = full.effects[0]
+    errors = weighted_errors(fs, [candidate], full.flat, train, resid)
+    n_eff = max(effective_sample_size(errors, 3), 2.0)
+    base_train = sse(fs, [], np.zeros(0), train, resid)
     k = len(candidate.parameters)
-    delta_bic = n_eff * np.log(max(full.sse, 1e-12) / max(base_train_sse, 1e-12)) + k * np.log(n_eff)
-    train_gain = 1.0 - full.sse / max(base_train_sse, 1e-12)
-    where = acting(fs, full.effects[-1], train)
+    delta_bic = float(n_eff * np.log(max(full.sse, 1e-12) / max(base_train, 1e-12)) + k * np.log(n_eff))
+    train_gain = _gain(full.sse, base_train)
+    where = acting(fs, fitted, train)
     support = int(sum(int(m.sum()) for m in where))
-    base_local = sse(fs, chosen, base_train_flat, where)
-    local_train = 1.0 - sse(fs, effects, full.flat, where) / max(base_local, 1e-12) if support else 0.0
+    local_train = _gain(sse(fs, [candidate], full.flat, where, resid), sse(fs, [], np.zeros(0), where, resid))
     local_ok = support >= opts.min_support
+    common = dict(name=candidate.name, delta_bic=delta_bic, fit=full, support=support)
+    bound = _at_bound(fitted, opts.bound_margin)
     if train_gain < opts.min_gain and not (local_ok and local_train >= opts.min_local_gain):
-        # held-out gains cannot beat the training gains by much: skip the refits
-        return CandidateScore(
-            candidate.name, float(train_gain), 0, 0, float(delta_bic), False, full, float(local_train), support
-        )
+        return CandidateScore(gain=float(train_gain), fold_wins=0, n_folds=0, accepted=False,
+                              local_gain=float(local_train), at_bound=tuple(bound),
+                              reason=f"training gain {train_gain:.1%} below {opts.min_gain:.0%}"
+                              + (f" ({local_train:.1%} where it acts, below {opts.min_local_gain:.0%})"
+                                 if local_ok else " (too few samples where it acts for the local test)"), **common)
+    if bound:
+        return CandidateScore(gain=float(train_gain), fold_wins=0, n_folds=0, accepted=False,
+                              local_gain=float(local_train), at_bound=tuple(bound),
+                              reason="fit at a bound (" + "; ".join(bound) + "): its form does not match this "
+                              "residual, a finding about the candidate library", **common)
     cv, base_cv, cv_local, base_cv_local = [], [], [], []
-    for k, base_flat in zip(train_folds, base_cv_flats, strict=True):
-        others = fs.masks([f for f in train_folds if f != k])
-        f_k = fit(fs, effects, others, full.flat, opts)
-        held = fs.masks([k])
+    for fold in train_folds:
+        others = fs.masks([f for f in train_folds if f != fold])
+        f_k = fit(fs, [candidate], others, full.flat, opts, resid)
+        held = fs.masks([fold])
         held_where = _and(held, where)
-        cv.append(sse(fs, effects, f_k.flat, held))
-        base_cv.append(sse(fs, chosen, base_flat, held))
-        cv_local.append(sse(fs, effects, f_k.flat, held_where))
-        base_cv_local.append(sse(fs, chosen, base_flat, held_where))
-    gain = 1.0 - sum(cv) / max(sum(base_cv), 1e-12)
-    local_gain = 1.0 - sum(cv_local) / max(sum(base_cv_local), 1e-12) if support else 0.0
+        cv.append(sse(fs, [candidate], f_k.flat, held, resid))
+        base_cv.append(sse(fs, [], np.zeros(0), held, resid))
+        cv_local.append(sse(fs, [candidate], f_k.flat, held_where, resid))
+        base_cv_local.append(sse(fs, [], np.zeros(0), held_where, resid))
+    gain = _gain(sum(cv), sum(base_cv))
+    local_gain = _gain(sum(cv_local), sum(base_cv_local)) if support else 0.0
     wins = sum(c < b for c, b in zip(cv, base_cv, strict=True))
+    common.update(gain=float(gain), fold_wins=wins, n_folds=len(train_folds), local_gain=float(local_gain))
     enough = gain >= opts.min_gain or (local_ok and local_gain >= opts.min_local_gain and gain > 0)
-    accepted = bool(enough and wins > len(train_folds) / 2 and delta_bic < 0)
-    return CandidateScore(
-        candidate.name, float(gain), wins, len(train_folds), float(delta_bic), accepted, full, float(local_gain),
-        support,
-    )
+    if not enough:
+        why = f"cross-validated gain {gain:.1%} below {opts.min_gain:.0%}"
+        if local_ok:
+            why += f" and {local_gain:.1%} where it acts below {opts.min_local_gain:.0%}"
+        return CandidateScore(accepted=False, reason=why, **common)
+    if wins <= len(train_folds) / 2:
+        return CandidateScore(accepted=False, reason=f"wins only {wins} of {len(train_folds)} folds", **common)
+    if delta_bic >= 0:
+        return CandidateScore(accepted=False, reason=f"the BIC does not prefer it (delta BIC {delta_bic:+.1f})",
+                              **common)
+    # jointly with the chosen effects: inside the ranges, identifiable, better on the held-out fifth
+    effects = [*chosen, candidate]
+    frozen = [e for e in chosen if e.interaction]  # fitted where they act, in their own round
+    free = [e for e in chosen if not e.interaction] + [candidate]
+    targets = _residual_after(fs, frozen) if frozen else None
+    flat0 = np.concatenate([*(e.theta for e in free[:-1]), full.flat])
+    part = fit(fs, free, train, flat0, opts, targets)
+    values = {e.name: e for e in part.effects}
+    joint_effects = tuple(values.get(e.name, e) for e in effects)
+    joint = Fit(joint_effects, np.concatenate([e.theta for e in joint_effects]), part.sse, part.n, None)
+    common["joint"] = joint
+    common["part"] = part
+    bound = [b for e in joint.effects for b in (f"{e.name}: {x}" for x in _at_bound(e, opts.bound_margin))]
+    if bound:
+        return CandidateScore(accepted=False, at_bound=tuple(bound),
+                              reason="joint fit at a bound (" + "; ".join(bound) + "): a finding about the "
+                              "candidate library, not a discovery", **common)
+    corr = _correlations(part)
+    worst = None
+    if corr is not None and len(free) > 1:
+        names = [(e.name, p.name) for e in free for p in e.parameters]
+        own = [i for i, (n, _) in enumerate(names) if n == candidate.name]
+        for i in own:
+            for j, (n, p) in enumerate(names):
+                if n != candidate.name and (worst is None or abs(corr[i, j]) > worst[2]):
+                    worst = (names[i][1], f"{n}.{p}", float(abs(corr[i, j])))
+    common["max_correlation"] = worst
+    if worst is not None and worst[2] > opts.max_correlation:
+        return CandidateScore(accepted=False, reason=f"not identifiable: {candidate.name}.{worst[0]} and {worst[1]} "
+                              f"correlate ({worst[2]:.3f}); the pair is one ambiguous explanation", **common)
+    test = fs.masks([0])
+    base_test = sse(fs, chosen, np.concatenate([e.theta for e in chosen]) if chosen else np.zeros(0), test)
+    test_gain = _gain(sse(fs, effects, joint.flat, test), base_test)
+    test_where = acting(fs, joint.effects[-1], test)
+    if sum(int(m.sum()) for m in test_where) < 10:
+        test_where = test
+    chosen_flat = np.concatenate([e.theta for e in chosen]) if chosen else np.zeros(0)
+    test_local = _gain(sse(fs, effects, joint.flat, test_where), sse(fs, chosen, chosen_flat, test_where))
+    t_before = sse(fs, chosen, chosen_flat, test, channels=TORQUE)
+    torque_gain = _gain(sse(fs, effects, joint.flat, test, channels=TORQUE), t_before) if t_before > 0 else None
+    common.update(test_gain=float(test_gain), test_local_gain=float(test_local), torque_test_gain=torque_gain)
+    if test_gain <= 0 or test_local <= 0:
+        return CandidateScore(accepted=False, reason=f"worse on the held-out fifth (gain {test_gain:.1%} overall, "
+                              f"{test_local:.1%} where it acts)", **common)
+    return CandidateScore(accepted=True, **common)
+
+
+def _signature(fs: FitSet, effect: Effect, masks: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate([(fs.prediction(i, effect, effect.theta)[m][:, FORCE] * fs.weight[FORCE]).ravel()
+                           for i, m in enumerate(masks) if m.any()])
+
+
+def _alike(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    return abs(float(a @ b)) / (na * nb) if na > 0 and nb > 0 else 0.0
 
 
 @dataclasses.dataclass(frozen=True)
 class SelectionRound:
     scores: tuple[CandidateScore, ...]  # best first
     chosen: str | None
+    ambiguous_with: tuple[str, ...] = ()
 
 
 def forward_select(
     fs: FitSet, candidates: Sequence[Effect], opts: SelectOptions
 ) -> tuple[list[Effect], list[SelectionRound], Fit | None]:
     """Add the candidate with the largest cross-validated gain while one passes; returns fitted effects."""
-    train_folds = list(range(1, opts.n_folds))
     chosen: list[Effect] = []
     current: Fit | None = None
     rounds: list[SelectionRound] = []
     remaining = list(candidates)
+    train = fs.masks(list(range(1, opts.n_folds)))
     while remaining and len(chosen) < opts.max_effects:
-        flat = current.flat if current else np.zeros(0)
-        if chosen:
-            base_cv = [fit(fs, chosen, fs.masks([f for f in train_folds if f != k]), flat, opts).flat
-                       for k in train_folds]
-        else:
-            base_cv = [flat for _ in train_folds]
-        scores = [score_candidate(fs, chosen, c, base_cv, flat, opts) for c in remaining]
-        scores.sort(key=lambda s: s.gain, reverse=True)
-        tied = [s for s in scores if s.accepted and s.gain >= scores[0].gain - opts.tie_gain]
-        if len(tied) > 1:
-            pick = min(tied, key=lambda s: s.delta_bic)
-            scores.remove(pick)
-            scores.insert(0, pick)
-        best = scores[0]
-        rounds.append(SelectionRound(tuple(scores), best.name if best.accepted else None))
-        if not best.accepted:
+        resid = _residual_after(fs, chosen)
+        scores = [score_candidate(fs, chosen, c, opts, resid) for c in remaining]
+        scores.sort(key=lambda s: (s.accepted, s.gain), reverse=True)
+        passing = [s for s in scores if s.accepted]
+        if not passing:
+            rounds.append(SelectionRound(tuple(scores), None))
             break
-        current = best.fit
+        tied = [s for s in passing if s.gain >= passing[0].gain - opts.tie_gain]
+        pick = min(tied, key=lambda s: s.delta_bic)
+        sig = _signature(fs, pick.fit.effects[0], train)
+        alike = tuple(s.name for s in passing if s is not pick
+                      and _alike(sig, _signature(fs, s.fit.effects[0], train)) > opts.ambiguity_correlation)
+        pick = dataclasses.replace(pick, ambiguous_with=alike)
+        scores = [pick] + [s for s in scores if s.name != pick.name]
+        rounds.append(SelectionRound(tuple(scores), pick.name, alike))
+        current = pick.joint
+        assert current is not None
         chosen = list(current.effects)
-        remaining = [c for c in remaining if c.name != best.name]
+        reweigh(fs, chosen)
+        remaining = [c for c in remaining if c.name != pick.name and c.name not in alike]
     return chosen, rounds, current
+
+
+def reweigh(fs: FitSet, chosen: Sequence[Effect]) -> None:
+    """Where a chosen effect acts, weigh samples down by the spread it leaves there (robust, in noise floors);
+    where a chosen interaction effect (a neighbour's downwash) acts, leave them out of later fits.
+
+    The downwash comes with turbulence and a wake no kernel follows exactly; left at full weight, that spread
+    (and the kernel's misfit) would steer the fit of every later, smaller own-vehicle candidate.
+    """
+    resid = _residual_after(fs, chosen)
+    factors = [np.ones(len(i)) for i in fs.index]
+    everywhere = [np.ones(len(i), bool) for i in fs.index]
+    for e in chosen:
+        where = acting(fs, e, everywhere)
+        r = np.concatenate([(y[m][:, FORCE] * fs.weight[FORCE]).ravel() for y, m in zip(resid, where, strict=True)])
+        if len(r) < 30:
+            continue
+        spread = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        if e.interaction:  # another vehicle's effect: later own-vehicle candidates are fitted outside its reach
+            for f, m in zip(factors, where, strict=True):
+                f[m] = 0.0
+        elif spread > 1.0:
+            for f, m in zip(factors, where, strict=True):
+                f[m] = np.minimum(f[m], 1.0 / spread)
+    fs.sample_weight = factors
 
 
 def confidence_intervals(fit_: Fit, n_eff_ratio: float, z: float = 1.96) -> np.ndarray:

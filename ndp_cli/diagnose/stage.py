@@ -21,8 +21,11 @@ import numpy as np
 
 from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, write_json_atomic, write_text_atomic
 from ndp_cli.diagnose import gap
+from ndp_cli.diagnose.command import UNTESTABLE, CommandOptions, command_response
 from ndp_cli.diagnose.data import ContactOptions, FlightData, load_flight_data
 from ndp_cli.diagnose.select import (
+    FORCE,
+    TORQUE,
     FitSet,
     SelectOptions,
     assign_folds,
@@ -32,13 +35,16 @@ from ndp_cli.diagnose.select import (
     weighted_errors,
 )
 from ndp_cli.errors import InputDataError
-from ndp_cli.model.effects import EFFECTS, Effect, effects_table, load_effects
+from ndp_cli.model.effects import EFFECTS, Effect, downwash_reference_dz_m, effects_table, load_effects
 from ndp_cli.model.vehicle import Vehicle, load_vehicle
 
-DIAGNOSIS_SCHEMA_VERSION = 1
+DIAGNOSIS_SCHEMA_VERSION = 2
 NO_DISCREPANCY = "no significant discrepancy"
 # Refinements of another candidate that the data rarely tells apart from it; test them by asking for them.
 REFINEMENTS = ("rotor_drag_scaled",)
+# Tested against the setpoints (ndp_cli.diagnose.command), not as force terms.
+COMMAND_EFFECTS = ("motor_lag", "latency")
+ROTOR_CHECK_HINT = "check the rotor order or spins (ndp vehicle check)"
 _REQUIREMENT_TEXT = {
     "rotor_speed": "rotor speeds (ESC telemetry)",
     "neighbor": "a second vehicle in the flight table",
@@ -51,8 +57,13 @@ class DiagnoseOptions:
     select: SelectOptions = SelectOptions()
     regimes: gap.RegimeThresholds = gap.RegimeThresholds()
     contact: ContactOptions = ContactOptions()  # ground contact left out of every fit and table
+    command: CommandOptions = CommandOptions()
     replay_window_s: float = 0.5
     candidates: tuple[str, ...] | None = None  # None: every effect in the library
+    vehicle_name: str | None = None  # diagnose this vehicle only (every other one a potential neighbour)
+    floor_window_s: float = 0.5  # windows of the noise-floor estimate
+    torque_alarm_ratio: float = 5.0  # held-out torque RMS over its floor ...
+    torque_min_explained: float = 0.5  # ... with less of the measured torque's variance explained: layout suspect
     figures: bool = True
 
 
@@ -62,11 +73,15 @@ class NamedEffect:
     description: str
     parameters: Mapping[str, Mapping[str, Any]]  # name -> value, ci95, unit, range
     cv_gain: float
-    heldout_variance_explained: float
+    heldout_variance_explained: float  # on the held-out fifth, over the effects named before it
     runner_up: str | None
     margin_over_runner_up: float
     regime: str
     delta_bic: float
+    heldout_gain_where_it_acts: float | None = None
+    torque_heldout_gain: float | None = None  # reported only: candidates are chosen on the force channels
+    ambiguous_with: Mapping[str, Mapping[str, float]] = dataclasses.field(default_factory=dict)
+    kind: str = "force"  # "force": a term of the force model; "command": the thrust's response to its command
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +94,11 @@ class DiagnoseResult:
     @property
     def verdict(self) -> str:
         return ", ".join(e.name for e in self.named) if self.named else NO_DISCREPANCY
+
+    @property
+    def augmented_model(self) -> Path | None:
+        """The vehicle file plus the named effects (None when nothing was named)."""
+        return self.out_dir / "augmented_model.toml" if self.summary.get("augmented_model") else None
 
 
 def _regime_table(data: FlightData, resid: list[np.ndarray], masks: list[dict], sel: list[np.ndarray]) -> dict:
@@ -125,14 +145,15 @@ def _fall(before: dict, after: dict, key: str) -> dict:
     return out
 
 
-def _acts_in(fs: FitSet, effect: Effect, masks: list[dict], data: FlightData) -> str:
-    """The regime where the effect's weighted force and torque are largest (RMS)."""
+def _acts_in(fs: FitSet, effect: Effect, masks: list[dict]) -> str:
+    """The regime where the effect's weighted force is largest (RMS)."""
     best, best_val = "all", -1.0
     for name in gap.REGIMES:
         vals = []
         for i, m in enumerate(masks):
-            if m[name].any():
-                vals.append(fs.prediction(i, effect, effect.theta)[m[name]] * fs.weight)
+            on = m[name][fs.index[i]]
+            if on.any():
+                vals.append(fs.prediction(i, effect, effect.theta)[on][:, FORCE] * fs.weight[FORCE])
         if not vals:
             continue
         v = np.concatenate(vals)
@@ -144,6 +165,76 @@ def _acts_in(fs: FitSet, effect: Effect, masks: list[dict], data: FlightData) ->
     return best
 
 
+def _torque_check(data: FlightData, resid: list[np.ndarray], after: list[np.ndarray], test: list[np.ndarray],
+                  floor: np.ndarray, ratio_limit: float, min_explained: float) -> dict:
+    """Does the model's torque follow the measured torque? A layout error leaves most of it unexplained.
+
+    Held-out samples with no neighbour over the vehicle (a neighbour's wake has a torque no kernel here models)."""
+    if not data.has_rotor_speed:
+        return {"available": False, "reason": "no rotor speeds: the model predicts no torque"}
+    left, measured = [], []
+    for p, b, a, m in zip(data.pieces, resid, after, test, strict=True):
+        model_torque = gap.smooth(p.inputs.t_s, gap.nominal_wrench(p.inputs)[:, TORQUE])
+        left.append(a[m][:, TORQUE])
+        measured.append(b[m][:, TORQUE] + model_torque[m])
+    r, meas = np.concatenate(left), np.concatenate(measured)
+    rms = np.sqrt(np.mean(r**2, axis=0))
+    explained = 1.0 - np.var(r, axis=0) / np.maximum(np.var(meas, axis=0), 1e-18)
+    ratio = rms / np.maximum(floor[TORQUE], 1e-12)
+    bad = (ratio > ratio_limit) & (explained < min_explained)
+    out = {
+        "available": True,
+        "heldout_rms_nm": [float(x) for x in rms],
+        "floor_nm": [float(x) for x in floor[TORQUE]],
+        "ratio_to_floor": [float(x) for x in ratio],
+        "measured_variance_explained": [float(x) for x in explained],
+        "alarm": bool(bad.any()),
+        "limits": {"ratio_to_floor": ratio_limit, "min_explained": min_explained},
+    }
+    if out["alarm"]:
+        worst = int(np.argmin(np.where(bad, explained, np.inf)))
+        axis = ("roll", "pitch", "yaw")[worst]
+        out["message"] = (f"large unexplained torque residual ({axis}: {rms[worst]:.3g} N m, {ratio[worst]:.0f}x "
+                          f"its noise floor; the model explains {explained[worst]:.0%} of the measured torque): "
+                          f"{ROTOR_CHECK_HINT}")
+    return out
+
+
+def _candidate_rows(r) -> list[dict]:
+    rows = []
+    for c in r.scores:
+        rows.append({
+            "name": c.name,
+            "cv_gain": c.gain,
+            "local_cv_gain": c.local_gain,
+            "acting_samples": c.support,
+            "fold_wins": c.fold_wins,
+            "folds": c.n_folds,
+            "delta_bic": c.delta_bic,
+            "heldout_gain": c.test_gain,
+            "heldout_gain_where_it_acts": c.test_local_gain,
+            "torque_heldout_gain": c.torque_test_gain,
+            "at_bound": list(c.at_bound),
+            "max_correlation": list(c.max_correlation) if c.max_correlation else None,
+            "passes": c.accepted,
+            "reason": c.reason or ("chosen" if c.name == r.chosen else
+                                   ("one explanation with " + r.chosen if c.name in r.ambiguous_with else
+                                    "passes, but another explains more")),
+            "fit": c.values,
+        })
+    return rows
+
+
+def _downwash_reference(data: FlightData, vehicle: Vehicle, masks: list[dict]) -> dict:
+    dz = [p.inputs.neighbor_dp_W[m["under_vehicle"], 2] for p, m in zip(data.pieces, masks, strict=True)
+          if p.inputs.neighbor_dp_W is not None and m["under_vehicle"].any()]
+    ref = downwash_reference_dz_m(vehicle)
+    if not dz:
+        return {"reference_dz_m": ref, "data_dz_m": None, "inside_data": False}
+    lo, hi = (float(x) for x in np.percentile(np.concatenate(dz), [5, 95]))
+    return {"reference_dz_m": ref, "data_dz_m": [lo, hi], "inside_data": lo <= ref <= hi}
+
+
 def diagnose(
     flights: str | Path | list[str | Path],
     vehicle_path: str | Path | None,
@@ -153,7 +244,12 @@ def diagnose(
     *,
     overwrite: bool = False,
 ) -> DiagnoseResult:
-    """Run the diagnosis and write its folder atomically (nothing is written when an input is bad)."""
+    """Run the diagnosis and write its folder atomically (nothing is written when an input is bad).
+
+    ``flights``: one flight-table folder (``ndp ingest``'s), its parquet file, a list of them, or a folder of
+    flight folders. ``vehicle_path``: the vehicle file (None: the paper's vehicle); ``model_path``: an
+    augmented model from an earlier run, to iterate. The augmented model is ``result.augmented_model``.
+    """
     opts = options or DiagnoseOptions()
     started = time.perf_counter()
     base_vehicle = load_vehicle(vehicle_path)
@@ -165,7 +261,7 @@ def diagnose(
             raise InputDataError(
                 "parameter outside its physical range", path=model_path, field=f"effects.{e.name}.{bad}"
             )
-    data = load_flight_data(flights, model, contact=opts.contact)
+    data = load_flight_data(flights, model, contact=opts.contact, vehicle_name=opts.vehicle_name)
     sopt = opts.select
     min_s = 2 * sopt.n_folds * sopt.block_s
     if data.duration_s < min_s:
@@ -178,11 +274,11 @@ def diagnose(
     given = list(flights) if isinstance(flights, (list, tuple)) else [flights]
     check_output_dir(out_dir, [*given, vehicle_path, model_path], stage="diagnose", overwrite=overwrite)
 
-    # 1. the gap of the current model
+    # 1. the gap of the current model, the noise floor from the flight's quiet segments
     resid = [gap.residual(p.inputs, base_effects) for p in data.pieces]
     masks = [gap.regimes(p.inputs, opts.regimes) for p in data.pieces]
-    hover = np.concatenate([m["hover"] for m in masks])
-    floor, floor_source = gap.noise_floor(np.concatenate(resid), hover)
+    floor, floor_info = gap.noise_floor([p.inputs.t_s for p in data.pieces], resid, [m["hover"] for m in masks],
+                                        opts.floor_window_s)
     weight = np.where(floor > 0, 1.0 / np.maximum(floor, 1e-12), 0.0)
     if not data.has_rotor_speed:
         weight[3:] = 0.0  # without rotor speeds the model predicts no torque to compare
@@ -190,10 +286,11 @@ def diagnose(
     for p in data.pieces:
         f, offset = assign_folds(p.inputs.t_s, sopt.block_s, sopt.n_folds, offset)
         folds.append(f)
-    fs = FitSet([p.inputs for p in data.pieces], resid, folds, weight)
+    fs = FitSet.build([p.inputs for p in data.pieces], resid, folds, weight, sopt.stride)
 
     # 2. candidates: those the data can test
-    names = opts.candidates if opts.candidates is not None else tuple(n for n in EFFECTS if n not in REFINEMENTS)
+    default = tuple(n for n in EFFECTS if n not in REFINEMENTS)
+    names = opts.candidates if opts.candidates is not None else default
     unknown = [n for n in names if n not in EFFECTS]
     if unknown:
         raise InputDataError(f"unknown candidate effect (known: {sorted(EFFECTS)})", field=unknown[0])
@@ -202,7 +299,7 @@ def diagnose(
     untestable: dict[str, str] = {}
     candidates: list[Effect] = []
     for n in names:
-        if n in in_model:
+        if n in in_model or n in COMMAND_EFFECTS:
             continue
         cls = EFFECTS[n]
         missing = sorted(cls.requires - have)
@@ -211,32 +308,38 @@ def diagnose(
         else:
             candidates.append(cls())
 
-    # 3. select and name
+    # 3. select and name the force effects
     chosen, rounds, final = forward_select(fs, candidates, sopt)
     train_masks = fs.masks(list(range(1, sopt.n_folds)))
     test_masks = fs.masks([0])
     base_train_err = weighted_errors(fs, [], np.zeros(0), train_masks)
-    n_eff_ratio = effective_sample_size(base_train_err, 6) / (len(base_train_err) / 6.0)
-    cis = confidence_intervals(final, n_eff_ratio) if final is not None else np.zeros(0)
-    test_sse = [float(np.sum(weighted_errors(fs, [], np.zeros(0), test_masks) ** 2))]
+    n_eff_ratio = effective_sample_size(base_train_err, 3) / max(len(base_train_err) / 3.0, 1.0)
+    ci_of: dict[tuple[str, str], float] = {}  # from the last refit of each effect
+    for rnd in rounds:
+        part = rnd.scores[0].part if rnd.chosen else None
+        if part is not None:
+            half = confidence_intervals(part, n_eff_ratio)
+            keys = [(e.name, p.name) for e in part.effects for p in e.parameters]
+            ci_of.update(zip(keys, (float(h) for h in half), strict=True))
+    test_sse = [float(np.sum(weighted_errors(fs, [], np.zeros(0), test_masks, sample_weights=False) ** 2))]
     for i in range(len(chosen)):
         flat = np.concatenate([e.theta for e in chosen[: i + 1]])
-        test_sse.append(float(np.sum(weighted_errors(fs, chosen[: i + 1], flat, test_masks) ** 2)))
+        err = weighted_errors(fs, chosen[: i + 1], flat, test_masks, sample_weights=False)
+        test_sse.append(float(err @ err))
     named: list[NamedEffect] = []
-    ci_pos = 0
     for i, (e, rnd) in enumerate(zip(chosen, rounds, strict=False)):
         best = rnd.scores[0]
-        runner = rnd.scores[1] if len(rnd.scores) > 1 else None
+        runner = next((s for s in rnd.scores[1:] if s.name not in rnd.ambiguous_with), None)
         params = {}
         for p, v in zip(e.parameters, e.theta, strict=True):
             params[p.name] = {
                 "value": float(v),
-                "ci95_halfwidth": float(cis[ci_pos]) if ci_pos < len(cis) else None,
+                "ci95_halfwidth": ci_of.get((e.name, p.name)),
                 "unit": p.unit,
                 "range": [p.low, p.high],
                 "description": p.description,
             }
-            ci_pos += 1
+        alternatives = {s.name: s.values for s in rnd.scores if s.name in rnd.ambiguous_with}
         named.append(
             NamedEffect(
                 name=e.name,
@@ -246,23 +349,54 @@ def diagnose(
                 heldout_variance_explained=1.0 - test_sse[i + 1] / max(test_sse[i], 1e-12),
                 runner_up=runner.name if runner else None,
                 margin_over_runner_up=best.gain - (runner.gain if runner else 0.0),
-                regime=_acts_in(fs, e, masks, data),
+                regime=_acts_in(fs, e, masks),
                 delta_bic=best.delta_bic,
+                heldout_gain_where_it_acts=best.test_local_gain,
+                torque_heldout_gain=best.torque_test_gain,
+                ambiguous_with=alternatives,
             )
         )
 
-    # 4-5. before / after on the held-out test blocks
+    # 4. motor lag and latency against the setpoints
+    command = command_response(data, model, folds, sopt.n_folds, opts.command)
+    wanted_cmd = [n for n in COMMAND_EFFECTS if n in names and n not in in_model]
+    command["candidates"] = [c for c in command["candidates"] if c["name"] in wanted_cmd]
+    if not command["available"]:
+        for n in wanted_cmd:
+            untestable[n] = command["reason"] if command["reason"] != UNTESTABLE else UNTESTABLE
+    passing = [c for c in command["candidates"] if c["passes"]]
+    if passing:
+        c = passing[0]
+        cls = EFFECTS[c["name"]]
+        param = cls.parameters[0]
+        named.append(NamedEffect(
+            name=c["name"], description=("The thrust follows its command through a first-order lag tau"
+                                         if c["name"] == "motor_lag" else
+                                         "The thrust follows its command d seconds late"),
+            parameters={c["parameter"]: {"value": c["value"], "ci95_halfwidth": None, "unit": "s",
+                                         "range": c["range"], "description": param.description}},
+            cv_gain=c["cv_gain"], heldout_variance_explained=c["heldout_gain"],
+            runner_up=passing[1]["name"] if len(passing) > 1 else None,
+            margin_over_runner_up=c["cv_gain"] - (passing[1]["cv_gain"] if len(passing) > 1 else 0.0),
+            regime="command response", delta_bic=float("nan"), kind="command",
+        ))
+
+    # 5. before / after on the held-out fifth (every sample of its blocks)
     all_effects = [*base_effects, *chosen]
     after = [gap.residual(p.inputs, all_effects) for p in data.pieces]
-    before_reg = _regime_table(data, resid, masks, test_masks)
-    after_reg = _regime_table(data, after, masks, test_masks)
-    replay_before = _replay_table(data, base_effects, masks, opts.replay_window_s, test_masks)
-    replay_after = _replay_table(data, all_effects, masks, opts.replay_window_s, test_masks)
+    test_full = [f == 0 for f in folds]
+    before_reg = _regime_table(data, resid, masks, test_full)
+    after_reg = _regime_table(data, after, masks, test_full)
+    replay_before = _replay_table(data, base_effects, masks, opts.replay_window_s, test_full)
+    replay_after = _replay_table(data, all_effects, masks, opts.replay_window_s, test_full)
+    clear = [t & ~m["under_vehicle"] for t, m in zip(test_full, masks, strict=True)]
+    torque = _torque_check(data, resid, after, clear, floor, opts.torque_alarm_ratio, opts.torque_min_explained)
     elapsed = time.perf_counter() - started
     summary: dict[str, Any] = {
         "verdict": ", ".join(e.name for e in named) if named else NO_DISCREPANCY,
         "flights": str(data.table_file),
         "vehicles": list(data.vehicles),
+        "diagnosed_vehicles": list(data.diagnosed),
         "pieces": [
             {"vehicle": p.vehicle, "segment": p.segment, "t0_s": float(p.inputs.t_s[0]), "duration_s": p.duration_s}
             for p in data.pieces
@@ -274,30 +408,16 @@ def diagnose(
             "criteria": opts.contact.resolved(model),
         },
         "model_effects": [e.name for e in base_effects],
-        "noise_floor": {"source": floor_source, **{c: float(v) for c, v in zip(gap.CHANNELS, floor, strict=True)}},
+        "noise_floor": {**floor_info, **{c: float(v) for c, v in zip(gap.CHANNELS, floor, strict=True)}},
+        "scoring": "candidates are fitted and chosen on the force channels; torque is scored apart",
         "effective_sample_fraction": n_eff_ratio,
         "untestable": untestable,
         "named": [dataclasses.asdict(e) for e in named],
-        "rounds": [
-            {
-                "chosen": r.chosen,
-                "candidates": [
-                    {
-                        "name": s.name,
-                        "cv_gain": s.gain,
-                        "local_cv_gain": s.local_gain,
-                        "acting_samples": s.support,
-                        "fold_wins": s.fold_wins,
-                        "folds": s.n_folds,
-                        "delta_bic": s.delta_bic,
-                        "passes": s.accepted,
-                        "fit": {k: v for e in s.fit.effects if e.name == s.name for k, v in e.values.items()},
-                    }
-                    for s in r.scores
-                ],
-            }
-            for r in rounds
-        ],
+        "rounds": [{"chosen": r.chosen, "ambiguous_with": list(r.ambiguous_with),
+                    "candidates": _candidate_rows(r)} for r in rounds],
+        "command_response": command,
+        "torque_check": torque,
+        "downwash_reference": _downwash_reference(data, model, masks),
         "heldout": {
             "residual_before": before_reg,
             "residual_after": after_reg,
@@ -307,8 +427,13 @@ def diagnose(
         },
         "options": {
             "select": dataclasses.asdict(sopt),
+            "command": dataclasses.asdict(opts.command),
             "replay_window_s": opts.replay_window_s,
             "contact": dataclasses.asdict(opts.contact),
+            "vehicle_name": opts.vehicle_name,
+            "floor_window_s": opts.floor_window_s,
+            "torque_alarm_ratio": opts.torque_alarm_ratio,
+            "torque_min_explained": opts.torque_min_explained,
         },
         "wall_time_s": elapsed,
     }
@@ -320,9 +445,12 @@ def diagnose(
             "min_gain": sopt.min_gain,
             "fold_wins": best.fold_wins,
             "delta_bic": best.delta_bic,
+            "reason": best.reason,
         }
 
     out_dir = Path(out_dir)
+    lag = next((e for e in named if e.name == "motor_lag" and e.kind == "command"), None)
+    force_named = [e for e in named if e.kind == "force"]
     with atomic_dir(out_dir, [*given, vehicle_path, model_path], stage="diagnose", overwrite=overwrite) as tmp:
         if named:
             evidence = {
@@ -332,13 +460,19 @@ def diagnose(
                     "regime": e.regime,
                     "source": str(data.table_file),
                 }
-                for e in named
+                for e in force_named
             }
+            changes: dict[str, Any] = {}
+            if lag is not None:
+                changes["motor_time_constant_s"] = float(lag.parameters["time_constant_s"]["value"])
+                changes["provenance"] = {**dict(model.provenance),
+                                         "motor_time_constant_s": f"ndp diagnose (setpoints), {data.table_file}"}
             augmented = model.replace(
                 effects={**dict(model.effects), **effects_table(chosen, evidence)},
                 description=(model.description + " + " if model.description else "")
                 + "effects named by ndp diagnose: "
                 + ", ".join(e.name for e in named),
+                **changes,
             )
             augmented.save(tmp / "augmented_model.toml")
             summary["augmented_model"] = "augmented_model.toml"

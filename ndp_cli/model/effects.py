@@ -425,46 +425,52 @@ class GroundEffect(Effect):
         return _scale(thrust_axis_world(q), _ground_factor(_parts(p_W, 3)[2], theta[0]) * f_c_n)
 
 
-DOWNWASH_REFERENCE_SEPARATION_M = 1.0
-_DOWNWASH_GATE_M = 0.05  # width of the smooth switch-on as the neighbour rises above the ego vehicle
+DOWNWASH_REFERENCE_ARMS = 4.0  # the strength is referenced at dz = 4 arm lengths (0.55 m on the paper's vehicle)
+_DOWNWASH_GATE_ARMS = 0.3  # width of the smooth switch-on as the neighbour rises above the ego vehicle
 
 
-def _downwash_fz(dp_W: Any, force_n: Any, decay_m: Any, radius_m: Any) -> Any:
+def downwash_reference_dz_m(vehicle: Vehicle) -> float:
+    """The vertical separation (m) at which the downwash kernel's strength is stated."""
+    return DOWNWASH_REFERENCE_ARMS * vehicle.arm_length_m
+
+
+def _downwash_fz(dp_W: Any, fraction: Any, width_m: Any, core_m: Any, vehicle: Vehicle) -> Any:
+    """Vertical force (N) of a jet from a neighbour at ``dp_W`` (neighbour - ego) that conserves its momentum flux:
+    the peak falls as ``1 / (dz^2 + c^2)`` while the width grows as ``sqrt(dz^2 + c^2)``."""
     dx, dy, dz = _parts(dp_W, 3)
     above = _fmax(dz, 0.0)
-    gate = 1.0 / (1.0 + _exp(-dz / _DOWNWASH_GATE_M))
-    radial = _exp(-(dx * dx + dy * dy) / (2.0 * radius_m * radius_m))
-    return -force_n * _exp(-(above - DOWNWASH_REFERENCE_SEPARATION_M) / decay_m) * radial * gate
+    gate = 1.0 / (1.0 + _exp(-dz / (_DOWNWASH_GATE_ARMS * vehicle.arm_length_m)))
+    dz_ref = downwash_reference_dz_m(vehicle)
+    spread = (above * above + core_m * core_m) / (dz_ref * dz_ref + core_m * core_m)  # (sigma(dz) / sigma_ref)^2
+    radial = _exp(-(dx * dx + dy * dy) / (2.0 * width_m * width_m * spread))
+    return -fraction * vehicle.weight_n * radial * gate / spread
 
 
 @register
 class Downwash(Effect):
     name = "downwash"
     description = (
-        "Downwash of a neighbour above, a kernel in vertical separation dz and horizontal offset r: "
-        f"f_z = -F exp(-(dz - {DOWNWASH_REFERENCE_SEPARATION_M}) / lambda) exp(-r^2 / (2 sigma^2)) for dz > 0."
+        "Downwash of a neighbour above, a momentum-conserving jet in vertical separation dz and horizontal offset r: "
+        "f_z = -a W (dz_ref^2 + c^2) / (dz^2 + c^2) exp(-r^2 / (2 sigma^2 (dz^2 + c^2) / (dz_ref^2 + c^2))) for "
+        "dz > 0, W the neighbour's weight (neighbours alike: the vehicle file's), "
+        f"dz_ref = {DOWNWASH_REFERENCE_ARMS:g} arm lengths."
     )
     parameters = (
-        Parameter(
-            "force_n",
-            "N",
-            0.0,
-            60.0,
-            1.0,
-            f"downward force directly below at {DOWNWASH_REFERENCE_SEPARATION_M} m separation",
-        ),
-        Parameter("decay_length_m", "m", 0.05, 5.0, 1.0, "vertical decay length lambda"),
-        Parameter("radius_m", "m", 0.05, 2.0, 0.3, "horizontal width sigma"),
+        Parameter("force_fraction", "1", 0.0, 1.0, 0.1,
+                  "downward force directly below at dz_ref, as a fraction of the neighbour's weight"),
+        Parameter("width_m", "m", 0.01, 3.0, 0.3, "horizontal width sigma of the jet at dz_ref"),
+        Parameter("core_m", "m", 0.01, 5.0, 0.3,
+                  "core length c: the peak falls as 1 / (dz^2 + c^2), the width grows as sqrt(dz^2 + c^2)"),
     )
     requires = frozenset({"neighbor", "rotor_speed"})
-    primary = "force_n"
+    primary = "force_fraction"
     regressor = "vertical separation to the neighbour (m)"
     memoryless = interaction = True
 
     def _force(self, theta, p_W, v_W, q, f_c_n, vehicle, neighbor_dp_W):
         if neighbor_dp_W is None:
             raise ValueError("downwash needs the neighbour's relative position")
-        fz = _downwash_fz(neighbor_dp_W, *theta[:3])
+        fz = _downwash_fz(neighbor_dp_W, *theta[:3], vehicle)
         return _stack([0.0 * fz, 0.0 * fz, fz])
 
     def _wrench(self, inputs, theta):
@@ -473,7 +479,7 @@ class Downwash(Effect):
         if dp is None:
             return force, None
         ok = np.isfinite(dp[:, 2])
-        force[ok, 2] = _downwash_fz(dp[ok], *(np.broadcast_to(th, (inputs.n,))[ok] for th in theta))
+        force[ok, 2] = _downwash_fz(dp[ok], *(np.broadcast_to(th, (inputs.n,))[ok] for th in theta), inputs.vehicle)
         return force, None
 
 

@@ -18,30 +18,43 @@ SHORT = {"duration_s": 24.0, "gap_s": (11.0, 11.3)}
 def _check_named(result, truth):
     name = next(iter(truth))
     first = result.named[0]
-    assert first.name == name
+    assert first.name == name or name in first.ambiguous_with
     primary = {
         "thrust_coefficient_error": "relative_error",
         "rotor_drag": "d_xy_nspm",
         "ground_effect": "rotor_radius_m",
-        "downwash": "force_n",
+        "downwash": "force_fraction",
         "motor_lag": "time_constant_s",
         "mass_error": "mass_error_kg",
         "latency": "delay_s",
     }[name]
     want = truth[name][primary]
-    assert first.parameters[primary]["value"] == pytest.approx(want, rel=0.15)
-    fall = result.summary["heldout"]["residual_rms_fall"][first.regime]
-    assert fall >= 0.6
+    got = first.parameters[primary]["value"] if first.name == name else first.ambiguous_with[name][primary]
+    assert got == pytest.approx(want, rel=0.15)
+    if first.kind == "force":
+        fall = result.summary["heldout"]["residual_rms_fall"][first.regime]
+        assert fall >= 0.6
 
 
 def test_cli_end_to_end_names_thrust_error_and_iterates_to_nothing(tmp_path, flight_folder):
+    """A thrust-coefficient error has the force signature of a mass error: one ambiguous explanation, each
+    alternative with its own value, and the next iteration finds nothing more."""
     folder, truth = flight_folder("thrust_coefficient_error", 3, **SHORT)
     out = tmp_path / "diag"
-    res = runner.invoke(app, ["diagnose", str(folder), "--out", str(out)])
+    res = runner.invoke(app, ["diagnose", str(folder), "--out", str(out), "--candidate", "thrust_coefficient_error",
+                              "--candidate", "mass_error", "--candidate", "rotor_drag", "--candidate", "force_bias"])
     assert res.exit_code == 0, res.output
-    assert "verdict: thrust_coefficient_error" in res.output
     summary = json.loads((out / "diagnosis.json").read_text())
     named = summary["named"][0]
+    assert {named["name"], *named["ambiguous_with"]} == {"thrust_coefficient_error", "mass_error"}
+    assert "ambiguous" in res.output and "ambiguous" in (out / "report.md").read_text()
+    assert len(summary["named"]) == 1  # the pair is never named together
+    if named["name"] != "thrust_coefficient_error":  # the CLI run names the first of the tied pair; ask for it
+        res = runner.invoke(app, ["diagnose", str(folder), "--out", str(out), "--overwrite",
+                                  "--candidate", "thrust_coefficient_error"])
+        summary = json.loads((out / "diagnosis.json").read_text())
+        named = summary["named"][0]
+    assert "verdict: thrust_coefficient_error" in res.output
     want = truth["thrust_coefficient_error"]["relative_error"]
     assert named["parameters"]["relative_error"]["value"] == pytest.approx(want, rel=0.15)
     assert summary["heldout"]["residual_rms_fall"][named["regime"]] >= 0.6
@@ -75,7 +88,7 @@ def test_null_case_says_no_significant_discrepancy(tmp_path, flight_folder):
 def test_without_esc_telemetry_it_lists_untestable_candidates(tmp_path, flight_folder):
     folder, truth = flight_folder("thrust_coefficient_error", 3, esc_telemetry=False, **SHORT)
     result = diagnose(folder, None, tmp_path / "out")
-    for name in ("thrust_coefficient_error", "mass_error", "motor_lag", "latency", "ground_effect", "downwash"):
+    for name in ("thrust_coefficient_error", "mass_error", "ground_effect", "downwash"):
         assert "rotor speeds" in result.untestable[name]
     assert all(e.name not in result.untestable for e in result.named)
     assert not result.summary["heldout"]["replay_before"]["available"]

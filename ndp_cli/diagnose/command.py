@@ -1,0 +1,155 @@
+"""Motor lag and latency against the kept setpoints: the commanded collective thrust against the thrust made.
+
+The measured collective thrust ``f`` (N) is the thrust from the logged rotor speeds (``k_t sum Omega^2``), or
+without ESC telemetry the IMU's ``m a_z``. The command ``u`` is the logged normalized thrust setpoint
+(``cmd_thrust``, held between commands). A hypothesis (time constant ``tau``, delay ``d``) predicts
+
+    f(t) = a x + a2 x^2 + b + c (t - t0) x,    x = u(t - d) through 1 / (tau s + 1)
+
+with the thrust curve's ``a, a2, b`` and a slow drift ``c`` (battery sag) fitted per vehicle by linear least
+squares. The baseline is the vehicle file's motor time constant (none: no lag) without delay. ``motor_lag``
+frees ``tau``, ``latency`` frees ``d``; each is scored by the cross-validated fraction of the baseline's
+thrust residual it removes (the folds of :mod:`ndp_cli.diagnose.select`), vetoed when it is worse on the
+held-out fifth, at the end of its range, or too small to claim (``tau`` within ``min_lag_change`` of the
+declared one or one sample period; ``d`` below ``min_delay_periods`` sample periods).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ndp_cli.diagnose.data import FlightData
+from ndp_cli.model.effects import first_order_lag
+from ndp_cli.model.vehicle import Vehicle
+
+UNTESTABLE = "needs the commanded thrust (setpoints, cmd_thrust) to test against"
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandOptions:
+    min_gain: float = 0.05
+    max_time_constant_s: float = 0.3
+    max_delay_s: float = 0.2
+    min_lag_change: float = 0.25  # fraction of the declared time constant
+    min_delay_periods: float = 2.0
+    min_samples: int = 500
+
+
+def _shift(t: np.ndarray, u: np.ndarray, d: float) -> np.ndarray:
+    return np.interp(t - d, t, u) if d else u
+
+
+class _Problem:
+    """The pieces with a command, their folds and the regressors of one hypothesis."""
+
+    def __init__(self, data: FlightData, folds: Sequence[np.ndarray]):
+        self.items = []
+        vehicles = sorted({p.vehicle for p in data.pieces})
+        t0 = min(float(p.inputs.t_s[0]) for p in data.pieces)
+        for p, f in zip(data.pieces, folds, strict=True):
+            if p.command_thrust is None:
+                continue
+            ok = np.isfinite(p.command_thrust)
+            if ok.sum() < 10:
+                continue
+            u = np.where(ok, p.command_thrust, np.interp(p.inputs.t_s, p.inputs.t_s[ok], p.command_thrust[ok]))
+            thrust = p.inputs.nominal_wrench()[0]
+            self.items.append((p.inputs.t_s, u, thrust, f, ok, vehicles.index(p.vehicle), p.inputs.t_s - t0))
+        self.n_vehicles = len(vehicles)
+        self.period = float(np.median(np.concatenate([np.diff(it[0]) for it in self.items]))) if self.items else 0.0
+
+    @property
+    def samples(self) -> int:
+        return int(sum(it[4].sum() for it in self.items))
+
+    def design(self, tau: float, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rows, ys, fs = [], [], []
+        for t, u, thrust, f, ok, v, dt in self.items:
+            x = _shift(t, u, d)
+            if tau > 0:
+                x = first_order_lag(t, x, tau)
+            block = np.zeros((len(t), 4 * self.n_vehicles))
+            block[:, 4 * v : 4 * v + 4] = np.column_stack([x, x * x, np.ones_like(x), dt * x])
+            rows.append(block[ok])
+            ys.append(thrust[ok])
+            fs.append(f[ok])
+        return np.concatenate(rows), np.concatenate(ys), np.concatenate(fs)
+
+    def score(self, tau: float, d: float, n_folds: int) -> tuple[float, float]:
+        """(cross-validated SSE over folds 1.., SSE on fold 0 of the fit on folds 1..)."""
+        A, y, f = self.design(tau, d)
+        cv = 0.0
+        for k in range(1, n_folds):
+            tr = (f != k) & (f != 0)
+            coef, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
+            r = y[f == k] - A[f == k] @ coef
+            cv += float(r @ r)
+        tr = f != 0
+        coef, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
+        r = y[~tr] - A[~tr] @ coef
+        return cv, float(r @ r)
+
+
+def _scan(problem: _Problem, grid: np.ndarray, make, n_folds: int) -> tuple[int, list[tuple[float, float]]]:
+    scores = [problem.score(*make(v), n_folds) for v in grid]
+    return int(np.argmin([s[0] for s in scores])), scores
+
+
+def command_response(data: FlightData, vehicle: Vehicle, folds: Sequence[np.ndarray], n_folds: int,
+                     opts: CommandOptions = CommandOptions()) -> dict[str, Any]:
+    """Test motor lag and latency against the setpoints; the summary's ``command_response`` section."""
+    declared = vehicle.motor_time_constant_s
+    tau0 = float(declared) if declared else 0.0
+    if not data.has_setpoints:
+        return {"available": False, "reason": UNTESTABLE, "declared_time_constant_s": declared, "candidates": []}
+    problem = _Problem(data, folds)
+    if problem.samples < opts.min_samples:
+        return {"available": False, "reason": f"only {problem.samples} samples with a command (needs "
+                f"{opts.min_samples})", "declared_time_constant_s": declared, "candidates": []}
+    period = problem.period
+    base_cv, base_test = problem.score(tau0, 0.0, n_folds)
+    out: dict[str, Any] = {
+        "available": True,
+        "samples": problem.samples,
+        "thrust_source": "rotor speeds" if data.has_rotor_speed else "IMU specific force (m a_z)",
+        "declared_time_constant_s": declared,
+        "baseline": {"time_constant_s": tau0, "delay_s": 0.0,
+                     "cv_rms_n": float(np.sqrt(base_cv / max(problem.samples * (n_folds - 1) / n_folds, 1)))},
+        "candidates": [],
+    }
+    taus = np.concatenate([[0.0], np.geomspace(0.004, opts.max_time_constant_s, 72)])
+    delays = np.arange(0.0, opts.max_delay_s + 1e-9, max(period / 2.0, 1e-3))
+    hypotheses = (
+        ("motor_lag", "time_constant_s", taus, lambda v: (v, 0.0), tau0),
+        ("latency", "delay_s", delays, lambda v: (tau0, v), 0.0),
+    )
+    for name, param, grid, make, null in hypotheses:
+        i, scores = _scan(problem, grid, make, n_folds)
+        value = float(grid[i])
+        cv, test = scores[i]
+        gain = 1.0 - cv / base_cv if base_cv > 0 else 0.0
+        test_gain = 1.0 - test / base_test if base_test > 0 else 0.0
+        reason = ""
+        if gain < opts.min_gain:
+            reason = f"cross-validated gain {gain:.1%} below {opts.min_gain:.0%}"
+        elif i == len(grid) - 1 or (i == 0 and name == "motor_lag" and null > 0):
+            reason = f"fit at the end of its range ({param} = {value:.4g} s): a finding about the candidate"
+        elif name == "motor_lag" and abs(value - null) < max(opts.min_lag_change * null, period):
+            reason = (f"time constant {value:.3g} s within {opts.min_lag_change:.0%} (or one sample) of the "
+                      f"vehicle file's {null:.3g} s")
+        elif name == "latency" and value < opts.min_delay_periods * period:
+            reason = f"delay {value * 1e3:.0f} ms below {opts.min_delay_periods:g} sample periods"
+        elif test_gain <= 0:
+            reason = f"worse on the held-out fifth (gain {test_gain:.1%})"
+        out["candidates"].append({
+            "name": name, "parameter": param, "value": value, "unit": "s", "range": [float(grid[0]),
+                                                                                    float(grid[-1])],
+            "cv_gain": float(gain), "heldout_gain": float(test_gain), "passes": not reason, "reason": reason,
+            "declared": declared if name == "motor_lag" else None,
+        })
+    out["candidates"].sort(key=lambda c: (c["passes"], c["cv_gain"]), reverse=True)
+    return out
