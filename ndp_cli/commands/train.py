@@ -73,6 +73,11 @@ def register(app: typer.Typer) -> None:
             None, "--plan", help="Experiment plan (TOML): report how much of the relative states it will visit "
             "the labels cover."
         ),
+        neighbours: str = typer.Option(
+            "pairs", "--neighbours", help="pairs: every label row a sample (the paper); sum: every vehicle at one "
+            "time a sample whose force is the network summed over its neighbours (campaigns of 3 or more "
+            "vehicles, as Neural-Swarm2 sums over neighbours)."
+        ),
         overwrite: bool = overwrite_option(),
     ) -> None:
         """Train the downwash network for every γ and compare them (table, Fig. 6 maps, out-of-support check)."""
@@ -103,6 +108,7 @@ def register(app: typer.Typer) -> None:
             gammas=gammas, schedule=schedule, hidden=hidden_sizes, seed=seed[0],
             seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
             executor=executor, ray_address=ray_address, coverage_plan=str(plan) if plan is not None else None,
+            neighbours=neighbours,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:

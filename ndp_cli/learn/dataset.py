@@ -9,6 +9,10 @@ neighbour - ego position (m) and velocity (m/s), world ENU. Targets: disturbance
 force on the ego (N), world ENU. Rows without a neighbour (``neighbor`` empty: a
 vehicle that flew alone in a flight of the dataset) carry no features and are
 left out; a table of single-vehicle labels (no pair features at all) is refused.
+
+With ``groups`` (training on several neighbours at once, ``ndp train --neighbours sum``) every
+row also carries the index of its *ego sample*: the rows of one vehicle at one time of one
+flight (of one table), one row per neighbour, whose force is the sum of the pairwise forces.
 """
 
 from __future__ import annotations
@@ -52,6 +56,9 @@ class LabelData:
     y_test: np.ndarray
 
     paths: tuple[Path, ...] = ()  # every parquet file read, in order
+    # With groups: the ego sample (table, flight, vehicle, t_s) of each row, numbered in order of first appearance
+    group_train: np.ndarray | None = None
+    group_test: np.ndarray | None = None
 
     @property
     def n_train(self) -> int:
@@ -113,14 +120,16 @@ def resolve_label_tables(paths: str | Path | Sequence[str | Path]) -> list[Path]
 
 def load_labels(
     path: str | Path | Sequence[str | Path], *, min_train_rows: int = MIN_TRAIN_ROWS,
-    min_test_rows: int = MIN_TEST_ROWS,
+    min_test_rows: int = MIN_TEST_ROWS, groups: bool = False,
 ) -> LabelData:
     """Read and check one or more label tables (their rows together); raise :class:`InputDataError` naming
-    the file and field on bad input."""
+    the file and field on bad input. ``groups``: number the rows' ego samples too (see the module)."""
     import hashlib
 
     table_paths = resolve_label_tables(path)
     tables = [_read_checked(p) for p in table_paths]
+    if groups:
+        tables = [t.assign(_table=k) for k, t in enumerate(tables)]
     table = pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
     table_path = table_paths[0]
     where = table_path if len(table_paths) == 1 else Path(", ".join(str(p) for p in table_paths))
@@ -139,6 +148,7 @@ def load_labels(
     y = table[list(LABEL_TARGETS)].to_numpy(dtype=np.float64)
     hashes = [sha256_file(p) for p in table_paths]
     digest = hashes[0] if len(hashes) == 1 else hashlib.sha256("".join(hashes).encode()).hexdigest()
+    group = _ego_samples(table, y, where) if groups else None
     return LabelData(
         path=table_path,
         sha256=digest,
@@ -147,7 +157,34 @@ def load_labels(
         x_test=x[is_test],
         y_test=y[is_test],
         paths=tuple(table_paths),
+        group_train=None if group is None else _renumber(group[is_train]),
+        group_test=None if group is None else _renumber(group[is_test]),
     )
+
+
+def _ego_samples(table: pd.DataFrame, y: np.ndarray, where: Path) -> np.ndarray:
+    """The ego sample of each row (table, flight, vehicle, t_s); its rows must share one force and split."""
+    keys = ["_table", "flight", "vehicle", "t_s"] if "flight" in table.columns else ["_table", "vehicle", "t_s"]
+    group = table.groupby(keys, sort=False).ngroup().to_numpy()
+    order = np.argsort(group, kind="stable")
+    g, yy = group[order], y[order]
+    same = g[1:] == g[:-1]
+    spread = np.abs(yy[1:] - yy[:-1]).max(axis=1)[same] if same.any() else np.zeros(0)
+    if spread.size and spread.max() > 1e-6:
+        raise InputDataError("rows of one vehicle at one time carry different forces; expected one force per ego "
+                             "sample (the label stage's table)", path=where, field=LABEL_TARGETS[0])
+    split = table["split"].astype(str).to_numpy()[order]
+    if np.any(split[1:][same] != split[:-1][same]):
+        raise InputDataError("rows of one vehicle at one time are in different splits", path=where, field="split")
+    return group
+
+
+def _renumber(group: np.ndarray) -> np.ndarray:
+    """Group ids 0, 1, ... in order of first appearance."""
+    _, first, inverse = np.unique(group, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse]
 
 
 def _read_checked(table_path: Path) -> pd.DataFrame:

@@ -60,6 +60,15 @@ class TrainOptions:
     # An experiment plan: metrics.json reports how much of its relative states the labels cover
     # (:mod:`ndp_cli.campaign.coverage`). It does not change what is trained.
     coverage_plan: str | None = None
+    # "pairs": every label row a sample (the paper); "sum": every ego sample (a vehicle at one time, a row per
+    # neighbour) a sample whose force is the network summed over its neighbours (campaigns of 3+ vehicles)
+    neighbours: str = "pairs"
+
+    def __post_init__(self) -> None:
+        from ndp_cli.learn.trainer import NEIGHBOURS
+
+        if self.neighbours not in NEIGHBOURS:
+            raise NdpError(f"expected one of {list(NEIGHBOURS)}, got {self.neighbours!r}", field="neighbours")
 
     @property
     def seed_grid(self) -> tuple[int, ...]:
@@ -155,10 +164,20 @@ def train_gamma(
     torch.set_num_threads(threads if threads is not None and resolve_device(options.device) == "cuda" else 1)
     t0 = time.perf_counter()
     spec = NetworkSpec(n_in=len(LABEL_FEATURES), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
-    result = train_network(data, gamma, options.schedule, spec, seed=options.seed, device=options.device)
+    result = train_network(data, gamma, options.schedule, spec, seed=options.seed, device=options.device,
+                           neighbours=options.neighbours)
     from ndp_cli.learn.bundle import Bundle
 
     predictor = Bundle(target, result.weights, {"gamma": gamma})
+    if options.neighbours == "sum":  # the fit of the sum over each ego sample's neighbours
+        from ndp_cli.learn.trainer import ego_samples, sum_over_neighbours
+
+        fits = {part: mse_report(ego_samples(x, y, g)[2], sum_over_neighbours(predictor.predict, x, g))
+                for part, x, y, g in (("train", data.x_train, data.y_train, data.group_train),
+                                      ("test", data.x_test, data.y_test, data.group_test))}
+    else:
+        fits = {"train": mse_report(data.y_train, predictor.predict(data.x_train)),
+                "test": mse_report(data.y_test, predictor.predict(data.x_test))}
     sigmas = layer_sigmas(result.weights)
     bound = lipschitz_bound(result.weights)
     support = check_support(predictor.predict, data.x_train, data.y_train, options.support.for_labels(data.path))
@@ -166,8 +185,8 @@ def train_gamma(
         "gamma": result.gamma,
         "seed": options.seed,
         "bundle": Path(target).name,
-        "train": mse_report(data.y_train, predictor.predict(data.x_train)),
-        "test": mse_report(data.y_test, predictor.predict(data.x_test)),
+        "train": fits["train"],
+        "test": fits["test"],
         "sigma": sigmas,
         "lipschitz_bound": bound,
         "gamma_bound": gamma ** len(sigmas) if gamma > 0 else None,
@@ -185,7 +204,15 @@ def train_gamma(
         "threads": torch.get_num_threads(),
         "split": {"n_fit": result.n_fit, "n_val": result.n_val, "n_test": data.n_test},
     }
-    write_bundle(target, result.weights, _bundle_meta(data, result, row), state_dict=result.state_dict)
+    if options.neighbours == "sum":
+        row["neighbours"] = "sum"
+        row["split"]["ego_samples"] = {"train": int(data.group_train.max()) + 1 if len(data.group_train) else 0,
+                                       "test": int(data.group_test.max()) + 1 if len(data.group_test) else 0}
+    meta = _bundle_meta(data, result, row)
+    if options.neighbours == "sum":
+        meta["training_loss"] = ("MSE of the network summed over each ego sample's neighbours against its force "
+                                 "(the network is the pairwise force)")
+    write_bundle(target, result.weights, meta, state_dict=result.state_dict)
     load_bundle(target)  # what was written reads back
     return row
 
@@ -252,7 +279,7 @@ def run_sweep(
     out = Path(out)
     given = list(labels) if isinstance(labels, (list, tuple)) else [labels]  # several label folders: their rows
     check_output_dir(out, given, stage=STAGE, overwrite=overwrite)
-    data = load_labels(labels)
+    data = load_labels(labels, groups=options.neighbours == "sum")
     coverage = None if options.coverage_plan is None else label_coverage(data, options.coverage_plan)
     inputs = [*given, *data.paths]
     check_output_dir(out, inputs, stage=STAGE, overwrite=overwrite)
@@ -266,7 +293,7 @@ def run_sweep(
     # keep it out of their inputs hash (a task's own γ and seed are its arguments).
     plain = {k: v for k, v in options_to_dict(options).items()
              if k not in ("workers", "executor", "ray_address", "retries", "seeds", "gammas", "seed",
-                          "coverage_plan")}
+                          "coverage_plan") and not (k == "neighbours" and v == "pairs")}
     replace_complete = _complete_run(out)
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
         tasks = {}

@@ -42,7 +42,8 @@ def train_bundle(out_dir: Path, labels: str, gamma: float, seed: int = 0, option
 
     opts = options_from_dict(options) if options else sweep.TrainOptions()
     opts = dataclasses.replace(opts, seed=int(seed))
-    return sweep.train_gamma(load_labels(labels), float(gamma), opts, Path(out_dir), threads)
+    data = load_labels(labels, groups=opts.neighbours == "sum")
+    return sweep.train_gamma(data, float(gamma), opts, Path(out_dir), threads)
 
 
 register_stage("train", "ndp_cli.learn.tasks:train_bundle")

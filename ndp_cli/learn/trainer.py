@@ -1,4 +1,12 @@
-"""Training one network at one γ under a schedule (see :mod:`ndp_cli.learn.schedules`)."""
+"""Training one network at one γ under a schedule (see :mod:`ndp_cli.learn.schedules`).
+
+Two losses: ``neighbours="pairs"`` (the paper's: every label row is one sample, the network's
+force on its features against the row's force) and ``neighbours="sum"`` (for campaigns of three
+or more vehicles, as Neural-Swarm2 sums one learned term over the neighbours): every *ego sample*
+(a vehicle at one time, with a row per neighbour) is one sample, the sum of the network over its
+rows against its force. The network is the pairwise force either way, which NDP-NMPC sums over
+the gated neighbours in flight.
+"""
 
 from __future__ import annotations
 
@@ -72,6 +80,39 @@ def focus_weights(x: np.ndarray, schedule: Schedule) -> np.ndarray | None:
     return np.where(near, schedule.focus_weight, 1.0)
 
 
+NEIGHBOURS = ("pairs", "sum")
+
+
+def ego_samples(x: np.ndarray, y: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(features (G, K, 6), mask (G, K), force (G, 3))``: the rows of each ego sample side by side.
+
+    ``group`` numbers each row's ego sample 0..G-1; a sample with fewer than K rows is padded with zero
+    features masked out.
+    """
+    group = np.asarray(group, dtype=np.int64)
+    n_groups = int(group.max()) + 1 if len(group) else 0
+    order = np.argsort(group, kind="stable")
+    g = group[order]
+    counts = np.bincount(g, minlength=n_groups)
+    k = int(counts.max()) if n_groups else 1
+    slot = np.arange(len(g)) - np.repeat(np.cumsum(counts) - counts, counts)
+    feats = np.zeros((n_groups, k, x.shape[1]))
+    mask = np.zeros((n_groups, k))
+    feats[g, slot] = x[order]
+    mask[g, slot] = 1.0
+    force = np.zeros((n_groups, y.shape[1]))
+    force[g] = y[order]  # one force per ego sample
+    return feats, mask, force
+
+
+def sum_over_neighbours(predict: Callable[[np.ndarray], np.ndarray], x: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """The sum of ``predict`` over each ego sample's rows (G, 3), in group order."""
+    f = np.asarray(predict(x), dtype=float)
+    out = np.zeros((int(group.max()) + 1 if len(group) else 0, f.shape[1]))
+    np.add.at(out, np.asarray(group, dtype=np.int64), f)
+    return out
+
+
 def train_network(
     data: LabelData,
     gamma: float,
@@ -81,23 +122,45 @@ def train_network(
     seed: int = 0,
     device: str = "auto",
     on_epoch: Callable[[int, float, torch.nn.Module], None] | None = None,
+    neighbours: str = "pairs",
 ) -> TrainResult:
     """Train from ``seed``: Adam on MSE, spectral normalization after every step (γ = 0: off).
 
     Steps project with power-iteration σ; the kept weights are projected with the exact σ.
+    ``neighbours="sum"`` needs ``data.group_train`` (see the module).
     """
     gamma = check_gamma(gamma)
+    if neighbours not in NEIGHBOURS:
+        raise ValueError(f"neighbours must be one of {NEIGHBOURS}, got {neighbours!r}")
     device = resolve_device(device)
     torch.manual_seed(seed)
     model = build_mlp(spec, seed).to(device)
     spectral_normalize_(model, gamma)  # the initial weights obey the bound too
     normalizer = PowerIterationNormalizer(model, gamma, seed=seed)
-    val = validation_mask(data.n_train, schedule)
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
-    x_fit, y_fit = as_t(data.x_train[~val]), as_t(data.y_train[~val])
-    x_val, y_val = as_t(data.x_train[val]), as_t(data.y_train[val])
+    if neighbours == "sum":
+        if data.group_train is None:
+            raise ValueError("neighbours='sum' needs label data loaded with groups")
+        x_all, m_all, y_all = ego_samples(data.x_train, data.y_train, data.group_train)
+        val = validation_mask(len(x_all), schedule)
+        x_fit, y_fit, m_fit = as_t(x_all[~val]), as_t(y_all[~val]), as_t(m_all[~val])
+        x_val, y_val, m_val = as_t(x_all[val]), as_t(y_all[val]), as_t(m_all[val])
+        near = focus_weights(x_all[~val].reshape(-1, x_all.shape[2]), schedule)
+        weights = None if near is None else np.where(m_all[~val] > 0, near.reshape(m_all[~val].shape), 0.0).max(1)
+
+        def forward(xb, mb):
+            f = model(xb.reshape(-1, xb.shape[-1])).reshape(xb.shape[0], xb.shape[1], -1)
+            return (f * mb.unsqueeze(-1)).sum(dim=1)
+    else:
+        val = validation_mask(data.n_train, schedule)
+        x_fit, y_fit = as_t(data.x_train[~val]), as_t(data.y_train[~val])
+        x_val, y_val = as_t(data.x_train[val]), as_t(data.y_train[val])
+        m_fit = m_val = None
+        weights = focus_weights(data.x_train[~val], schedule)
+
+        def forward(xb, mb):
+            return model(xb)
     n_fit = len(x_fit)
-    weights = focus_weights(data.x_train[~val], schedule)
     draw_w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=device)
     batch = n_fit if schedule.batch_size is None else min(schedule.batch_size, n_fit)
     opt = torch.optim.Adam(model.parameters(), lr=schedule.lr)
@@ -124,16 +187,16 @@ def train_network(
         loss_sum = 0.0
         for start in range(0, n_fit, batch):
             if order is None:
-                xb, yb = x_fit, y_fit
+                xb, yb, mb = x_fit, y_fit, m_fit
             else:
                 idx = order[start : start + batch]
-                xb, yb = x_fit[idx], y_fit[idx]
+                xb, yb, mb = x_fit[idx], y_fit[idx], (None if m_fit is None else m_fit[idx])
             lr = schedule.lr_at(step / total_steps)  # the optimizer step alone sets the learning rate
             for group in opt.param_groups:
                 group["lr"] = lr
             step += 1
             opt.zero_grad(set_to_none=True)
-            loss = torch.nn.functional.mse_loss(model(xb), yb)
+            loss = torch.nn.functional.mse_loss(forward(xb, mb), yb)
             loss.backward()
             opt.step()
             normalizer.step()
@@ -141,7 +204,7 @@ def train_network(
         row = {"epoch": epoch, "wall_s": time.perf_counter() - t0, "lr": lr, "train_loss": loss_sum / n_fit}
         if len(x_val):
             with torch.no_grad():
-                val_mse = float(torch.nn.functional.mse_loss(model(x_val), y_val))
+                val_mse = float(torch.nn.functional.mse_loss(forward(x_val, m_val), y_val))
             row["val_mse"] = val_mse
             if val_mse < best_val:
                 best_val, best_epoch = val_mse, epoch
