@@ -20,10 +20,10 @@ Heights stay constant over an encounter and change on the turns, and every leg m
 vehicles with one time profile, so a vehicle is above the one below it by at least
 ``min_spacing_m`` at every instant (the upper pair's heights leave room for the stack:
 :attr:`Stacker.reserve_m`). A placement that leaves the room or exceeds ``max_speed_mps``
-is shrunk (less relative motion, then none, then straight over the upper vehicle, which is
-always inside). Take-off: each stacked vehicle starts from a floor spot from which its
-straight climb keeps every pair ``min_separation_m`` apart at the start and the
-campaign's path separation on the way; landing: a last leg moves the stacked vehicles
+is changed (the relative motion the other way, then half of it either way, then none, then
+straight over the upper vehicle, which is always inside). Take-off: each stacked vehicle
+starts from a floor spot from which its straight climb keeps every pair ``min_separation_m``
+apart at the start and the campaign's path separation on the way; landing: a last leg moves the stacked vehicles
 sideways at their heights to spots clear of the others before all descend.
 
 Draws come from a generator of their own (``[seed, 17]``), so the pair's design draws
@@ -118,8 +118,8 @@ class Stacker:
                 candidates.append(np.column_stack([lower[:, :2] - lateral * normal, z]))
             f = float(rng.uniform(*o.stack_speed_factor))
             e = float(rng.uniform(-o.stack_lateral_m, o.stack_lateral_m))
-            for scale in (1.0, 0.5, 0.0):
-                shift = (scale * f * (progress - 0.5))[:, None] * d_rel[None, :] + scale * e * normal[None, :]
+            for scale in (1.0, -1.0, 0.5, -0.5, 0.0):  # the other way (slower than the upper one) before less
+                shift = (scale * f * (progress - 0.5))[:, None] * d_rel[None, :] + abs(scale) * e * normal[None, :]
                 candidates.append(np.column_stack([below[:, :2] + shift, z]))
             candidates.append(np.column_stack([below[:, :2], z]))  # straight over the one below: always inside
             pts = next(c for c in candidates if self._inside(c) and not self._fast(c, durations))

@@ -80,6 +80,8 @@ def register(app: typer.Typer) -> None:
         style: str = typer.Option(None, "--style", help="'paper' (the pilots' passes over a holding vehicle; "
                                   "the default without --cover) or 'cover' (the default with --cover)."),
         formats: str = typer.Option("mcap,bag", "--formats", help="Log formats: mcap, bag, db3 (comma separated)."),
+        vehicles: int = typer.Option(2, "--vehicles", help="Vehicles (2-8; with --cover the others fly stacked "
+                                     "above the pair: a vehicle with neighbours at two heights)."),
         vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
         client_port_base: int = typer.Option(14540, help="Vehicle i sends to UDP this + i."),
         overwrite: bool = overwrite_option(),
@@ -113,7 +115,7 @@ def register(app: typer.Typer) -> None:
         check_output_dir(out, [scenario, cover], stage=STAGE, overwrite=overwrite)  # before the flight
         scen = load_scenario(scenario)
         opts = CampaignOptions(duration_s=duration_s, seed=seed, formats=fmts, style=style,
-                               cover_plan=str(cover) if cover is not None else None)
+                               cover_plan=str(cover) if cover is not None else None, vehicles=vehicles)
         with Progress(TextColumn("collect"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s sim"),
                       TimeRemainingColumn(), console=console, transient=True) as bar:
             task = bar.add_task("collect", total=1.0)

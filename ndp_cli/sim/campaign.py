@@ -3,7 +3,8 @@
 The campaign is a flight plan (:mod:`ndp_cli.campaign`): the paper's pilot style
 (``style = "paper"``: passes of the upper vehicle over a holding lower one) or one
 designed from a deployment plan (``style = "cover"``: passes that cover the
-relative states that plan visits, both vehicles moving). Both vehicles are flown
+relative states that plan visits, both vehicles moving; with ``vehicles`` > 2 the others
+stacked above the pair, where a vehicle has neighbours at two heights). Every vehicle is flown
 along the plan's reference paths by :class:`~ndp_cli.fly.pilot.PositionPilot`
 through their :class:`~ndp_cli.link.client.Px4Client`, in lockstep with the SITL
 over UDP; the world is never touched directly. Telemetry is logged at 100 Hz as
@@ -56,12 +57,18 @@ class CampaignOptions:
     settle_s: float = 2.0
     land_timeout_s: float = 20.0
     formats: tuple[str, ...] = ("mcap", "bag")
+    vehicles: int = 2  # a cover campaign with more stacks them above its pair (:mod:`ndp_cli.campaign.stacked`)
 
     def __post_init__(self) -> None:
         if self.style not in STYLES:
             raise InputDataError(f"expected a campaign style from {list(STYLES)}, got {self.style!r}", field="style")
         if self.style == "cover" and not self.cover_plan:
             raise InputDataError("a cover campaign needs the deployment plan it covers", field="cover_plan")
+        if isinstance(self.vehicles, bool) or not isinstance(self.vehicles, int) or not 2 <= self.vehicles <= 8:
+            raise InputDataError(f"expected 2 to 8 vehicles, got {self.vehicles!r}", field="vehicles")
+        if self.style == "paper" and self.vehicles != 2:
+            raise InputDataError(f"the pilots' style flies two vehicles, not {self.vehicles}; a cover campaign "
+                                 "(--cover PLAN) stacks more", field="vehicles")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise InputDataError(f"expected a positive duration, got {self.duration_s}", field="duration_s")
 
@@ -71,7 +78,7 @@ def campaign_plan(opts: CampaignOptions) -> CampaignPlan:
     if opts.style == "cover":
         deployment: FlightPlan = load_plan(opts.cover_plan)
         cover = dataclasses.replace(opts.cover, duration_s=opts.duration_s, seed=opts.seed,
-                                    takeoff_s=opts.takeoff_s, settle_s=opts.settle_s)
+                                    takeoff_s=opts.takeoff_s, settle_s=opts.settle_s, vehicles=opts.vehicles)
         return design_cover_campaign(deployment, cover)
     paper = dataclasses.replace(opts.paper, duration_s=opts.duration_s, seed=opts.seed, takeoff_s=opts.takeoff_s,
                                 settle_s=opts.settle_s, control_rate_hz=opts.control_hz)
