@@ -103,7 +103,7 @@ def register(app: typer.Typer) -> None:
         """Fly the plan's rounds; write tracking tables, MAVROS logs, metrics and a summary."""
         from ndp_cli.control.adaptation import AdaptationOptions, parse_overrides
         from ndp_cli.control.observer import ObserverOptions
-        from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, read_summary
+        from ndp_cli.fly.stage import FlyInterrupted, FlyOptions, compare, compare_vehicles, read_summary
         from ndp_cli.fly.stage import fly as run_fly
 
         if connect and sitl:
@@ -161,5 +161,7 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"run (status {result.status}): {result.out}")
             raise typer.Exit(EXIT_ROUND_FAILED)
         if baseline is not None:
-            print_comparison(compare(read_summary(baseline), result.summary))
+            base = read_summary(baseline)
+            for c in compare_vehicles(base, result.summary) or [compare(base, result.summary)]:
+                print_comparison(c)  # every vehicle that spent time in a downwash zone
         console.print(f"run: {result.out}")

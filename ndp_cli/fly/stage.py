@@ -286,12 +286,14 @@ def summarize(plan: FlightPlan, controller: str, round_metrics: list[dict[str, A
                        if e["event"] not in ("connected", "offboard", "land", "landed")]}
 
 
-def compare(baseline: dict[str, Any], other: dict[str, Any], key: str = HEADLINE_KEY) -> dict[str, Any]:
-    """The reduction of ``other`` against ``baseline`` for the lower vehicle, as ``ndp report`` computes it.
+def compare(baseline: dict[str, Any], other: dict[str, Any], key: str = HEADLINE_KEY,
+            vehicle: str | None = None) -> dict[str, Any]:
+    """The reduction of ``other`` against ``baseline`` for ``vehicle`` (default: the lower vehicle), as
+    ``ndp report`` computes it.
 
     Mean: reduction of the mean over rounds; range: each round of ``other`` against the baseline's mean.
     """
-    veh = baseline.get("lower_vehicle") or other.get("lower_vehicle")
+    veh = vehicle or baseline.get("lower_vehicle") or other.get("lower_vehicle")
     b = baseline["vehicles"][veh]["over_rounds"][key]["mean"]
     o_rounds = [r.get(key, float("nan")) for r in other["vehicles"][veh]["per_round"]]
     o = other["vehicles"][veh]["over_rounds"][key]["mean"]
@@ -299,6 +301,17 @@ def compare(baseline: dict[str, Any], other: dict[str, Any], key: str = HEADLINE
     return {"vehicle": veh, "key": key, "baseline": baseline["controller"], "controller": other["controller"],
             "baseline_mean_m": b, "mean_m": o, "reduction_pct": m.reduction_pct(b, o),
             "reduction_min_pct": per.min, "reduction_max_pct": per.max}
+
+
+def zone_vehicles(summary: dict[str, Any]) -> list[str]:
+    """The vehicles of a run that spent time in a downwash zone (a neighbour above within the gating radius)."""
+    return [name for name, v in summary["vehicles"].items()
+            if v.get("over_rounds", {}).get("zone_fraction", {}).get("mean", 0.0) > 0.0]
+
+
+def compare_vehicles(baseline: dict[str, Any], other: dict[str, Any], key: str = HEADLINE_KEY) -> list[dict[str, Any]]:
+    """:func:`compare` for every vehicle that spent time in a downwash zone in the baseline, in plan order."""
+    return [compare(baseline, other, key, vehicle=v) for v in zone_vehicles(baseline) if v in other["vehicles"]]
 
 
 def read_summary(run: str | Path) -> dict[str, Any]:

@@ -178,6 +178,17 @@ def lower_vehicle(result: RunResult) -> str:
     return min(sorted(means), key=lambda v: means[v])
 
 
+def zone_vehicles(result: RunResult) -> list[str]:
+    """The vehicles that spent time in a downwash zone (mean over rounds), lowest mean reference height first;
+    with two vehicles, the lower one alone (the upper one has nothing above it)."""
+    means = {
+        veh: float(np.mean(np.concatenate([tr.reference_m[:, 2] for tr in vr.tracks.values()])))
+        for veh, vr in result.vehicles.items()
+    }
+    inside = [veh for veh, vr in result.vehicles.items() if vr.over_rounds["zone_fraction"].mean > 0.0]
+    return sorted(inside, key=lambda v: (means[v], v))
+
+
 def choose_baseline(runs: Sequence[RunResult], name: str | None) -> RunResult | None:
     """The run named ``name`` (run name or controller); by default the first run with controller "nmpc"."""
     if name is not None:
