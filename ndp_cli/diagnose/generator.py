@@ -7,9 +7,9 @@ effects: a thrust-coefficient or mass error (a different true vehicle), rotor
 drag, ground effect and a neighbour's downwash (forces of
 :mod:`ndp_cli.model.effects` at the true state), motor lag (the rotors follow
 their commands through a first-order lag) or latency (the commands reach the
-rotors late); the log holds the rotor speeds and the commanded thrust. Every case also has small turbulent gusts. The flight is
-written as a canonical flight table with sensor noise, a clock offset between
-the vehicles, a gap, and optionally no ESC telemetry.
+rotors late); the log holds the rotor speeds and the commanded thrust.
+Every case also has small turbulent gusts. The flight is written as a
+canonical flight table with sensor noise, a clock offset between the vehicles, a gap, and optionally no ESC telemetry.
 
 Vehicle ``a`` hovers, flies a fast figure eight, skims the ground, climbs
 hard and tilts aggressively, then hovers while vehicle ``b`` parks above it.

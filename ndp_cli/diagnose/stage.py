@@ -62,8 +62,7 @@ class DiagnoseOptions:
     candidates: tuple[str, ...] | None = None  # None: every effect in the library
     vehicle_name: str | None = None  # diagnose this vehicle only (every other one a potential neighbour)
     floor_window_s: float = 0.5  # windows of the noise-floor estimate
-    torque_alarm_ratio: float = 5.0  # held-out torque RMS over its floor ...
-    torque_min_explained: float = 0.5  # ... with less of the measured torque's variance explained: layout suspect
+    torque_alarm_ratio: float = 5.0  # held-out torque RMS over its floor beyond which a layout error is looked for
     figures: bool = True
 
 
@@ -165,38 +164,51 @@ def _acts_in(fs: FitSet, effect: Effect, masks: list[dict]) -> str:
     return best
 
 
-def _torque_check(data: FlightData, resid: list[np.ndarray], after: list[np.ndarray], test: list[np.ndarray],
-                  floor: np.ndarray, ratio_limit: float, min_explained: float) -> dict:
-    """Does the model's torque follow the measured torque? A layout error leaves most of it unexplained.
+def _torque_check(data: FlightData, vehicle: Vehicle, resid: list[np.ndarray], after: list[np.ndarray],
+                  test: list[np.ndarray], floor: np.ndarray, ratio_limit: float) -> dict:
+    """Is the torque the model leaves far above its floor, and does another rotor order or spin explain the
+    measured torque much better (:func:`ndp_cli.model.rotor_check.rank_hypotheses`)? Then the layout is suspect.
 
     Held-out samples with no neighbour over the vehicle (a neighbour's wake has a torque no kernel here models)."""
+    from ndp_cli.model.rotor_check import RotorCheckOptions, rank_hypotheses
+
     if not data.has_rotor_speed:
         return {"available": False, "reason": "no rotor speeds: the model predicts no torque"}
-    left, measured = [], []
+    left, measured, thrusts = [], [], []
     for p, b, a, m in zip(data.pieces, resid, after, test, strict=True):
         model_torque = gap.smooth(p.inputs.t_s, gap.nominal_wrench(p.inputs)[:, TORQUE])
         left.append(a[m][:, TORQUE])
         measured.append(b[m][:, TORQUE] + model_torque[m])
+        thrusts.append(gap.smooth(p.inputs.t_s, vehicle.k_t_n_per_krpm2 * p.inputs.rotor_speed_krpm**2)[m])
     r, meas = np.concatenate(left), np.concatenate(measured)
+    if len(r) < 50:
+        return {"available": False, "reason": f"only {len(r)} held-out samples clear of a neighbour"}
     rms = np.sqrt(np.mean(r**2, axis=0))
     explained = 1.0 - np.var(r, axis=0) / np.maximum(np.var(meas, axis=0), 1e-18)
     ratio = rms / np.maximum(floor[TORQUE], 1e-12)
-    bad = (ratio > ratio_limit) & (explained < min_explained)
+    declared, ranking = rank_hypotheses(vehicle, meas, np.concatenate(thrusts))
+    best = ranking[0]
+    ro = RotorCheckOptions()
+    better = (best.score - declared.score > ro.margin and best.score >= ro.min_best_score
+              and (best.slots, best.spin) != (declared.slots, declared.spin))
     out = {
         "available": True,
         "heldout_rms_nm": [float(x) for x in rms],
         "floor_nm": [float(x) for x in floor[TORQUE]],
         "ratio_to_floor": [float(x) for x in ratio],
         "measured_variance_explained": [float(x) for x in explained],
-        "alarm": bool(bad.any()),
-        "limits": {"ratio_to_floor": ratio_limit, "min_explained": min_explained},
+        "declared_layout_score": declared.score,
+        "best_layout_score": best.score,
+        "best_layout": best.describe(vehicle),
+        "alarm": bool(better and (ratio > ratio_limit).any()),
+        "limits": {"ratio_to_floor": ratio_limit, "layout_margin": ro.margin},
     }
     if out["alarm"]:
-        worst = int(np.argmin(np.where(bad, explained, np.inf)))
+        worst = int(np.argmax(ratio))
         axis = ("roll", "pitch", "yaw")[worst]
         out["message"] = (f"large unexplained torque residual ({axis}: {rms[worst]:.3g} N m, {ratio[worst]:.0f}x "
-                          f"its noise floor; the model explains {explained[worst]:.0%} of the measured torque): "
-                          f"{ROTOR_CHECK_HINT}")
+                          f"its noise floor) and another rotor order or spin explains the measured torque much "
+                          f"better (score {best.score:+.2f} against {declared.score:+.2f}): {ROTOR_CHECK_HINT}")
     return out
 
 
@@ -390,7 +402,7 @@ def diagnose(
     replay_before = _replay_table(data, base_effects, masks, opts.replay_window_s, test_full)
     replay_after = _replay_table(data, all_effects, masks, opts.replay_window_s, test_full)
     clear = [t & ~m["under_vehicle"] for t, m in zip(test_full, masks, strict=True)]
-    torque = _torque_check(data, resid, after, clear, floor, opts.torque_alarm_ratio, opts.torque_min_explained)
+    torque = _torque_check(data, model, resid, after, clear, floor, opts.torque_alarm_ratio)
     elapsed = time.perf_counter() - started
     summary: dict[str, Any] = {
         "verdict": ", ".join(e.name for e in named) if named else NO_DISCREPANCY,
@@ -433,7 +445,6 @@ def diagnose(
             "vehicle_name": opts.vehicle_name,
             "floor_window_s": opts.floor_window_s,
             "torque_alarm_ratio": opts.torque_alarm_ratio,
-            "torque_min_explained": opts.torque_min_explained,
         },
         "wall_time_s": elapsed,
     }

@@ -137,7 +137,9 @@ class Commander:
         self.armed = False
         self.main_mode = px4.MAIN_AUTO
         self.sub_mode = px4.SUB_AUTO_LOITER
-        self.setpoint: Setpoint | None = None
+        self.setpoint: Setpoint | None = None  # the latest to arrive (the link is alive while it is recent)
+        self._pending: list[Setpoint] = []  # arrived, not yet in effect (setpoint_latency_s)
+        self._acting: Setpoint | None = None
         self.contact = True
         self.has_flown = False
         self.failsafe = False
@@ -220,7 +222,16 @@ class Commander:
             return False
         rates = np.where(np.isfinite(body_rate_B_radps), body_rate_B_radps, 0.0)
         self.setpoint = Setpoint(t_s, int(type_mask), np.asarray(q_WB, float), rates, float(np.clip(thrust, 0, 1)))
+        self._pending.append(self.setpoint)
+        self._in_effect(t_s)  # those already due leave the queue
         return True
+
+    def _in_effect(self, t_s: float) -> Setpoint | None:
+        """The setpoint acting at ``t_s``: the latest that arrived at least ``setpoint_latency_s`` ago."""
+        delay = self.o.setpoint_latency_s
+        while self._pending and self._pending[0].t_s + delay <= t_s + 1e-9:
+            self._acting = self._pending.pop(0)
+        return self._acting if self._acting is not None else self.setpoint
 
     # --- state ----------------------------------------------------------------------------------
     def _offboard_valid(self, t_s: float) -> bool:
@@ -296,7 +307,7 @@ class Commander:
         if not self.armed:
             return InnerCommand(np.zeros(3), 0.0, False, False)
         if self.main_mode == px4.MAIN_OFFBOARD:
-            sp = self.setpoint
+            sp = self._in_effect(t_s)
             assert sp is not None
             if sp.type_mask & px4.IGNORE_ATTITUDE:
                 rates = sp.body_rate_B_radps

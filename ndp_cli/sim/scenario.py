@@ -79,6 +79,7 @@ class AutopilotOptions:
     disarm_after_landing_s: float = 2.0
     max_arm_tilt_deg: float = 60.0
     strict_setpoints: bool = False  # refuse non-finite / out-of-range setpoints (also on with NDP_SITL_STRICT=1)
+    setpoint_latency_s: float = 0.0  # hidden: an offboard setpoint takes effect this long after it arrives
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,6 +211,8 @@ def _check(s: Scenario, path: str | Path) -> None:
         raise fail("autopilot.failsafe_action", "'hold_then_land', 'land' or 'hold'", s.autopilot.failsafe_action)
     if not (math.isfinite(s.downwash_scale) and 0.0 <= s.downwash_scale <= 10.0):
         raise fail("downwash_scale", "a number from 0 to 10", s.downwash_scale)
+    if not (math.isfinite(s.autopilot.setpoint_latency_s) and 0.0 <= s.autopilot.setpoint_latency_s <= 0.4):
+        raise fail("autopilot.setpoint_latency_s", "a delay from 0 to 0.4 s", s.autopilot.setpoint_latency_s)
     for name in ("mass_scale", "inertia_scale", "k_t_scale", "motor_time_constant_s"):
         if getattr(s.true_vehicle, name) <= 0:
             raise fail(f"true_vehicle.{name}", "a positive number", getattr(s.true_vehicle, name))

@@ -1,21 +1,31 @@
-"""ndp diagnose on SITL data: ``ndp sitl collect`` -> ``ndp ingest`` -> ``diagnose``.
+"""ndp diagnose on SITL data: flown through MAVLink in lockstep, logged, ingested, diagnosed.
 
-The workflow never reads the SITL's truth file; the SITL's strongest hidden effect over
-the lower vehicle is its neighbour's downwash, and it rests on the floor before take-off
-and after landing.
+The workflow never reads the SITL's truth file; the hidden effects are the SITL's own physics
+(:mod:`ndp_cli.sim.disturbances`), not the diagnosis's kernels.
 """
+
+import dataclasses
+import sys
+from pathlib import Path
 
 import pytest
 
 from ndp_cli.diagnose.stage import DiagnoseOptions, diagnose
+from ndp_cli.model.vehicle import load_vehicle
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from benchmarks.scripted import sitl_cases  # noqa: E402
 
 
-def _campaign_flight(tmp_path_factory, duration_s, ports):
+def _campaign_flight(tmp_path_factory, duration_s, ports, style="paper"):
     from ndp_cli.logs.ingest import ingest
     from ndp_cli.sim.campaign import CampaignOptions, run_campaign
 
-    root = tmp_path_factory.mktemp(f"sitl_{int(duration_s)}")
-    res = run_campaign(root / "campaign", CampaignOptions(duration_s=duration_s, formats=("mcap",)), port_bases=ports)
+    root = tmp_path_factory.mktemp(f"sitl_{style}_{int(duration_s)}")
+    plan = str(Path(__file__).resolve().parents[2] / "pipelines" / "paper_experiment.toml")
+    opts = CampaignOptions(duration_s=duration_s, formats=("mcap",), style=style, seed=1,
+                           cover_plan=plan if style == "cover" else None)
+    res = run_campaign(root / "campaign", opts, port_bases=ports)
     return ingest([res.logs["mcap"]], root / "flight").out
 
 
@@ -42,13 +52,77 @@ def test_sitl_ground_contact_left_out(sitl_short, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="force-only downwash kernel: where the SITL's field acts, its off-centre torque dominates the residual "
-    "(best CV gain 4.5 % < 5 % on this campaign)",
-)
-def test_sitl_names_downwash_first(tmp_path_factory, tmp_path):
-    flight = _campaign_flight(tmp_path_factory, 120.0, (15780, 15740))
+@pytest.mark.claims
+def test_cover_campaign_names_downwash_first_and_the_rotor_drag(tmp_path_factory, tmp_path):
+    """The demo's campaign style (both vehicles moving): downwash first, clearing the threshold by far more than
+    2x on the held-out fifth, then the SITL's rotor drag (0.4 / 0.15 N s/m at hover rotor speed) at its value."""
+    flight = _campaign_flight(tmp_path_factory, 150.0, (15880, 15840), style="cover")
     res = diagnose(flight, None, tmp_path / "diag", options=DiagnoseOptions(figures=False))
-    assert res.named and res.named[0].name == "downwash"
+    names = [e.name for e in res.named]
+    assert names[0] == "downwash", res.verdict
+    min_gain = res.summary["options"]["select"]["min_gain"]
+    assert res.named[0].heldout_variance_explained >= 2 * min_gain
     assert res.summary["heldout"]["residual_rms_fall"]["under_vehicle"] >= 0.5
+    drag = next(e for e in res.named if e.name in ("rotor_drag", "rotor_drag_scaled"))
+    assert drag.parameters["d_xy_nspm"]["value"] == pytest.approx(0.4, rel=0.15)
+    assert drag.parameters["d_z_nspm"]["value"] == pytest.approx(0.15, rel=0.25)
+    for e in res.named:  # nothing that hurts, nothing at a bound
+        assert e.heldout_variance_explained > 0
+        for p in e.parameters.values():
+            lo, hi = p["range"]
+            assert lo < p["value"] < hi
+    assert res.augmented_model is not None and res.augmented_model.is_file()
+    assert res.summary["wall_time_s"] < 60
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+def test_fast_figure_eight_names_the_rotor_drag(tmp_path):
+    """Issue 17's figure eight: fast aggressive flight, noise-free rates and the full torque channel (the
+    rotors' gyroscopic and reaction torques), drag 0.51 N s/m. Force and torque are scored apart: drag is named
+    at its value although the torque residual sits far above its (noise-free) floor."""
+    case = sitl_cases.make_case("rotor_drag", 3)
+    d = case.scenario.disturbances
+    scenario = case.scenario.replace(
+        disturbances=dataclasses.replace(d, rotor_drag=dataclasses.replace(
+            d.rotor_drag, horizontal_n_per_mps=0.51, vertical_n_per_mps=0.2)),
+        sensors=dataclasses.replace(case.scenario.sensors, gyro_sigma_radps=0.0),
+    )
+    case = dataclasses.replace(case, scenario=scenario)
+    flight = sitl_cases.fly_case(case, tmp_path / "fig8", port_base=16900)
+    res = diagnose(flight, sitl_cases.nominal_vehicle(tmp_path / "v.toml"), tmp_path / "diag",
+                   options=DiagnoseOptions(figures=False))
+    assert res.named and res.named[0].name in ("rotor_drag", "rotor_drag_scaled"), res.verdict
+    assert res.named[0].parameters["d_xy_nspm"]["value"] == pytest.approx(0.51, rel=0.15)
+    assert res.named[0].heldout_variance_explained > 0.3
+    tc = res.summary["torque_check"]
+    assert max(tc["ratio_to_floor"]) > 3  # the torque is far above its floor, and does not hide the drag
+    assert not tc["alarm"]  # but the model's torque follows the measured one: no rotor-order alarm
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+@pytest.mark.parametrize("case", [c for c in sitl_cases.CASES if c != "downwash"])
+def test_sitl_hidden_effect_is_named_with_its_value(tmp_path, case):
+    """One seed of the SITL matrix per case: the top-named effect is the case's (nothing for the null case),
+    its value within 15 %, nothing named that hurts the held-out fifth or sits at a bound."""
+    c = sitl_cases.make_case(case, 0)
+    flight = sitl_cases.fly_case(c, tmp_path / case, port_base=16000 + 60 * sitl_cases.CASES.index(case))
+    res = diagnose(flight, sitl_cases.nominal_vehicle(tmp_path / "v.toml"), tmp_path / "diag",
+                   options=DiagnoseOptions(figures=False))
+    for e in res.named:
+        assert e.heldout_variance_explained > 0
+        for p in e.parameters.values():
+            lo, hi = p["range"]
+            assert lo < p["value"] < hi
+    if case == "null":
+        assert res.named == (), res.verdict
+        return
+    assert res.named, res.verdict
+    first = res.named[0]
+    hits = [n for n in (first.name, *first.ambiguous_with) if n in sitl_cases.ACCEPT[case]]
+    assert hits, res.verdict
+    values = ({k: p["value"] for k, p in first.parameters.items()} if hits[0] == first.name
+              else first.ambiguous_with[hits[0]])
+    got = sitl_cases.recovered(case, hits[0], values, load_vehicle())
+    assert got == pytest.approx(c.truth[hits[0]], rel=0.15)

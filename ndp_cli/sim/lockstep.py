@@ -1,0 +1,85 @@
+"""Fly scripted references through MAVLink against the lockstep SITL and record what a log would hold.
+
+Each vehicle follows its reference (a function of time returning a :class:`~ndp_cli.fly.pilot.Reference`)
+with :class:`~ndp_cli.fly.pilot.PositionPilot`, through its :class:`~ndp_cli.link.client.Px4Client`
+(body rates and thrust, as any offboard client); the SITL runs as its own process over UDP and advances
+only when every client has granted the frame. The recording is the MAVROS-style telemetry and setpoints of
+:class:`~ndp_cli.link.recorder.StreamRecorder`; the SITL's truth file is written beside, for scoring only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from ndp_cli.fly.pilot import PositionPilot, Reference
+from ndp_cli.logs.streams import VehicleStreams
+from ndp_cli.sim.scenario import Scenario
+
+
+def fly_references(
+    scenario: Scenario,
+    references: Sequence[Callable[[float], Reference]],
+    duration_s: float,
+    truth_path: str | Path,
+    *,
+    names: Sequence[str] | None = None,
+    port_bases: tuple[int, int] = (14580, 14540),
+    control_hz: float = 50.0,
+    land_timeout_s: float = 20.0,
+) -> list[VehicleStreams]:
+    """Fly ``references`` (one per vehicle of ``scenario``) for ``duration_s``, land, and return the streams."""
+    from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
+    from ndp_cli.link.dialect import mavlink
+    from ndp_cli.link.recorder import StreamRecorder
+    from ndp_cli.sim.server import Ports, SitlProcess
+
+    if len(references) != scenario.vehicles:
+        raise ValueError(f"{len(references)} references for {scenario.vehicles} vehicles")
+    names = list(names or [f"uav{i}" for i in range(scenario.vehicles)])
+    dt = scenario.frame_dt_s
+    server = SitlProcess(scenario, lockstep=True, ports=Ports(port_bases[0], port_bases[1]), truth_path=truth_path)
+    server.start()
+    clients = [Px4Client(f"udpin:127.0.0.1:{port_bases[1] + i}", target_system=i + 1)
+               for i in range(scenario.vehicles)]
+    frame = 0
+    try:
+        for c in clients:
+            c.connect(10.0)
+            for msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                           mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                c.set_message_interval(msg_id, None)
+            c.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0)
+            c.set_message_interval(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 5.0)
+        recorders = [StreamRecorder(c, n) for c, n in zip(clients, names, strict=True)]
+        pilots = [PositionPilot() for _ in clients]
+        for c in clients:
+            c.set_body_rates([0.0, 0.0, 0.0], 0.0)
+            c.start_offboard()
+            c.arm()
+        step = max(1, int(round(1.0 / (control_hz * dt))))
+        for k in range(0, int(math.ceil(duration_s / dt)), step):
+            t = k * dt
+            frame += step
+            for c, pilot, ref in zip(clients, pilots, references, strict=True):
+                rates, thrust = pilot.command(c.state, ref(t), step * dt)
+                with c.batch():
+                    c.set_body_rates(rates, thrust)
+                    c.grant(frame)
+            lockstep_wait(clients, frame)
+        for c in clients:
+            c.land()
+        waited = 0.0
+        while waited < land_timeout_s and any(c.state.armed for c in clients):
+            frame += 10
+            lockstep_advance(clients, frame)
+            waited += 10 * dt
+        for r in recorders:
+            r.recording = False
+        streams = [r.streams() for r in recorders]
+    finally:
+        for c in clients:
+            c.close()
+        server.stop()
+    return streams
