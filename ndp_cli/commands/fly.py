@@ -42,6 +42,10 @@ def print_run_table(summary: dict) -> None:
             f"{_fmt(o['inside_zone.z_m']['mean']):>13} {_fmt(o['all.xyz_m']['mean']):>12} "
             f"{_fmt(o['jump.jump_m']['mean']):>8} {missed:>7.1f}"
         )
+    for name, p in (summary.get("peer_plans") or {}).items():
+        if p["degraded_steps"]:
+            console.print(f"{name}: {p['degraded_steps']} of {p['steps']} steps prediction-free (a neighbour's "
+                          "shared plan missing or stale)")
     if "adaptation_fallbacks" in summary:
         counts = ", ".join(f"{v} {n}" for v, n in summary["adaptation_fallbacks"].items())
         console.print(f"adaptation fallbacks to plain ndp-nmpc: {counts}")
@@ -94,6 +98,10 @@ def register(app: typer.Typer) -> None:
         baseline: Path = typer.Option(None, "--baseline", help="An earlier nmpc run folder to compare with."),
         bus_bind: str = typer.Option(None, "--bus-bind", help="Share plans over UDP: listen on host:port."),
         bus_peer: list[str] = typer.Option(None, "--bus-peer", help="UDP bus peer host:port (repeat)."),
+        only: str = typer.Option(None, "--only", help="Fly this vehicle of the plan alone (its --connect URL), "
+                                 "the others in their own 'ndp fly --only' processes: plans shared over the UDP bus "
+                                 "(--bus-bind, a --bus-peer each), the start agreed with them; a neighbour's plan "
+                                 "lost or stale: prediction-free NMPC for those steps, counted and reported."),
         executor: str = typer.Option(None, "--executor", help="Fly the rounds as parallel tasks (lockstep "
                                      "in-process SITL): local or ray. Default: one round after another."),
         workers: int = typer.Option(None, "--workers", help="With --executor: processes (local) or Ray CPUs."),
@@ -114,6 +122,7 @@ def register(app: typer.Typer) -> None:
             transport="udp" if (udp or (sitl and not lockstep)) else "inprocess",
             connect=tuple(connect or ()), arm=arm, seed=seed, scenario=scenario, vehicle_file=vehicle_file,
             control_rate_hz=rate_hz, gating_radius_m=gating_m, bus_bind=bus_bind, bus_peers=tuple(bus_peer or ()),
+            only=only,
             ignore_effects=tuple(ignore_effect or ()), hover_estimator=hover_estimator,
             observer=parse_overrides(observer, ObserverOptions, "observer") or None,
             adaptation=parse_overrides(adapt, AdaptationOptions, "adaptation") or None,

@@ -17,6 +17,8 @@ def register(app: typer.Typer) -> None:
     @stage_errors
     def serve(
         vehicles: int = typer.Option(2, "--vehicles", help="Number of vehicles (1-8)."),
+        plan: Path | None = typer.Option(None, "--plan", help="Experiment plan (TOML): one vehicle at each of its "
+                                         "starts (and their number), for 'ndp fly PLAN --connect ...'."),
         scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
         lockstep: bool = typer.Option(False, "--lockstep", help="Advance only as clients grant frames."),
         vehicle_port_base: int = typer.Option(14580, help="Vehicle i binds UDP this + i."),
@@ -33,6 +35,13 @@ def register(app: typer.Typer) -> None:
         from ndp_cli.sim.world import World
 
         scen = load_scenario(scenario)
+        if plan is not None:
+            from ndp_cli.fly.plan import load_plan
+
+            flight_plan = load_plan(plan)
+            vehicles = len(flight_plan.vehicles)
+            scen = scen.replace(vehicles=vehicles, initial_positions_m=tuple(v.start_m for v in flight_plan.vehicles),
+                                initial_yaw_rad=flight_plan.vehicles[0].yaw_rad)
         if scen.initial_positions_m is not None and len(scen.initial_positions_m) != vehicles:
             scen = scen.replace(initial_positions_m=None)
         scen = scen.replace(vehicles=vehicles)

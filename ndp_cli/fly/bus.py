@@ -5,6 +5,9 @@ Every controller publishes, after each solve, its N+1 predicted states
 others read the latest one of each neighbour. :class:`LocalBus` does this in
 one process; :class:`UdpBus` sends the same record as one datagram to each
 peer address, for controllers in different processes or on different machines.
+Before a round, processes that each fly one vehicle announce themselves with a
+:class:`Ready` record (where the vehicle stands, and when it proposes the round
+to start; :mod:`ndp_cli.fly.peers`).
 """
 
 from __future__ import annotations
@@ -52,14 +55,56 @@ class SharedPlan:
         return cls(name.rstrip(b"\0").decode(), float(t0), float(dt), states)
 
 
+READY_MAGIC = b"NDPR"
+_READY = struct.Struct("<4s16sid3d4d?")  # magic, name, round, start (s, wall clock), position, attitude, armed
+
+
+@dataclasses.dataclass(frozen=True)
+class Ready:
+    """A vehicle's process is ready for round ``round``: it proposes to start it at ``start_wall_s`` (Unix time, s).
+
+    ``position_W_m`` (ENU) and ``q_WB`` are where its vehicle stands, for the others' pre-arm separation check.
+    """
+
+    vehicle: str
+    round: int
+    start_wall_s: float
+    position_W_m: np.ndarray
+    q_WB: np.ndarray
+    armed: bool = False
+
+    def encode(self) -> bytes:
+        return _READY.pack(READY_MAGIC, self.vehicle.encode()[:16], int(self.round), float(self.start_wall_s),
+                           *np.asarray(self.position_W_m, float), *np.asarray(self.q_WB, float), bool(self.armed))
+
+    @classmethod
+    def decode(cls, data: bytes) -> Ready:
+        if len(data) != _READY.size:
+            raise ValueError("not a ready record")
+        magic, name, rnd, start, *rest = _READY.unpack(data)
+        if magic != READY_MAGIC:
+            raise ValueError("not a ready record")
+        return cls(name.rstrip(b"\0").decode(), int(rnd), float(start), np.array(rest[0:3]), np.array(rest[3:7]),
+                   bool(rest[7]))
+
+
 class LocalBus:
     """The latest plan of every vehicle, in one process."""
 
     def __init__(self) -> None:
         self._plans: dict[str, SharedPlan] = {}
+        self.ready: dict[str, Ready] = {}  # the latest Ready of every peer
 
     def publish(self, plan: SharedPlan) -> None:
         self._plans[plan.vehicle] = plan
+
+    def announce(self, ready: Ready) -> None:
+        """Send this process's :class:`Ready` to the peers (in one process there are none)."""
+
+    def latest(self, vehicle: str) -> SharedPlan | None:
+        """The latest plan of ``vehicle`` (None before its first)."""
+        self.poll()
+        return self._plans.get(vehicle)
 
     def neighbours(self, ego: str) -> list[SharedPlan]:
         self.poll()
@@ -97,7 +142,12 @@ class UdpBus(LocalBus):
 
     def publish(self, plan: SharedPlan) -> None:
         super().publish(plan)
-        data = plan.encode()
+        self._send(plan.encode())
+
+    def announce(self, ready: Ready) -> None:
+        self._send(ready.encode())
+
+    def _send(self, data: bytes) -> None:
         for peer in self.peers:
             try:
                 self.sock.sendto(data, peer)
@@ -114,6 +164,16 @@ class UdpBus(LocalBus):
                 return n
             except OSError:
                 return n
+            if data[:4] == READY_MAGIC:
+                try:
+                    ready = Ready.decode(data)
+                except (ValueError, UnicodeDecodeError):
+                    self.counters["malformed"] += 1
+                    continue
+                current_ready = self.ready.get(ready.vehicle)
+                if current_ready is None or ready.round >= current_ready.round:
+                    self.ready[ready.vehicle] = ready
+                continue
             try:
                 plan = SharedPlan.decode(data)
             except (ValueError, UnicodeDecodeError):

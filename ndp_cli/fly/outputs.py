@@ -84,6 +84,10 @@ def tracking_table(plan: FlightPlan, record: RoundRecord) -> pd.DataFrame:
             # Same control instants when both were flying; elsewhere the neighbour's last known position.
             idx = np.clip(np.searchsorted(b["t_s"], t - 1e-9), 0, len(b["t_s"]) - 1)
             others.append(b["position_W_m"][idx])
+        for t_other, p_other in record.peer_tracks.values():  # flown by other processes: as they shared it
+            if len(t_other) >= 2:
+                idx = np.clip(np.searchsorted(t_other, t + 1e-9) - 1, 0, len(t_other) - 1)
+                others.append(p_other[idx])
         in_zone = m.downwash_zone_mask(ego, others, zone) if others else np.zeros(len(t), dtype=bool)
         parts.append(pd.DataFrame({
             "vehicle": name,
@@ -164,6 +168,8 @@ def round_metrics(plan: FlightPlan, record: RoundRecord, table: pd.DataFrame) ->
                 entry["final_gain"] = [float(est[f"adapt_gain_{c}"][-1]) for c in "xyz"]
                 entry["final_offset_n"] = [float(est[f"adapt_offset_{c}_n"][-1]) for c in "xyz"]
                 entry["final_drag_nspm"] = [float(est[f"adapt_drag_{c}_nspm"][-1]) for c in "xyz"]
+        if name in record.peer_plans:  # the neighbours' plans it saw (prediction-free steps when one was stale)
+            entry["peer_plans"] = record.peer_plans[name]
         per_vehicle[name] = entry
     lower = lower_vehicle(per_vehicle)
     return {"vehicles": per_vehicle, "lower_vehicle": lower, "events": record.events,

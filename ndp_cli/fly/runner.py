@@ -44,6 +44,7 @@ import numpy as np
 from ndp_cli.fly import safety as sf
 from ndp_cli.fly.controller import VehicleController, state_vector
 from ndp_cli.fly.links import configure_streams
+from ndp_cli.fly.peers import LATE_START_S, PLAN_TIMEOUT_PERIODS, PeerWatch, reference_plan
 from ndp_cli.fly.plan import FlightPlan
 from ndp_cli.fly.safety import SafetyMonitor
 from ndp_cli.link.dialect import mavlink
@@ -89,6 +90,8 @@ class RoundRecord:
     control_period_s: float = 0.02
     error: str = ""  # the exception that ended the round early ("" when it ran to its end)
     still_armed: tuple[str, ...] = ()  # vehicles armed when the round ended
+    peer_plans: dict = dataclasses.field(default_factory=dict)  # per vehicle: PeerWatch counts (fly.peers)
+    peer_tracks: dict = dataclasses.field(default_factory=dict)  # vehicles flown elsewhere: (t_s, positions)
 
 
 FAILURE_EVENTS = ("failsafe_land", "failsafe_hold", sf.LINK_LOST, "land_failed", "hold_failed", "disarm_failed",
@@ -145,12 +148,18 @@ def fly_round(
     connect_timeout_s: float = 10.0,
     on_step: Callable[[float], None] | None = None,
     confirm_arm: Callable[[str], bool] | None = None,
+    sync=None,
+    plan_timeout_s: float | None = None,
 ) -> RoundRecord:
-    """Fly ``plan`` once with the given links and controllers (one per vehicle, in plan order).
+    """Fly ``plan`` once with the given links and controllers (one per vehicle of ``names``, in plan order).
 
     Before the first setpoint: the pre-arm checks (:func:`~ndp_cli.fly.safety.prearm_problems`; a
     failure raises :class:`~ndp_cli.fly.safety.PreArmError`), then ``confirm_arm`` (when given) with
     a description of the vehicles; False raises :class:`~ndp_cli.fly.safety.PreArmError` too.
+    ``sync`` (a :class:`~ndp_cli.fly.peers.Rendezvous`): ``names`` are some of the plan's vehicles, the
+    others flown by other processes; the round starts at the start agreed with them, and the pre-arm
+    separation check includes where they stand. ``plan_timeout_s``: a neighbour's shared plan older than
+    this is stale (default :data:`~ndp_cli.fly.peers.PLAN_TIMEOUT_PERIODS` control periods).
     """
     wall0 = time.perf_counter()
     period = driver.period_s
@@ -164,12 +173,19 @@ def fly_round(
         refused = [k for k, v in configure_streams(link).items() if v != 0]
         if refused:
             _event(events, driver.now_s(), name, "stream_rates_refused", ", ".join(refused))
-    _prearm(plan, names, links, confirm_arm)
-    f = _Flight(plan, names, links, driver, controllers, bus, record, on_step)
+    peer_states = None
+    if sync is not None:  # the start agreed with the processes flying the others, and where those stand
+        sync.agree(links[0].state)
+        peer_states = sync.peer_states()
+    _prearm(plan, names, links, confirm_arm, peer_states)
+    timeout = plan_timeout_s if plan_timeout_s is not None else PLAN_TIMEOUT_PERIODS * driver.period_s
+    f = _Flight(plan, names, links, driver, controllers, bus, record, on_step, timeout)
     try:  # the protected block: from the first setpoint to the last disarm
         f.preflight()
         f.arm_and_switch()
         f.spin_up()
+        if sync is not None:
+            f.hold_until(sync.start_wall_s)
         f.fly()
     except BaseException as exc:
         record.error = _describe(exc)
@@ -198,10 +214,15 @@ class SpinUpError(RuntimeError):
 class _Flight:
     """The phases of one round inside the protected block, and the landing that ends every round."""
 
-    def __init__(self, plan, names, links, driver, controllers, bus, record: RoundRecord, on_step):
+    def __init__(self, plan, names, links, driver, controllers, bus, record: RoundRecord, on_step,
+                 plan_timeout_s: float = math.inf):
         self.plan, self.names, self.links, self.driver = plan, names, links, driver
         self.controllers, self.bus, self.record, self.on_step = controllers, bus, record, on_step
         self.events = record.events
+        elsewhere = tuple(v.name for v in plan.vehicles if v.name not in names)  # flown by other processes
+        self.peers = PeerWatch(bus, [v.name for v in plan.vehicles], plan_timeout_s,
+                               lambda t, n, e, r: _event(self.events, t, n, e, r), track=elsewhere)
+        self.start_at: float | None = None  # driver time of the round's t = 0 agreed with other processes
         self.n = len(names)
         self.monitors = [SafetyMonitor(plan.room, plan.safety) for _ in names]
         self.arm_sent = [False] * self.n  # an arm command went out: the vehicle may be armed
@@ -283,18 +304,41 @@ class _Flight:
             return 0.0
         return float(self.controllers[i].vehicle.k_t_n_per_krpm2 * np.sum((rpm * 1e-3) ** 2))
 
+    def hold_until(self, start_wall_s: float) -> None:
+        """On the ground after the spin-up: hold its throttle until the start agreed with the other processes."""
+        late = time.time() - start_wall_s
+        if late > LATE_START_S:
+            _event(self.events, self.driver.now_s(), "*", "start_missed", f"{late:.2f} s after the agreed start")
+            raise SpinUpError(f"the spin-up ended {late:.2f} s after the start agreed with the other vehicles")
+        while time.time() < start_wall_s - 0.5 * self.driver.period_s:
+            for link, ctl in zip(self.links, self.controllers, strict=True):
+                link.set_body_rates(np.zeros(3), ctl.last_throttle)
+            self._ground_check("start wait", self.driver.advance(self.links))
+        self.start_at = self.driver.now_s() + (start_wall_s - time.time())
+
     def fly(self) -> None:
         plan, names, links, driver, bus, logs = self.plan, self.names, self.links, self.driver, self.bus, \
             self.record.logs
         events, period = self.events, driver.period_s
-        self.t_start = driver.now_s()
+        self.t_start = self.start_at if self.start_at is not None else driver.now_s()
+        for ctl in self.controllers:  # the plans before the first solve: the references from t = 0
+            bus.publish(reference_plan(ctl, 0.0))
         flight_s = plan.flight_s
+        try:
+            self._loop(plan, names, links, driver, bus, logs, events, period, flight_s)
+        finally:
+            self.record.peer_plans = self.peers.stats()
+            self.record.peer_tracks = self.peers.track_arrays()
+
+    def _loop(self, plan, names, links, driver, bus, logs, events, period, flight_s) -> None:
         while True:
             now = driver.advance(links)
             tick = time.perf_counter()
             t = now - self.t_start
             if t > flight_s + 1e-9 or not any(self.active):
                 break
+            if self.peers.track:
+                self.peers.record_tracks(t)
             if self.on_step is not None:
                 self.on_step(t)
             late_s = getattr(driver, "late_s", 0.0)
@@ -318,7 +362,8 @@ class _Flight:
                 ctl.update_estimator(float(s.velocity_W_mps[2]), s.q_WB, not s.on_ground, s.rpm)
                 x = state_vector(s.position_W_m, s.velocity_W_mps, s.q_WB)
                 fallbacks = ctl.online.fallbacks if ctl.online is not None else 0
-                cmd = ctl.step(t, x, bus.neighbours(name), s.rpm, not s.on_ground)  # rpm, in the air
+                neighbours = self.peers.neighbours(name, t) if ctl.predictor is not None else []
+                cmd = ctl.step(t, x, neighbours, s.rpm, not s.on_ground)  # rpm, in the air
                 if ctl.online is not None and ctl.online.fallbacks > fallbacks:
                     _event(events, t, name, "adaptation_fallback", ctl.online.adapter.fallback_reasons[-1])
                 verdict = monitor.check(now, self.last_rx[i], s.position_W_m, s.q_WB, cmd.result.fallback)
@@ -396,16 +441,26 @@ class _Flight:
         self.record.still_armed = tuple(still)
 
 
-def _prearm(plan: FlightPlan, names: list[str], links: list, confirm_arm: Callable[[str], bool] | None) -> None:
-    """Refuse to arm on a failed pre-arm check or a declined confirmation (nothing sent yet)."""
-    problems = sf.prearm_problems(plan, [link.state for link in links])
+def _prearm(plan: FlightPlan, names: list[str], links: list, confirm_arm: Callable[[str], bool] | None,
+            peer_states: dict | None = None) -> None:
+    """Refuse to arm on a failed pre-arm check or a declined confirmation (nothing sent yet).
+
+    ``peer_states``: the telemetry of the plan's vehicles flown by other processes (by name).
+    """
+    own = dict(zip(names, (link.state for link in links), strict=True))
+    states = [own[v.name] if v.name in own else (peer_states or {}).get(v.name) for v in plan.vehicles]
+    if any(s is None for s in states):
+        missing = [v.name for v, s in zip(plan.vehicles, states, strict=True) if s is None]
+        raise sf.PreArmError(f"no telemetry of {', '.join(missing)}: nothing armed", path=plan.source,
+                             field="vehicles")
+    problems = sf.prearm_problems(plan, states)
     if problems:
         raise sf.PreArmError("pre-arm check failed, nothing armed: " + "; ".join(m for _, m in problems),
                              path=plan.source, field=problems[0][0])
     if confirm_arm is not None:
         lines = [f"{name} at {getattr(link, 'url', '')}: position {np.round(link.state.position_W_m, 2).tolist()} m "
                  f"(start {list(v.start_m)} m), mode {link.state.mode_name}"
-                 for name, link, v in zip(names, links, plan.vehicles, strict=True)]
+                 for name, link, v in zip(names, links, [v for v in plan.vehicles if v.name in own], strict=True)]
         if not confirm_arm("\n".join(lines)):
             raise sf.PreArmError("arming not confirmed; nothing armed", path=plan.source)
 

@@ -22,6 +22,7 @@ run at the same path (unless ``overwrite``): it is written beside it, as
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import random
 import socket
@@ -71,6 +72,9 @@ class FlyOptions:
     prediction_lead_s: float = 0.0  # NDP-NMPC: predicted force taken this far ahead of each node
     bus_bind: str | None = None  # UDP bus: listen address host:port (None: the in-process bus)
     bus_peers: tuple[str, ...] = ()
+    only: str | None = None  # fly this vehicle of the plan alone (--connect its URL); the others in their own
+    # processes on the UDP bus, the round's start agreed with them (:mod:`ndp_cli.fly.peers`)
+    plan_timeout_s: float | None = None  # a neighbour's shared plan older than this is stale (None: 3 periods)
     first_round: int = 1
     realtime_priority: bool = True  # real time only: SCHED_FIFO for the control loop and the SITL process
 
@@ -87,6 +91,12 @@ class FlyOptions:
             raise InputDataError(f"unknown transport '{self.transport}'", field="transport")
         if self.rounds is not None and self.rounds < 1:
             raise InputDataError(f"expected rounds >= 1, got {self.rounds}", field="rounds")
+        if self.only is not None and (len(self.connect) != 1 or self.bus_bind is None or not self.bus_peers):
+            raise InputDataError("--only flies one vehicle of the plan: give its --connect URL, --bus-bind and a "
+                                 "--bus-peer for each of the other vehicles' processes", field="only")
+        if self.plan_timeout_s is not None and not (math.isfinite(self.plan_timeout_s) and self.plan_timeout_s > 0):
+            raise InputDataError(f"expected a positive number of seconds, got {self.plan_timeout_s}",
+                                 field="plan_timeout_s")
 
 
     def estimator_options(self):
@@ -188,7 +198,8 @@ class _Session:
         if options.connect:
             from ndp_cli.link.client import Px4Client
 
-            self.links = [Px4Client(url, target_system=i + 1) for i, url in enumerate(options.connect)]
+            first = flown_indices(plan, options)[0] if options.only else 0  # vehicle i of the plan is system i + 1
+            self.links = [Px4Client(url, target_system=first + i + 1) for i, url in enumerate(options.connect)]
             self.clients = self.links
             self.driver = RealtimeDriver(period)
             self._own_priority(options)
@@ -238,6 +249,17 @@ class _Session:
             self.server.stop()
 
 
+def flown_indices(plan: FlightPlan, options: FlyOptions) -> list[int]:
+    """The plan indices of the vehicles this process flies: every one, or ``options.only``'s."""
+    names = [v.name for v in plan.vehicles]
+    if options.only is None:
+        return list(range(len(names)))
+    if options.only not in names:
+        raise InputDataError(f"no vehicle '{options.only}' in the plan (it has {', '.join(names)})",
+                             path=plan.source, field="only")
+    return [names.index(options.only)]
+
+
 def controller_model(options: FlyOptions):
     """The controller's vehicle and the effects its NMPC holds (bad or unusable effects raise, naming the field)."""
     from ndp_cli.control.model_effects import model_effects
@@ -255,7 +277,7 @@ def _controllers(plan: FlightPlan, options: FlyOptions, predictor: DownwashPredi
                               prediction_lead_s=options.prediction_lead_s, hover_estimator=options.hover_estimator,
                               observer=observer, adaptation=adaptation)
     return [VehicleController(v.name, vehicle, FlightPath(plan, v), copts, predictor, effects=effects)
-            for v in plan.vehicles]
+            for v in (plan.vehicles[i] for i in flown_indices(plan, options))]
 
 
 def _bus(options: FlyOptions):
@@ -269,7 +291,8 @@ def _bus(options: FlyOptions):
 
 def summarize(plan: FlightPlan, controller: str, round_metrics: list[dict[str, Any]]) -> dict[str, Any]:
     """Per vehicle: every metric per round and its mean/min/max over rounds (``report.metrics.over_rounds``)."""
-    names = [v.name for v in plan.vehicles]
+    names = [v.name for v in plan.vehicles if any(v.name in rm["vehicles"] for rm in round_metrics)] or [
+        v.name for v in plan.vehicles]  # the vehicles flown here (one with --only)
     vehicles: dict[str, Any] = {}
     for name in names:
         per_round = [rm["vehicles"].get(name, {}).get("metrics", {}) for rm in round_metrics]
@@ -353,14 +376,18 @@ def fly(
     check_output_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite)
     plan = plan_path if isinstance(plan_path, FlightPlan) else load_plan(plan_path)
     plan = effective_plan(plan, options)
-    if options.connect:
+    if options.only is not None:
+        flown_indices(plan, options)  # the vehicle is in the plan
+        if not options.connect:
+            raise InputDataError("--only flies a vehicle over --connect URL", field="only")
+    elif options.connect:
         if len(options.connect) != len(plan.vehicles):
             raise InputDataError(f"{len(options.connect)} --connect URLs for {len(plan.vehicles)} plan vehicles",
                                  field="connect")
-        if not options.arm:
-            raise NdpError("refusing to arm vehicles that are not the built-in SITL; pass --arm to fly them",
-                           field="arm")
-    elif not options.sitl:
+    if options.connect and not options.arm:
+        raise NdpError("refusing to arm vehicles that are not the built-in SITL; pass --arm to fly them",
+                       field="arm")
+    if not options.connect and not options.sitl:
         raise InputDataError("choose --sitl or --connect URL", field="sitl")
     effects_entry = controller_model(options)[1].manifest()  # bad effects: an error before anything flies
     predictor, model_entry = _predictor(plan, options)
@@ -424,16 +451,24 @@ def _fly_one_round(plan, options, r, predictor, session_hook, on_step, confirm_a
     """Round ``r`` from its session to its record (a round ended early by an exception comes back too)."""
     session = _Session(plan, options, r)
     bus = _bus(options)
+    sync = None
     try:
         controllers = _controllers(plan, options, predictor)
+        names = [plan.vehicles[i].name for i in flown_indices(plan, options)]
+        if options.only is not None:
+            from ndp_cli.fly.peers import Rendezvous
+
+            sync = Rendezvous(bus, options.only, [v.name for v in plan.vehicles if v.name != options.only], r)
         if session_hook is not None:
             session_hook(session, controllers)
         try:
-            return fly_round(plan, [v.name for v in plan.vehicles], session.links, session.driver, controllers,
-                             bus, on_step=on_step, confirm_arm=confirm_arm)
+            return fly_round(plan, names, session.links, session.driver, controllers, bus, on_step=on_step,
+                             confirm_arm=confirm_arm, sync=sync, plan_timeout_s=options.plan_timeout_s)
         except (InterruptedRound, FailedRound) as exc:
             return exc.record
     finally:
+        if sync is not None:
+            sync.close()
         bus.close()
         session.close()
 
@@ -484,7 +519,8 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
         model=model_entry, mode=mode, control_rate_hz=plan.control_rate_hz,
         gating_radius_m=plan.gating.horizontal_radius_m, gating_above_only=plan.gating.above_only,
         interrupted=interrupted, status=status, failure=list(failures),
-        vehicles=[v.name for v in plan.vehicles],
+        vehicles=[plan.vehicles[i].name for i in flown_indices(plan, options)],
+        plan_vehicles=[v.name for v in plan.vehicles],
         vehicle_file=None if options.vehicle_file is None else {
             "path": str(options.vehicle_file), "sha256": sha256_file(options.vehicle_file)},
         effects=effects_entry if effects_entry is not None else {"active": {}, "ignored": []},
@@ -498,6 +534,12 @@ def _write_run_files(tmp: Path, plan: FlightPlan, options: FlyOptions, round_met
             v.name: sum(int(rm["vehicles"].get(v.name, {}).get("adaptation_fallbacks", 0)) for rm in round_metrics)
             for v in plan.vehicles}
     summary["effects"] = manifest["effects"]
+    seen = {v: [rm["vehicles"][v]["peer_plans"] for rm in round_metrics if "peer_plans" in rm["vehicles"].get(v, {})]
+            for v in summary["vehicles"]}
+    if any(seen.values()):  # prediction-free steps while a neighbour's shared plan was missing or stale
+        summary["peer_plans"] = {v: {"steps": sum(p["steps"] for p in ps),
+                                     "degraded_steps": sum(p["degraded_steps"] for p in ps)}
+                                 for v, ps in seen.items() if ps}
     write_json_atomic(tmp / "manifest.json", manifest)
     write_json_atomic(tmp / SUMMARY_NAME, summary)
     return manifest, summary
