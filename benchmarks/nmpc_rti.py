@@ -13,6 +13,11 @@ rotor drag (a vehicle file's ``[effects.rotor_drag]``, the size ``ndp diagnose``
 names on the SITL; the plant then has the same drag), whose dynamics and
 Jacobians are denser.
 
+With adaptation on (``ndp fly --controller ndp-nmpc-adaptive``), timed the same
+way: each step also measures the residual force from the plant's state and the
+last thrust, updates the adapted gains, offsets and drag and corrects the
+sequence before the NMPC solves (:class:`ndp_cli.fly.estimation.OnlineDisturbance`).
+
 Compared in the same process, on the same QPs:
 - the same functions evaluated in CasADi's virtual machine (no C compiler),
 - CasADi's HPIPM plugin (structured, ``inf`` 1e4) and OSQP plugin solving the
@@ -54,8 +59,11 @@ def _stats_us(values_s: np.ndarray) -> tuple[float, float]:
 BENCH_DRAG = {"d_xy_nspm": 0.397, "d_z_nspm": 0.149}  # the timing does not depend on the values
 
 
-def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effects=None):
+def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effects=None, online=None):
     """Closed loop recording wall and thread-CPU time of each controller step.
+
+    ``online``: an :class:`~ndp_cli.fly.estimation.OnlineDisturbance` whose measurement, update and
+    corrected sequence are part of the timed step.
 
     ``pace_s``: sleep before each step, as a periodic control task waits for its next period (a task
     that never sleeps is preempted for whole scheduler slices on a loaded machine).
@@ -77,6 +85,8 @@ def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effect
     active = np.empty(steps, dtype=int)
     statuses: dict[str, int] = {}
     snapshots = []
+    thrust = v.weight_n
+    own_v = np.zeros((controller.horizon + 1, 3))
     for i in range(steps):
         t = i * dt
         fd_seq = disturbance(t + offsets)
@@ -86,7 +96,11 @@ def _timed_loop(controller, server, steps, disturbance, pace_s=0.0, plant_effect
         ref = server.reference(t, fd_seq)
         c0 = time.thread_time()
         w0 = time.perf_counter()
+        if online is not None:
+            fd_seq = online.step(x, thrust, True, fd_seq, own_v)
         res = controller.step(x, ref, fd_seq)
+        if online is not None:
+            thrust, own_v = float(res.u[0]), res.predicted_states[:, 3:6]
         w1 = time.perf_counter()
         c1 = time.thread_time()
         wall[i], cpu[i], ref_wall[i] = w1 - w0, c1 - c0, w0 - r0
@@ -249,6 +263,21 @@ def main() -> None:
     print(f"  trajectory server     wall median {drmed:8.1f} us  (feed-forward through the drag)")
     print(f"  statuses {dstatuses}, position RMSE after 1 s (x, y, z) = {np.round(drmse * 1e3, 2)} mm")
 
+    from ndp_cli.fly.estimation import ADAPTIVE, OnlineDisturbance
+
+    online = OnlineDisturbance(ADAPTIVE, vehicle, controller.options.control_period_s)
+    awall, acpu, _, aerr, _, astatuses, _ = _timed_loop(
+        Nmpc(vehicle, NmpcOptions()), server, args.steps, pulse, args.pace_ms * 1e-3, online=online
+    )
+    amed, ap99 = _stats_us(awall)
+    acmed, acp99 = _stats_us(acpu)
+    armse = np.sqrt(np.mean(aerr[60:] ** 2, axis=0))
+    print("with adaptation on (ndp-nmpc-adaptive: residual measured, gains, offsets and drag updated each step):")
+    print(f"  step with adaptation  wall median {amed:8.1f} us  p99 {ap99:8.1f} us  ({amed / med:.2f}x nominal)")
+    print(f"  step with adaptation  cpu  median {acmed:8.1f} us  p99 {acp99:8.1f} us")
+    print(f"  statuses {astatuses}, position RMSE after 1 s (x, y, z) = {np.round(armse * 1e3, 2)} mm, "
+          f"gain z at the end {online.adapter.gain[2]:.3f}, fallbacks {online.adapter.fallbacks}")
+
     unprepared = simulate(Nmpc(vehicle), server, args.steps, pulse, predict_disturbance=False)
     rmse_zero = unprepared.position_rmse_m(start_s=1.0)
     print(
@@ -305,7 +334,9 @@ def main() -> None:
         f"vm_median_us={vmed:.1f} speedup_vs_vm={vmed / med:.1f} qp_us={own:.1f} hpipm_qp_us={hp_med:.1f} "
         f"osqp_qp_us={os_med:.1f} reference_median_us={rmed:.1f} rmse_z_mm={rmse[2] * 1e3:.2f} "
         f"rmse_z_zero_sequence_mm={rmse_zero[2] * 1e3:.2f} drag_median_us={dmed:.1f} drag_p99_us={dp99:.1f} "
-        f"drag_cpu_median_us={dcmed:.1f} drag_vs_nominal={dmed / med:.2f} drag_reference_median_us={drmed:.1f}"
+        f"drag_cpu_median_us={dcmed:.1f} drag_vs_nominal={dmed / med:.2f} drag_reference_median_us={drmed:.1f} "
+        f"adaptive_median_us={amed:.1f} adaptive_p99_us={ap99:.1f} adaptive_cpu_median_us={acmed:.1f} "
+        f"adaptive_cpu_p99_us={acp99:.1f} adaptive_vs_nominal={amed / med:.2f}"
         + swarm
     )
 

@@ -141,8 +141,8 @@ class CoefficientAdapter:
         self.q = np.array([opt.gain_random_walk_per_sqrt_s**2, opt.offset_random_walk_n_per_sqrt_s**2,
                            opt.drag_random_walk_nspm_per_sqrt_s**2]) * self.T
         self.r = opt.measurement_std_n**2
-        self._gain, self._residual = np.array([0]), np.array([1, 2])  # columns of theta
-        self._phi = np.ones((3, 3))  # regressor rows per axis: [LP f_net, 1, LP v]
+        self._q, self._p0 = self.q.tolist(), np.diag(self.P0).tolist()
+        self._lo, self._hi = self.lo.tolist(), self.hi.tolist()
         self.fallbacks = 0
         self.fallback_reasons: list[str] = []
         self._reset_state()
@@ -177,39 +177,55 @@ class CoefficientAdapter:
 
     def update(self, measured_n: np.ndarray | None, net_lp_n: np.ndarray, v_lp_mps: np.ndarray,
                neighbour_in_range: bool) -> str:
-        """One control sample: predict, correct with the measurement (when there is one), check the bounds."""
+        """One control sample: predict, correct with the measurement (when there is one), check the bounds.
+
+        Per axis a 3-state Kalman filter; in plain floats (three 3 x 3 filters cost less so than as arrays).
+        """
         if self.state == STATE_FALLBACK:
             self._fallback_left_s -= self.T
             if self._fallback_left_s > 1e-12:
                 return self.state
             self._reset_state()
-        P = self.P
         # What cannot be learned here is frozen (no process noise, no correlation with what moves): the gains
         # while no neighbour is in range; the residual terms while one is (the network's error there is the
-        # gains' to take: an offset learned under a downwash would stay on after it).
-        mv, fr = (self._gain, self._residual) if neighbour_in_range else (self._residual, self._gain)
-        P[:, mv[:, None], fr[None, :]] = 0.0
-        P[:, fr[:, None], mv[None, :]] = 0.0
-        P[:, mv, mv] += self.q[mv]
-        if measured_n is not None:
-            phi = self._phi
-            phi[:, 0] = net_lp_n
-            phi[:, 1] = 1.0
-            vmax = self.options.max_speed_mps
-            phi[:, 2] = np.minimum(np.maximum(v_lp_mps, -vmax), vmax)
-            innovation = measured_n - (phi * self.theta).sum(axis=1)  # against the whole model
-            phi[:, fr] = 0.0  # but only what moves is corrected
-            Pphi = (P @ phi[:, :, None])[:, :, 0]
-            S = (phi * Pphi).sum(axis=1) + self.r
-            K = Pphi / S[:, None]
-            self.theta += K * innovation[:, None]
-            P -= K[:, :, None] * Pphi[:, None, :]
-        np.minimum(np.maximum(self.theta, self.lo, out=self.theta), self.hi, out=self.theta)
-        if not math.isfinite(float(self.theta.sum() + P.sum())):
+        # gains' to take: an offset learned under a downwash would stay on after it). A variance grows by the
+        # random walk only up to its prior (an unexcited coefficient does not become arbitrarily loose).
+        mv, fr = ((0,), (1, 2)) if neighbour_in_range else ((1, 2), (0,))
+        q, p0, r = self._q, self._p0, self.r
+        lo, hi = self._lo, self._hi
+        vmax = self.options.max_speed_mps
+        thetas, covs = self.theta.tolist(), self.P.tolist()
+        measured = None if measured_n is None else measured_n.tolist()
+        net, vel = net_lp_n.tolist(), v_lp_mps.tolist()
+        for a in range(3):
+            th, P = thetas[a], covs[a]
+            for i in mv:
+                for j in fr:
+                    P[i][j] = P[j][i] = 0.0
+                if P[i][i] < p0[i]:
+                    P[i][i] += q[i]
+            if measured is not None:
+                phi = [net[a], 1.0, min(max(vel[a], -vmax), vmax)]
+                innovation = measured[a] - (phi[0] * th[0] + phi[1] * th[1] + phi[2] * th[2])  # the whole model
+                for j in fr:  # but only what moves is corrected
+                    phi[j] = 0.0
+                Pphi = [P[k][0] * phi[0] + P[k][1] * phi[1] + P[k][2] * phi[2] for k in range(3)]
+                S = phi[0] * Pphi[0] + phi[1] * Pphi[1] + phi[2] * Pphi[2] + r
+                K = [Pphi[0] / S, Pphi[1] / S, Pphi[2] / S]
+                for k in range(3):
+                    th[k] += K[k] * innovation
+                    row = P[k]
+                    for m in range(3):
+                        row[m] -= K[k] * Pphi[m]
+            for k in range(3):
+                th[k] = min(max(th[k], lo[k]), hi[k])
+        self.theta[:] = thetas
+        self.P[:] = covs
+        if not math.isfinite(sum(map(sum, thetas)) + sum(sum(map(sum, c)) for c in covs)):
             return self._diverge("a non-finite estimate")
-        g = self.theta[:, 0]
-        clamped = (g <= self.lo[0] + 1e-9) | (g >= self.hi[0] - 1e-9)
-        if clamped.any() or self.at_clamp_s.any():
+        g = [t[0] for t in thetas]
+        clamped = [gi <= lo[0] + 1e-9 or gi >= hi[0] - 1e-9 for gi in g]
+        if any(clamped) or self.at_clamp_s.any():
             # time at the clamp while the gain adapts (a frozen gain is not pushed against its bound)
             self.at_clamp_s = np.where(clamped, self.at_clamp_s + (self.T if neighbour_in_range else 0.0), 0.0)
             if (self.at_clamp_s > self.options.clamp_timeout_s).any():

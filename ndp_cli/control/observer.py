@@ -99,9 +99,9 @@ class ResidualForceMeter:
         self.a = 2.0 * self.tau_s / self.T
         self.samples = 0
         self.value = np.zeros(3)  # the latest measurement
-        self._x_prev = np.zeros(3)
-        self._impulse = np.zeros(3)
-        self._fn_prev = np.zeros(3)
+        self._x_prev = [0.0, 0.0, 0.0]  # m v - impulse, and the impulse of f_n (N s), per axis
+        self._impulse = [0.0, 0.0, 0.0]
+        self._fn_prev = [0.0, 0.0, 0.0]
 
     @property
     def primed(self) -> bool:
@@ -115,30 +115,36 @@ class ResidualForceMeter:
 
     def update(self, v_W_mps, q_WB, thrust_n: float, known_force_W_n=None) -> np.ndarray | None:
         """One sample; the measured force (3,), or None while not primed or when an input is not finite."""
-        v = np.asarray(v_W_mps, dtype=float)
+        vx, vy, vz = (float(c) for c in v_W_mps)
         w, x, y, z = (float(c) for c in q_WB)
         n2 = w * w + x * x + y * y + z * z
-        if not (math.isfinite(thrust_n + n2 + float(v.sum())) and 0.8 < n2 < 1.2):
+        if not (math.isfinite(thrust_n + n2 + vx + vy + vz) and 0.8 < n2 < 1.2):
             self.reset()
             return None
         s = thrust_n / n2  # the thrust along the normalized attitude's body z axis
-        fn = np.array([2.0 * (x * z + w * y) * s, 2.0 * (y * z - w * x) * s,
-                       thrust_n - 2.0 * (x * x + y * y) * s - self.weight_n])
+        fn = [2.0 * (x * z + w * y) * s, 2.0 * (y * z - w * x) * s,
+              thrust_n - 2.0 * (x * x + y * y) * s - self.weight_n]
         if known_force_W_n is not None:
-            fn += known_force_W_n
+            fn = [f + float(k) for f, k in zip(fn, known_force_W_n, strict=True)]
+        m = self.mass_kg
+        mv = (m * vx, m * vy, m * vz)
         if self.samples == 0:
-            self._impulse[:] = 0.0
+            self._impulse = [0.0, 0.0, 0.0]
             self._fn_prev = fn
-            self._x_prev = self.mass_kg * v
+            self._x_prev = list(mv)
             self.value[:] = 0.0
             self.samples = 1
             return None
-        self._impulse += (0.5 * self.T) * (fn + self._fn_prev)
+        a, half, rate = self.a, 0.5 * self.T, 2.0 / self.T
+        imp, prev_fn, prev_x, y_prev = self._impulse, self._fn_prev, self._x_prev, self.value.tolist()
+        out = [0.0, 0.0, 0.0]
+        for k in range(3):
+            imp[k] += half * (fn[k] + prev_fn[k])
+            xk = mv[k] - imp[k]
+            out[k] = (rate * (xk - prev_x[k]) + (a - 1.0) * y_prev[k]) / (a + 1.0)
+            prev_x[k] = xk
         self._fn_prev = fn
-        xk = self.mass_kg * v - self._impulse
-        a = self.a
-        self.value = ((2.0 / self.T) * (xk - self._x_prev) + (a - 1.0) * self.value) / (a + 1.0)
-        self._x_prev = xk
+        self.value = np.array(out)
         self.samples += 1
         return self.value if self.primed else None
 

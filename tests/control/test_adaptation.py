@@ -165,3 +165,12 @@ def test_cli_overrides_are_parsed_and_checked():
         parse_overrides(["gain_max=big"], AdaptationOptions, "adaptation")
     with pytest.raises(InputDataError, match="field 'observer'.*KEY=VALUE"):
         parse_overrides(["bandwidth_hz"], ObserverOptions, "observer")
+
+
+def test_an_unexcited_coefficient_stays_within_its_prior_variance():
+    adapter = CoefficientAdapter(WEIGHT_N, T)
+    quiet = np.zeros(3)
+    for _ in range(int(600 / T)):  # ten minutes of hover: no velocity, no neighbour
+        adapter.update(quiet, quiet, quiet, False)
+    assert adapter.P[1, 2, 2] <= adapter.P0[2, 2] + adapter.q[2]  # the drag's variance: back to its prior at most
+    assert adapter.P[1, 0, 0] == adapter.P0[0, 0]  # the frozen gain's: untouched
