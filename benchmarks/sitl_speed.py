@@ -1,12 +1,15 @@
 """SITL speed: in-process lockstep, lockstep over UDP, real-time telemetry jitter.
 
-    .venv/bin/python benchmarks/sitl_speed.py [--seconds 10] [--reps 3]
+    .venv/bin/python benchmarks/sitl_speed.py [--seconds 10] [--reps 3] [--vehicles 2]
 
-1. In-process lockstep, 2 vehicles, physics 500 Hz, sensors/frames 100 Hz, both
-   in OFFBOARD: the world alone, and the world with a position pilot per
+1. In-process lockstep, ``--vehicles`` vehicles (2 by default; spaced 1 m apart
+   in x, every other one 0.8 m higher), physics 500 Hz, sensors/frames 100 Hz,
+   all in OFFBOARD: the world alone, and the world with a position pilot per
    vehicle reading the sensors (in-process). Baseline in the same process: the
    same world with its frame function interpreted by CasADi instead of
-   compiled (NDP_SITL_NO_JIT).
+   compiled (NDP_SITL_NO_JIT). With more than two vehicles also a whole
+   ``ndp fly`` round in the in-process lockstep SITL (NMPC per vehicle, 50 Hz)
+   of ``pipelines/crossing5.toml`` (five vehicles; its first ``--vehicles`` when fewer).
 2. Lockstep over UDP: the SITL in its own process, two Px4Clients with
    position pilots, one datagram per vehicle and frame each way.
 3. Real time over UDP: ODOMETRY inter-arrival period at a client (target
@@ -26,7 +29,14 @@ import time
 import numpy as np
 
 
-def _world(jit: bool):
+def _positions(n: int) -> tuple[tuple[float, float, float], ...]:
+    """Two vehicles as before (the upper one 0.2 m aside, 0.8 m up); more spaced 1 m along x, alternating height."""
+    if n == 2:
+        return ((0.0, 0.0, 1.0), (0.2, 0.0, 1.8))
+    return tuple((-2.0 + 1.0 * i, 0.0, 1.0 + 0.8 * (i % 2)) for i in range(n))
+
+
+def _world(jit: bool, n: int = 2):
     if jit:
         os.environ.pop("NDP_SITL_NO_JIT", None)
     else:
@@ -35,28 +45,30 @@ def _world(jit: bool):
     from ndp_cli.sim.scenario import Scenario
     from ndp_cli.sim.world import World
 
-    w = World(Scenario(vehicles=2, initial_positions_m=((0.0, 0.0, 1.0), (0.2, 0.0, 1.8))))
+    w = World(Scenario(vehicles=n, initial_positions_m=_positions(n)))
     os.environ.pop("NDP_SITL_NO_JIT", None)
     w.state[:, 13:17] = w.vehicle.hover_rotor_speed_krpm
-    for i in range(2):
+    for i in range(n):
         w.set_attitude_target(i, px4.TYPE_MASK_BODY_RATES, [0, 0, 0, 0], [0, 0, 0], 0.3)
         w.set_mode(i, px4.MAIN_OFFBOARD)
         w.arm(i)
     return w
 
 
-def in_process(seconds: float, jit: bool, pilot: bool) -> float:
-    from ndp_cli.link.client import VehicleState
+def in_process(seconds: float, jit: bool, pilot: bool, n: int = 2) -> tuple[float, float]:
+    """(x real time on the wall clock, x real time per second of this thread's CPU time)."""
     from ndp_cli.fly.pilot import PositionPilot, Reference
+    from ndp_cli.link.client import VehicleState
 
-    w = _world(jit)
+    w = _world(jit, n)
     frames = int(seconds / w.dt_s)
-    pilots = [PositionPilot(), PositionPilot()]
-    refs = [Reference(np.array([0.0, 0.0, 1.0])), Reference(np.array([0.2, 0.0, 1.8]))]
+    pilots = [PositionPilot() for _ in range(n)]
+    refs = [Reference(np.array(p)) for p in _positions(n)]
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     for _ in range(frames):
         r = w.reading
-        for i in range(2):
+        for i in range(n):
             if pilot:
                 st = VehicleState(r.t_s, r.position_W_m[i], r.velocity_W_mps[i], None, r.q_WB[i], r.omega_B_radps[i])
                 rates, thrust = pilots[i].command(st, refs[i], w.dt_s)
@@ -64,7 +76,30 @@ def in_process(seconds: float, jit: bool, pilot: bool) -> float:
                 rates, thrust = np.zeros(3), 0.3
             w.set_attitude_target(i, 128, [0, 0, 0, 0], rates, thrust)
         w.step()
-    return frames * w.dt_s / (time.perf_counter() - t0)
+    cpu_s = time.thread_time() - c0
+    return frames * w.dt_s / (time.perf_counter() - t0), frames * w.dt_s / cpu_s
+
+
+def fly_round_speed(n: int) -> tuple[float, float, int]:
+    """(x real time, simulated s, vehicles) of one ``ndp fly`` NMPC round of crossing5.toml in the in-process
+    lockstep SITL (its first ``n`` vehicles), pre-arm to landing."""
+    import tempfile
+    from pathlib import Path
+
+    from ndp_cli.fly.plan import load_plan
+    from ndp_cli.fly.stage import FlyOptions, fly
+
+    plan = load_plan(Path(__file__).resolve().parents[1] / "pipelines" / "crossing5.toml")
+    plan = plan.replace(rounds=1, vehicles=plan.vehicles[:n])
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        sim = {}
+        result = fly(plan, Path(tmp) / "run", FlyOptions(controller="nmpc"),
+                     session_hook=lambda session, controllers: sim.setdefault("world", session.world))
+        wall = time.perf_counter() - t0
+        if result.status != "complete":
+            raise RuntimeError(f"the round did not complete: {result.failure}")
+    return sim["world"].t_s / wall, sim["world"].t_s, len(plan.vehicles)
 
 
 def lockstep_udp(seconds: float) -> tuple[float, float, float]:
@@ -73,8 +108,8 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
     import tempfile
     from pathlib import Path
 
-    from ndp_cli.link.client import Px4Client, lockstep_wait
     from ndp_cli.fly.pilot import PositionPilot, Reference
+    from ndp_cli.link.client import Px4Client, lockstep_wait
     from ndp_cli.link.ports import free_port_bases
     from ndp_cli.sim.scenario import Scenario
     from ndp_cli.sim.server import Ports, SitlProcess
@@ -165,13 +200,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--vehicles", type=int, default=2, help="vehicles of the in-process lockstep figures (2-8)")
     args = ap.parse_args()
     med = statistics.median
-    base = med(in_process(args.seconds / 2, jit=False, pilot=False) for _ in range(args.reps))
-    world = med(in_process(args.seconds, jit=True, pilot=False) for _ in range(args.reps))
-    with_pilot = med(in_process(args.seconds, jit=True, pilot=True) for _ in range(args.reps))
-    print(f"in-process lockstep, 2 vehicles, 500 Hz physics, 100 Hz sensors: {world:.1f}x real time "
+    n = args.vehicles
+    base = med(in_process(args.seconds / 2, jit=False, pilot=False, n=n)[0] for _ in range(args.reps))
+    runs = [in_process(args.seconds, jit=True, pilot=False, n=n) for _ in range(args.reps)]
+    world, world_cpu = med(r[0] for r in runs), med(r[1] for r in runs)
+    runs = [in_process(args.seconds, jit=True, pilot=True, n=n) for _ in range(args.reps)]
+    with_pilot, pilot_cpu = med(r[0] for r in runs), med(r[1] for r in runs)
+    print(f"in-process lockstep, {n} vehicles, 500 Hz physics, 100 Hz sensors: {world:.1f}x real time "
           f"(interpreted baseline {base:.1f}x, compiled/interpreted {world / base:.2f}); with pilots {with_pilot:.1f}x")
+    print(f"  per second of CPU time (what an idle core gives): world {world_cpu:.1f}x, with pilots {pilot_cpu:.1f}x")
+    fly_x = fly_s = float("nan")
+    if n > 2:
+        fly_x, fly_s, fly_n = fly_round_speed(n)
+        print(f"  ndp fly, in-process lockstep, {fly_n} vehicles with an NMPC each at 50 Hz (crossing5.toml, "
+              f"{fly_s:.1f} s simulated, pre-arm to landed): {fly_x:.1f}x real time")
     runs = [lockstep_udp(args.seconds) for _ in range(args.reps)]
     udp, ccpu, scpu = (med(r[k] for r in runs) for k in range(3))
     print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time; CPU per simulated s: "
@@ -189,7 +234,9 @@ def main() -> None:
     except PermissionError:
         f99 = fs99 = float("nan")
         print("  SCHED_FIFO refused here: no figure with real-time priority")
-    print(f"sitl_speed inprocess_x={world:.1f} inprocess_pilots_x={with_pilot:.1f} interpreted_x={base:.1f} "
+    print(f"sitl_speed vehicles={n} inprocess_x={world:.1f} inprocess_pilots_x={with_pilot:.1f} "
+          f"inprocess_cpu_x={world_cpu:.1f} inprocess_pilots_cpu_x={pilot_cpu:.1f} "
+          f"fly_nmpc_x={fly_x:.1f} interpreted_x={base:.1f} "
           f"udp_lockstep_x={udp:.1f} udp_client_cpu_s_per_s={ccpu:.3f} udp_sitl_cpu_s_per_s={scpu:.3f} "
           f"rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
           f"rt_sitl_jitter_p99_ms={s99:.3f} rt_fifo_client_jitter_p99_ms={f99:.3f} "

@@ -167,34 +167,55 @@ class DisturbanceField:
 
     def _downwash(self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray,
                   turb: np.ndarray, force_out: np.ndarray, torque_out: np.ndarray) -> None:
-        """Sum, for every vehicle j, the downwash of every vehicle i above it (in range) into the outputs."""
-        dw, n = self.options.downwash, self.n
+        """Sum, for every vehicle j, the downwash of every vehicle i above it (in range) into the outputs.
+
+        Every (source i, vehicle j) pair in range at once: the pairs in j-major, i-minor order, each one's
+        force added to vehicle j in that order.
+        """
+        dw = self.options.downwash
         reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
-        for j in range(n):
-            for i in range(n):
-                dz_now = p_W_m[i, 2] - p_W_m[j, 2]
-                if i == j or dz_now <= 0.0 or dz_now > dw.max_vertical_m + 0.5:
-                    continue
-                dxy = p_W_m[j, :2] - p_W_m[i, :2]
-                if dxy[0] * dxy[0] + dxy[1] * dxy[1] > (reach_h + 0.5) ** 2:
-                    continue
-                rotors_W = p_W_m[j] + self._rotor_B @ R[j].T  # (4, 3)
-                if self.bundle is not None:
-                    f_rot = 0.25 * self._bundle_force(p_W_m[i] - rotors_W, v_W_mps[i] - v_W_mps[j], dw)
-                else:
-                    v_ind = dw.induced_velocity_mps * np.sqrt(max(thrust_ratio[i], 1e-3))
-                    src_p, src_s = self._delayed_source(i, dz_now / v_ind / self.dt_s)
-                    f_rot = 0.25 * downwash_mean_force(rotors_W - src_p, src_s, self.vehicle.weight_n, dw)
-                if self.downwash_scale != 1.0:
-                    f_rot = self.downwash_scale * f_rot
-                f_mean = f_rot.sum(axis=0)
-                mod_z = 1.0 + dw.turbulence_fraction * turb[j, i, 2]
-                buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * abs(f_mean[2])
-                force_out[j, 0] += f_mean[0] + buffet * turb[j, i, 0]
-                force_out[j, 1] += f_mean[1] + buffet * turb[j, i, 1]
-                force_out[j, 2] += f_mean[2] * mod_z
-                f_rot_B = (f_rot * mod_z) @ R[j]  # rows: R^T f
-                torque_out[j] += _cross(self._rotor_B, f_rot_B).sum(axis=0)
+        dz_all = p_W_m[None, :, 2] - p_W_m[:, None, 2]  # [j, i]: height of i above j
+        dxy_all = p_W_m[:, None, :2] - p_W_m[None, :, :2]  # [j, i]: j - i horizontally
+        near = (dz_all > 0.0) & (dz_all <= dw.max_vertical_m + 0.5) & (
+            dxy_all[..., 0] * dxy_all[..., 0] + dxy_all[..., 1] * dxy_all[..., 1] <= (reach_h + 0.5) ** 2)
+        np.fill_diagonal(near, False)
+        j, i = np.nonzero(near)  # row-major: j-major, i-minor
+        if len(j) == 0:
+            return
+        rotors_W = p_W_m[j][:, None, :] + self._rotor_B @ R[j].transpose(0, 2, 1)  # (P, 4, 3)
+        if self.bundle is not None:
+            rel = (p_W_m[i][:, None, :] - rotors_W).reshape(-1, 3)
+            rel_v = np.repeat(v_W_mps[i] - v_W_mps[j], 4, axis=0)
+            f_rot = 0.25 * self._bundle_force(rel, rel_v, dw).reshape(len(j), 4, 3)
+        else:
+            v_ind = dw.induced_velocity_mps * np.sqrt(np.maximum(thrust_ratio[i], 1e-3))
+            src_p, src_s = self._delayed_sources(i, dz_all[j, i] / v_ind / self.dt_s)
+            f_rot = 0.25 * downwash_mean_force(rotors_W - src_p[:, None, :], src_s[:, None], self.vehicle.weight_n,
+                                               dw)
+        if self.downwash_scale != 1.0:
+            f_rot = self.downwash_scale * f_rot
+        f_mean = f_rot[:, 0] + f_rot[:, 1] + f_rot[:, 2] + f_rot[:, 3]  # (P, 3), the rotors in order
+        t = turb[j, i]  # (P, 3)
+        mod_z = 1.0 + dw.turbulence_fraction * t[:, 2]
+        buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * np.abs(f_mean[:, 2])
+        f_rot_B = (f_rot * mod_z[:, None, None]) @ R[j]  # rows: R^T f
+        tau = _cross(self._rotor_B[None], f_rot_B)
+        tau_sum = tau[:, 0] + tau[:, 1] + tau[:, 2] + tau[:, 3]
+        inc = np.column_stack([f_mean[:, 0] + buffet * t[:, 0], f_mean[:, 1] + buffet * t[:, 1], f_mean[:, 2] * mod_z])
+        np.add.at(force_out, j, inc)  # in pair order, as the forces of several sources add up on one vehicle
+        np.add.at(torque_out, j, tau_sum)
+
+    def _delayed_sources(self, i: np.ndarray, delay_frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicles ``i``' positions (P, 3) and thrust ratios (P,) ``delay_frames`` ago (linear interpolation)."""
+        d = np.minimum(np.maximum(delay_frames, 0.0), self._hist_count - 1)
+        k0 = d.astype(np.intp)
+        k1 = np.minimum(k0 + 1, self._hist_count - 1)
+        w = d - k0
+        i0 = (self._hist_head - k0) % self._hist_len
+        i1 = (self._hist_head - k1) % self._hist_len
+        p = (1 - w)[:, None] * self._hist_p[i0, i] + w[:, None] * self._hist_p[i1, i]
+        s = (1 - w) * self._hist_s[i0, i] + w * self._hist_s[i1, i]
+        return p, s
 
     def _bundle_force(self, rel_W_m: np.ndarray, rel_v_W_mps: np.ndarray, dw: DownwashOptions) -> np.ndarray:
         """The bundle's force (4, 3) at points whose neighbour is ``rel_W_m`` (4, 3) away (neighbour - point),

@@ -113,3 +113,39 @@ def test_rotor_drag_and_ground_effect():
     assert np.allclose(s.force_W_n["ground_effect"], 0.0)
     s = field.evaluate(np.array([[0.0, 0.0, 0.05]]), np.zeros((1, 3)), q, w)
     assert 0.0 < s.force_W_n["ground_effect"][0, 2] < 0.1 * vehicle.weight_n
+
+
+def test_the_downwash_of_several_vehicles_above_adds_up_pair_by_pair():
+    """Three vehicles stacked: the lowest feels the sum of what each one above alone would push (force and
+    torque), the middle one the top one's, the top one nothing; eight vehicles in one batch likewise."""
+    from ndp_cli.model.frames import quat_to_rotmat
+
+    opts = DisturbanceOptions(downwash=dataclasses.replace(OPTS, turbulence_fraction=0.0))
+    veh = load_vehicle()
+    p = np.array([[0.0, 0.0, 1.0], [0.1, -0.05, 1.6], [-0.12, 0.08, 2.2]])
+    q = np.array([[1.0, 0.0, 0.0, 0.0], [0.999, 0.03, -0.02, 0.01], [0.998, -0.04, 0.05, 0.0]])
+    R = quat_to_rotmat(q / np.linalg.norm(q, axis=1, keepdims=True))
+    v = np.array([[0.3, 0.0, 0.0], [0.6, 0.1, 0.0], [0.9, 0.0, 0.0]])
+    w = np.full((3, 4), veh.hover_rotor_speed_krpm) * np.array([[1.0], [1.05], [0.95]])
+
+    def field(idx):
+        f = DisturbanceField(opts, veh, len(idx), 0.01, 3)
+        for _ in range(30):  # the same steady history for the delayed sources
+            out = f.evaluate(p[idx], v[idx], R[idx], w[idx])
+        return out.force_W_n["downwash"], out.torque_B_nm["downwash"]
+
+    f3, t3 = field([0, 1, 2])
+    f01, t01 = field([0, 1])
+    f02, t02 = field([0, 2])
+    f12, t12 = field([1, 2])
+    np.testing.assert_allclose(f3[0], f01[0] + f02[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(t3[0], t01[0] + t02[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f3[1], f12[0], rtol=1e-12, atol=1e-12)
+    assert np.all(f3[2] == 0) and f3[0][2] < f01[0][2] < -1.0 and f02[0][2] < -0.3
+    eight = DisturbanceField(opts, veh, 8, 0.01, 3)
+    pos = np.column_stack([0.05 * np.arange(8), np.zeros(8), 0.7 + 0.5 * np.arange(8)])
+    for _ in range(30):
+        out = eight.evaluate(pos, np.zeros((8, 3)), np.tile(np.eye(3), (8, 1, 1)),
+                             np.full((8, 4), veh.hover_rotor_speed_krpm))
+    fz = out.force_W_n["downwash"][:, 2]
+    assert np.all(np.diff(fz) > 0) and fz[-1] == 0  # the lower, the more vehicles above it
