@@ -153,13 +153,15 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
         r.name: analysis.reductions(baseline, r) for r in results if baseline is not None and r is not baseline
     }
     lower = analysis.lower_vehicle(baseline or results[0]) if results else None
+    # a headline for every vehicle that spent time in a downwash zone (the lower one first), for any number of them
+    in_zone = (analysis.zone_vehicles(baseline) or [lower]) if baseline is not None else []
     headlines = []
     for run_name, per_vehicle in reductions.items():
-        if lower in per_vehicle:
-            red = per_vehicle[lower]["all.z_m"]
+        for veh in (v for v in in_zone if v in per_vehicle):
+            red = per_vehicle[veh]["all.z_m"]
             headlines.append(
                 Headline(
-                    run_name, baseline.name, lower, red.baseline_mean, red.value_mean, red.pct, red.min_pct, red.max_pct
+                    run_name, baseline.name, veh, red.baseline_mean, red.value_mean, red.pct, red.min_pct, red.max_pct
                 )
             )
     notes = _cross_run_notes(results, options.reference_tolerance_m)
@@ -286,8 +288,9 @@ def _summary_paragraphs(
             if math.isfinite(h.reduction_min_pct) and h.reduction_min_pct != h.reduction_max_pct
             else ""
         )
+        who = "Lower vehicle" if h.vehicle == lower else "Vehicle"
         out.append(
-            f"Lower vehicle {h.vehicle}: z RMSE {h.z_rmse_m:.4f} m with '{h.run}' against {h.baseline_z_rmse_m:.4f} m "
+            f"{who} {h.vehicle}: z RMSE {h.z_rmse_m:.4f} m with '{h.run}' against {h.baseline_z_rmse_m:.4f} m "
             f"with the baseline '{h.baseline}': a reduction of {h.reduction_pct:.2f} %{rng}."
         )
     runs = ", ".join(
