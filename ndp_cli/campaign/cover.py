@@ -55,7 +55,7 @@ class CoverOptions:
     slow_fraction: float = 0.25  # slow passes with a hover-over (the rest are broad passes)
     plan_jitter_m: float = 0.03  # sigma of a plan-like pass's spacing and sideways offset around the plan's
     speed_scale: tuple[float, float] = (0.85, 1.15)  # of the plan's velocities, for plan-like passes
-    slow_band_m: tuple[float, float] = (-0.15, 0.25)  # spacing of a slow pass around the plan's
+    slow_band_m: tuple[float, float] = (-0.15, 0.15)  # spacing of a slow pass around the plan's
     clear_gating: tuple[float, float] = (1.5, 1.7)  # start and end of a pass this many gating radii apart
     lateral_max_m: float = 0.6  # sideways offset of broad and some slow passes
     wide_fraction: float = 0.15  # of the broad passes offset 1.5-1.8 m sideways: the field's edge
@@ -121,6 +121,7 @@ class _Designer:
         self.max_dv = max(max(dv), 0.5)
         self.max_v_ego = max(max(np.hypot(*e.ego_velocity_W_mps[:2]) for e in self.encounters), 0.3)
         self.height_strata: list[int] = []
+        self.slow_strata: list[int] = []
         self.kinds: list[str] = []
         self.last_relative_m: np.ndarray | None = None  # upper - lower, horizontal, at the end of the last encounter
         self.broad_kinds: list[int] = []
@@ -141,6 +142,14 @@ class _Designer:
         u = (self.height_strata.pop() + self.rng.uniform()) / 6.0
         return o.min_spacing_m + u * (o.max_spacing_m - o.min_spacing_m)
 
+    def _slow_offset(self) -> float:
+        """A slow pass's spacing around the plan's, stratified: every run of three passes puts one in each
+        third of ``slow_band_m`` (so a short campaign also hovers over where the field is steepest)."""
+        if not self.slow_strata:
+            self.slow_strata = [int(k) for k in self.rng.permutation(3)]
+        lo, hi = self.o.slow_band_m
+        return lo + (self.slow_strata.pop() + self.rng.uniform()) / 3.0 * (hi - lo)
+
     def _kind(self) -> str:
         """The next encounter's kind: every run of 8 holds each kind in proportion, in random order."""
         o = self.o
@@ -150,18 +159,19 @@ class _Designer:
             self.kinds = [deck[int(k)] for k in self.rng.permutation(len(deck))]
         return self.kinds.pop()
 
-    def _broad_lower_speed(self, dv: float) -> float:
+    def _broad_lower_speed(self, dv: float) -> tuple[float, bool]:
         """The lower vehicle's speed for a relative speed ``dv``, cycling through crossing (the two in opposite
         directions), the lower one moving under a hovering upper one, then overtaking (both one way) and the
-        upper one passing over a hovering lower one in either order."""
+        upper one passing over a hovering lower one in either order; and whether the pass may run at the
+        field's edge (not the first two: they pass over each other)."""
         if not self.broad_kinds:  # popped from the end: crossing, the lower one moving, then the other two
             self.broad_kinds = [[1, 3][int(k)] for k in self.rng.permutation(2)] + [2, 0]
         k = self.broad_kinds.pop()
         if k == 0:
-            return -self.rng.uniform(0.2, 0.5) * dv
+            return -self.rng.uniform(0.2, 0.5) * dv, False
         if k == 1:
-            return self.rng.uniform(0.2, 0.8) * dv
-        return -dv if k == 2 else 0.0
+            return self.rng.uniform(0.2, 0.8) * dv, True
+        return (-dv, False) if k == 2 else (0.0, True)
 
     def _side(self, u: np.ndarray) -> float:
         """Direction of the relative pass along ``u`` (+1: the upper vehicle moves along u relative to the
@@ -170,11 +180,14 @@ class _Designer:
             return float(self.rng.choice([-1.0, 1.0]))
         return -math.copysign(1.0, float(self.last_relative_m @ u))
 
-    def _lateral(self) -> float:
+    def _lateral(self, wide_ok: bool = True) -> float:
+        """A broad pass's sideways offset: some at the field's edge, else up to ``lateral_max_m`` (half of it
+        for passes that are to go over each other)."""
         o = self.o
-        if self.rng.uniform() < o.wide_fraction:
+        if wide_ok and self.rng.uniform() < o.wide_fraction:
             return float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(1.5, 1.8))
-        return float(self.rng.uniform(-o.lateral_max_m, o.lateral_max_m))
+        reach = o.lateral_max_m if wide_ok else 0.5 * o.lateral_max_m
+        return float(self.rng.uniform(-reach, reach))
 
     def _plan_direction(self, enc: Encounter) -> np.ndarray:
         dv = (enc.neighbour_velocity_W_mps - enc.ego_velocity_W_mps)[:2]
@@ -211,7 +224,7 @@ class _Designer:
         clear = float(rng.uniform(*o.clear_gating)) * self.plan.gating.horizontal_radius_m
         kind = self._kind()
         if kind == "slow":  # hover-over near the plan's spacing, mostly on the jet axis
-            dz = enc.height_m + rng.uniform(*o.slow_band_m)
+            dz = enc.height_m + self._slow_offset()
             e = rng.normal(0.0, o.plan_jitter_m) if rng.uniform() < 0.6 else rng.uniform(-0.4, 0.4)
             u = self._plan_direction(enc) if rng.uniform() < 0.5 else self._random_direction()
             z_l, z_u = self._heights(enc, self._clip_spacing(dz))
@@ -227,10 +240,10 @@ class _Designer:
         else:  # broad: any spacing, offset, direction, relative and own speed
             u = self._random_direction() if rng.uniform() < o.oblique_fraction else self._plan_direction(enc)
             dv = rng.uniform(0.5, 1.2 * self.max_dv) * self._side(u)  # slow relative passes are the slow kind
-            v_l = self._broad_lower_speed(dv)
+            v_l, wide_ok = self._broad_lower_speed(dv)
             v_u = v_l + dv
             dz = self._stratified_height()
-            e = self._lateral()
+            e = self._lateral(wide_ok)
             label = "broad_pass"
         z_l, z_u = self._heights(enc, self._clip_spacing(dz))
         if abs(v_u - v_l) < 0.15:
