@@ -1,18 +1,26 @@
-"""Flights with hidden effects, for testing ``ndp diagnose`` against a known truth.
+"""Scripted flights in in-repo physics, for tests and benchmarks (not part of the product).
 
-Two quadrotors fly in in-repo physics (the nominal model of
-:mod:`ndp_cli.model.dynamics`, RK4) under a position/attitude controller that
-knows only the nominal vehicle. The true world adds the case's hidden
-effects: a thrust-coefficient or mass error (a different true vehicle), rotor
-drag, ground effect and a neighbour's downwash (forces of
-:mod:`ndp_cli.model.effects` at the true state), motor lag (the rotors follow
-their commands through a first-order lag) or latency (the commands reach the
-rotors late); the log holds the rotor speeds and the commanded thrust.
-Every case also has small turbulent gusts. The flight is written as a
-canonical flight table with sensor noise, a clock offset between the vehicles, a gap, and optionally no ESC telemetry.
+Both scripts integrate the nominal rigid-body model (:mod:`ndp_cli.model.dynamics`) with RK4 under one
+geometric controller (:func:`geometric_control`: position PID, tilt limit, attitude error to body rates, a
+rate loop to torques) that knows only the nominal vehicle, and return what a log would hold plus the truth:
 
-Vehicle ``a`` hovers, flies a fast figure eight, skims the ground, climbs
-hard and tilts aggressively, then hovers while vehicle ``b`` parks above it.
+- :func:`simulate_flight` (for ``ndp label``): an upper vehicle hovering and a lower one sweeping back and
+  forth beneath it, pushed down by a known Gaussian "downwash" force; the true rotors are ``k_t_bias``
+  stronger than the nominal vehicle says (a constant bias the label's bias elimination must remove). Sensors
+  as MAVROS publishes them: odometry position sigma 1 mm, velocity sigma ``velocity_sigma_mps`` (body FLU
+  twist), integer ESC rpm, IMU specific force with vibration noise. The applied disturbance is for scoring.
+- :func:`generate_flight` / :func:`generate_flights` (for ``ndp diagnose``): two quadrotors with the hidden
+  effects of a case: a thrust-coefficient or mass error (a different true vehicle), rotor drag, ground effect
+  and a neighbour's downwash (forces of :mod:`ndp_cli.model.effects` at the true state), motor lag (the
+  rotors follow their commands through a first-order lag) or latency (the commands reach the rotors late);
+  the log holds the rotor speeds and the commanded thrust. Every case also has small turbulent gusts. The
+  flight is written as a canonical flight table with sensor noise, a clock offset between the vehicles, a
+  gap, and optionally no ESC telemetry. Vehicle ``a`` hovers, flies a fast figure eight, skims the ground,
+  climbs hard and tilts aggressively, then hovers while vehicle ``b`` parks above it.
+
+These forms are the library's own (the hidden effects of the diagnosis cases are
+:mod:`ndp_cli.model.effects`'s): recovering them checks the fitting; the SITL cases
+(:mod:`benchmarks.scripted.sitl_cases`) check the physics.
 """
 
 from __future__ import annotations
@@ -28,10 +36,192 @@ import pandas as pd
 
 from ndp_cli import tables as T
 from ndp_cli.artifacts import atomic_path, make_manifest, write_json_atomic
-from ndp_cli.model.dynamics import rigid_body_derivative
+from ndp_cli.logs.streams import BatteryStream, EscStream, ImuStream, OdometryStream, VehicleStreams
+from ndp_cli.model.dynamics import rigid_body_derivative, rk4_step
 from ndp_cli.model.effects import EFFECTS, EffectInputs
-from ndp_cli.model.frames import quat_from_axis_angle, quat_multiply, quat_normalize, quat_rotate, quat_to_rotmat
+from ndp_cli.model.frames import (
+    E_Z,
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    quat_to_rotmat,
+)
 from ndp_cli.model.vehicle import Vehicle
+
+# --- the controller both scripts fly ---------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlGains:
+    """Gains of :func:`geometric_control` (position in 1/s^2 and 1/s, attitude in rad/s per rad, rate in 1/s)."""
+
+    kp: float = 6.0
+    kd: float = 4.0
+    ki: float = 0.0
+    max_tilt_deg: float | None = None  # the horizontal command limited to this tilt (None: no limit)
+    k_attitude: tuple[float, float, float] = (9.0, 9.0, 9.0)
+    max_rate_radps: float | None = 6.0
+    k_rate: tuple[float, float, float] = (28.0, 28.0, 28.0)
+
+
+SWEEP_GAINS = ControlGains(k_attitude=(6.67, 6.88, 5.0), max_rate_radps=None, k_rate=(12.77, 11.94, 8.28))
+EFFECT_GAINS = ControlGains(ki=1.5, max_tilt_deg=40.0)
+
+
+def geometric_control(x: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray, vehicle: Vehicle,
+                      gains: ControlGains, integ: np.ndarray | None = None) -> np.ndarray:
+    """Rotor speed commands (N, 4) kRPM for states ``x`` (N, 13): position PID to a thrust vector, the attitude
+    error on SO(3) to body rates, a rate loop to torques, allocation on the nominal vehicle."""
+    g = vehicle.gravity_mps2
+    p, v, q, w = x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 10:13]
+    a_cmd = a_ref + gains.kp * (p_ref - p) + gains.kd * (v_ref - v)
+    if integ is not None:
+        a_cmd = a_cmd + gains.ki * integ
+    a_cmd = a_cmd + g * E_Z
+    if gains.max_tilt_deg is not None:
+        horiz = np.linalg.norm(a_cmd[:, :2], axis=-1, keepdims=True)
+        limit = np.maximum(a_cmd[:, 2:3], 0.5 * g) * math.tan(math.radians(gains.max_tilt_deg))
+        a_cmd[:, :2] *= np.minimum(1.0, limit / np.maximum(horiz, 1e-9))
+        a_cmd[:, 2] = np.maximum(a_cmd[:, 2], 0.2 * g)
+    R = quat_to_rotmat(q)
+    f_c = vehicle.mass_kg * np.einsum("ni,ni->n", a_cmd, R[:, :, 2])
+    z_des = a_cmd / np.linalg.norm(a_cmd, axis=-1, keepdims=True)
+    y_des = np.cross(z_des, np.array([1.0, 0.0, 0.0]))
+    y_des /= np.linalg.norm(y_des, axis=-1, keepdims=True)
+    x_des = np.cross(y_des, z_des)
+    R_des = np.stack([x_des, y_des, z_des], axis=-1)
+    E = np.einsum("nji,njk->nik", R_des, R) - np.einsum("nji,njk->nik", R, R_des)
+    e_R = 0.5 * np.stack([E[:, 2, 1], E[:, 0, 2], E[:, 1, 0]], axis=-1)
+    w_des = -np.asarray(gains.k_attitude) * e_R
+    if gains.max_rate_radps is not None:
+        w_des = np.clip(w_des, -gains.max_rate_radps, gains.max_rate_radps)
+    inertia = np.asarray(vehicle.inertia_kgm2)
+    tau = inertia * (np.asarray(gains.k_rate) * (w_des - w)) + np.cross(w, inertia * w)
+    speeds = vehicle.rotor_speeds_from_wrench(np.concatenate([f_c[:, None], tau], axis=-1))
+    return np.clip(speeds, vehicle.rotor_speed_min_krpm, vehicle.rotor_speed_max_krpm)
+
+
+# --- the label script: a sweep under a hovering vehicle ---------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticFlightOptions:
+    duration_s: float = 40.0
+    hover_s: float = 6.0  # hover apart at the start (bias segment)
+    sim_rate_hz: float = 200.0
+    log_rate_hz: float = 100.0
+    sweep_period_s: float = 16.0
+    sweep_amplitude_m: float = 1.2
+    height_low_m: float = 1.0
+    height_high_m: float = 1.6
+    downwash_peak_n: float = 2.0  # at zero horizontal offset, 0.6 m below
+    downwash_sigma_m: float = 0.2
+    k_t_bias: float = 0.02  # true k_t = (1 + bias) * nominal k_t
+    position_sigma_m: float = 0.001
+    velocity_sigma_mps: float = 0.01
+    imu_sigma_mps2: float = 0.3
+    t0_s: float = 10.0  # log clock at the first sample
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticFlight:
+    streams: list[VehicleStreams]
+    truth_t_s: np.ndarray  # (n,) log times of the truth samples
+    truth_force_W_n: dict[str, np.ndarray]  # vehicle -> (n, 3) applied disturbance, world ENU
+
+
+def downwash_force(dp_W_m: np.ndarray, options: SyntheticFlightOptions) -> np.ndarray:
+    """Force (N, world) on a vehicle at ``-dp`` below a neighbour: ``dp = p_neighbour - p_ego``."""
+    dp = np.atleast_2d(dp_W_m)
+    dz = dp[:, 2]
+    horizontal = dp[:, 0] ** 2 + dp[:, 1] ** 2
+    sigma = options.downwash_sigma_m * (1.0 + 0.5 * np.clip(dz - 0.6, 0.0, None))
+    gain = np.where(dz > 0, np.exp(-np.clip(dz - 0.6, 0.0, None)), 0.0)
+    fz = -options.downwash_peak_n * gain * np.exp(-horizontal / (2 * sigma**2))
+    return np.stack([np.zeros_like(fz), np.zeros_like(fz), fz], axis=1)
+
+
+def _sweep_references(t: float, o: SyntheticFlightOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, acceleration references of both vehicles (2, 3) each."""
+    p = np.array([[0.0, 0.0, o.height_high_m], [-o.sweep_amplitude_m, 0.0, o.height_low_m]])
+    v = np.zeros((2, 3))
+    a = np.zeros((2, 3))
+    if t > o.hover_s:
+        w = 2 * np.pi / o.sweep_period_s
+        s = t - o.hover_s
+        ramp = min(1.0, s / 2.0)  # ease in over 2 s
+        p[1, 0] = -o.sweep_amplitude_m * np.cos(w * s) * ramp + (-o.sweep_amplitude_m) * (1 - ramp)
+        v[1, 0] = o.sweep_amplitude_m * w * np.sin(w * s) * ramp
+        a[1, 0] = o.sweep_amplitude_m * w * w * np.cos(w * s) * ramp
+    return p, v, a
+
+
+def simulate_flight(vehicle: Vehicle, options: SyntheticFlightOptions = SyntheticFlightOptions()) -> SyntheticFlight:
+    """Simulate, sample and add sensor noise; return the two vehicles' streams and the truth."""
+    o = options
+    rng = np.random.default_rng(o.seed)
+    true_vehicle = vehicle.replace(k_t_n_per_krpm2=vehicle.k_t_n_per_krpm2 * (1 + o.k_t_bias))
+    dt = 1.0 / o.sim_rate_hz
+    every = int(round(o.sim_rate_hz / o.log_rate_hz))
+    n_steps = int(round(o.duration_s * o.sim_rate_hz))
+    p0, _, _ = _sweep_references(0.0, o)
+    x = np.zeros((2, 13))
+    x[:, 0:3] = p0
+    x[:, 6] = 1.0
+    log: dict[str, list] = {k: [] for k in ("t", "x", "rotor", "f_d", "xdot")}
+
+    def deriv(xs: np.ndarray, rotor: np.ndarray, f_d: np.ndarray) -> np.ndarray:
+        return rigid_body_derivative(xs, rotor, true_vehicle, f_d)  # both vehicles at once
+
+    for k in range(n_steps + 1):
+        t = k * dt
+        refs = _sweep_references(t, o)
+        rotor = geometric_control(x, *refs, vehicle, SWEEP_GAINS)
+        f_d = np.zeros((2, 3))
+        f_d[1] = downwash_force(x[0, 0:3] - x[1, 0:3], o)[0]
+        if k % every == 0:
+            log["t"].append(t)
+            log["x"].append(x.copy())
+            log["rotor"].append(rotor.copy())
+            log["f_d"].append(f_d.copy())
+            log["xdot"].append(deriv(x, rotor, f_d))
+        x = rk4_step(deriv, x, dt, rotor, f_d)
+        x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
+
+    t_s = o.t0_s + np.asarray(log["t"])
+    X = np.asarray(log["x"])  # (n, 2, 13)
+    rotor = np.asarray(log["rotor"])
+    f_d = np.asarray(log["f_d"])
+    xdot = np.asarray(log["xdot"])
+    n = len(t_s)
+    streams, truth = [], {}
+    for i, ns in enumerate(("uav0", "uav1")):
+        p = X[:, i, 0:3]
+        v_W = X[:, i, 3:6]
+        q = X[:, i, 6:10]
+        w = X[:, i, 10:13]
+        v_B = quat_rotate(quat_conjugate(q), v_W)
+        a_W = xdot[:, i, 3:6]
+        specific_B = quat_rotate(quat_conjugate(q), a_W + vehicle.gravity_mps2 * E_Z)
+        odom = OdometryStream(
+            t_s,
+            p + rng.normal(0.0, o.position_sigma_m, (n, 3)),
+            q,
+            v_B + rng.normal(0.0, o.velocity_sigma_mps, (n, 3)),
+            w + rng.normal(0.0, 0.005, (n, 3)),
+        )
+        esc = EscStream(t_s, np.round(rotor[:, i] * 1000.0).astype(np.int64))
+        imu = ImuStream(t_s, q, w, specific_B + rng.normal(0.0, o.imu_sigma_mps2, (n, 3)))
+        battery = BatteryStream(t_s[::10], np.full(len(t_s[::10]), 15.8))
+        streams.append(VehicleStreams(ns, odom, esc=esc, imu=imu, battery=battery))
+        truth[ns] = f_d[:, i]
+    return SyntheticFlight(streams, t_s, truth)
+
+
+# --- the diagnosis script: hidden effects ---------------------------------------------------------
 
 SINGLE_CASES = (
     "rotor_drag",
@@ -144,35 +334,6 @@ def _references(t: np.ndarray, rng: np.random.Generator, duration_s: float) -> n
     return np.stack([p_a, p_b])
 
 
-def _controller(
-    x: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray, integ: np.ndarray, vehicle: Vehicle
-) -> np.ndarray:
-    """Rotor speed commands (N, 4) kRPM: position PID -> thrust and attitude -> body-rate loop (nominal vehicle)."""
-    g = vehicle.gravity_mps2
-    p, v, q, w = x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 10:13]
-    a_cmd = a_ref + 6.0 * (p_ref - p) + 4.0 * (v_ref - v) + 1.5 * integ
-    a_cmd[:, 2] += g
-    horiz = np.linalg.norm(a_cmd[:, :2], axis=-1, keepdims=True)
-    limit = np.maximum(a_cmd[:, 2:3], 0.5 * g) * math.tan(math.radians(40.0))
-    a_cmd[:, :2] *= np.minimum(1.0, limit / np.maximum(horiz, 1e-9))
-    a_cmd[:, 2] = np.maximum(a_cmd[:, 2], 0.2 * g)
-    R = quat_to_rotmat(q)
-    f_c = vehicle.mass_kg * np.einsum("ni,ni->n", a_cmd, R[:, :, 2])
-    z_des = a_cmd / np.linalg.norm(a_cmd, axis=-1, keepdims=True)
-    y_des = np.cross(z_des, np.array([1.0, 0.0, 0.0]))
-    y_des /= np.linalg.norm(y_des, axis=-1, keepdims=True)
-    x_des = np.cross(y_des, z_des)
-    R_des = np.stack([x_des, y_des, z_des], axis=-1)
-    E = np.einsum("nji,njk->nik", R_des, R) - np.einsum("nji,njk->nik", R, R_des)
-    e_R = 0.5 * np.stack([E[:, 2, 1], E[:, 0, 2], E[:, 1, 0]], axis=-1)
-    w_des = np.clip(-9.0 * e_R, -6.0, 6.0)
-    inertia = np.asarray(vehicle.inertia_kgm2)
-    tau = inertia * (28.0 * (w_des - w)) + np.cross(w, inertia * w)
-    wrench = np.concatenate([f_c[:, None], tau], axis=-1)
-    speeds = vehicle.rotor_speeds_from_wrench(wrench)
-    return np.clip(speeds, vehicle.rotor_speed_min_krpm, vehicle.rotor_speed_max_krpm)
-
-
 def _inputs(vehicle: Vehicle, t: float, x: np.ndarray, speeds: np.ndarray) -> EffectInputs:
     """Effect inputs for vehicles stacked in pairs (2s, 2s + 1): each one's neighbour is its partner."""
     partner = np.arange(x.shape[0]) ^ 1
@@ -269,7 +430,7 @@ def generate_flights(
     for k in range(n):
         states[k] = x
         integ = np.clip(integ + (p_ref[:, k] - x[:, 0:3]) * dt, -2.0, 2.0)
-        sent[k] = _controller(x, p_ref[:, k], v_ref[:, k], a_ref[:, k], integ, vehicle)
+        sent[k] = geometric_control(x, p_ref[:, k], v_ref[:, k], a_ref[:, k], vehicle, EFFECT_GAINS, integ)
         # the command reaches the rotors after the link's latency
         cmd = sent[np.maximum(k - delay_steps, 0), np.arange(n_veh)]
         # rotors ramp over the step to the command (through the lag where there is one)
@@ -355,7 +516,7 @@ def write_flight(folder: str | Path, flight: GeneratedFlight, truth_path: str | 
         manifest = make_manifest(
             "ingest",
             T.FLIGHT_TABLE_SCHEMA_VERSION,
-            parameters={"source": "ndp_cli.diagnose.generator", "seed": flight.seed},
+            parameters={"source": "benchmarks.scripted.flights", "seed": flight.seed},
             tables={"flights": FLIGHT_TABLE_NAME},
         )
         write_json_atomic(tmp / "manifest.json", manifest)
