@@ -1,4 +1,5 @@
-"""``ndp demo``: campaign -> ingest -> label -> train -> fly NMPC and NDP-NMPC -> RMSE table -> report."""
+"""``ndp demo``: campaign -> ingest -> label -> train -> fly NMPC, NMPC-observer, NDP-NMPC and NDP-NMPC-adaptive
+-> RMSE tables -> report."""
 
 from __future__ import annotations
 
@@ -56,6 +57,9 @@ def register(app: typer.Typer) -> None:
         for summary in result.summaries.values():
             print_run_table(summary)
         print_comparison(result.comparison)
+        for key, c in result.comparisons.items():
+            if key != "ndp-nmpc vs nmpc":
+                print_comparison(c)
         if result.coverage is not None:
             from ndp_cli.campaign.coverage import Coverage, CoverageOptions
 

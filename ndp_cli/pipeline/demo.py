@@ -3,11 +3,15 @@
 SITL campaign designed from the experiment plan (``campaign/``: ``ndp sitl
 collect --cover PLAN``, or the paper's pilot style with ``campaign_style =
 "paper"``) -> ingest (``flight/``) -> label (``labels/``) -> train γ = 4 and
-γ = 0 with the plan's coverage (``train/``) -> fly NMPC and NDP-NMPC with the
-flown γ in the lockstep SITL (``fly_nmpc/``, ``fly_ndp-nmpc/``) -> the RMSE
-table -> ``ndp report`` (``report/``). Each stage is called as a Python function
-and reads only the previous stage's artifact. The model is trained on the
-campaign's logs only; nothing reads the SITL's truth file.
+γ = 0 with the plan's coverage (``train/``) -> fly NMPC, NMPC-observer (the
+reactive baseline: a disturbance estimate from the measured residual force),
+NDP-NMPC and NDP-NMPC-adaptive with the flown γ in the lockstep SITL
+(``fly_<controller>/``; one after another, or ``fly_workers`` rounds at a time
+on the local executor: the same numbers) -> the RMSE table and each controller
+against NMPC and against NMPC-observer -> ``ndp report`` (``report/``). Each
+stage is called as a Python function and reads only the previous stage's
+artifact. The model is trained on the campaign's logs only; nothing reads the
+SITL's truth file.
 """
 
 from __future__ import annotations
@@ -24,7 +28,11 @@ from ndp_cli.model.tomlio import read_toml
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 DEFAULT_PLAN = PIPELINES / "paper_experiment.toml"
-STAGES = ("campaign", "ingest", "label", "train", "fly nmpc", "fly ndp-nmpc", "report")
+FLOWN = ("nmpc", "nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive")  # the demo's controllers, in flying order
+DISPLAY = {"nmpc": "NMPC", "nmpc-observer": "NMPC-observer", "ndp-nmpc": "NDP-NMPC",
+           "ndp-nmpc-adaptive": "NDP-NMPC-adaptive"}
+BASELINES = ("nmpc", "nmpc-observer")  # every other controller is compared with each
+STAGES = ("campaign", "ingest", "label", "train") + tuple(f"fly {c}" for c in FLOWN) + ("report",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +53,8 @@ class DemoOptions:
     # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
     # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
     train_focus_weight: float = 10.0
+    controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
+    fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
 
     def __post_init__(self) -> None:
         if self.fly_gamma not in self.gammas:
@@ -54,6 +64,15 @@ class DemoOptions:
             raise InputDataError(f"expected a campaign of at least 30 s, got {self.campaign_s}", field="campaign_s")
         if self.campaign_style not in ("cover", "paper"):
             raise InputDataError(f"expected 'cover' or 'paper', got {self.campaign_style!r}", field="campaign_style")
+        object.__setattr__(self, "controllers", tuple(self.controllers))
+        unknown = [c for c in self.controllers if c not in FLOWN]
+        if unknown or not {"nmpc", "ndp-nmpc"} <= set(self.controllers) or len(set(self.controllers)) != len(
+                self.controllers):
+            raise InputDataError(f"expected distinct controllers of {list(FLOWN)} with nmpc and ndp-nmpc, got "
+                                 f"{list(self.controllers)}", field="controllers")
+        workers = self.fly_workers
+        if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 64:
+            raise InputDataError(f"expected an integer from 1 to 64, got {self.fly_workers!r}", field="fly_workers")
 
 
 def load_demo_options(path: str | Path, **overrides: Any) -> DemoOptions:
@@ -70,6 +89,8 @@ def load_demo_options(path: str | Path, **overrides: Any) -> DemoOptions:
             values[k] = p if (p.is_absolute() or k == "out") else (Path(path).parent / p)
         elif k == "gammas":
             values[k] = tuple(float(g) for g in v)
+        elif k == "controllers":
+            values[k] = tuple(str(c) for c in v)
         else:
             values[k] = v
     values.update({k: v for k, v in overrides.items() if v is not None})
@@ -84,6 +105,7 @@ class DemoResult:
     stage_wall_s: dict[str, float]
     summaries: dict[str, dict[str, Any]]
     coverage: dict[str, Any] | None = None
+    comparisons: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)  # "<run> vs <baseline>"
 
 
 def run_demo(options: DemoOptions = DemoOptions(),
@@ -134,7 +156,7 @@ def run_demo(options: DemoOptions = DemoOptions(),
         raise InputDataError(f"training γ = {options.fly_gamma} failed ({reasons})", path=out / "train")
 
     def fly(controller: str):
-        opts = FlyOptions(controller=controller, model=model if controller == "ndp-nmpc" else None,
+        opts = FlyOptions(controller=controller, model=model if "ndp" in controller else None,
                           rounds=options.rounds, seed=options.seed)
 
         def on_round(r: int, rm: dict) -> None:
@@ -142,25 +164,38 @@ def run_demo(options: DemoOptions = DemoOptions(),
             z = rm["vehicles"].get(low, {}).get("metrics", {}).get("all.z_m", float("nan"))
             say(f"fly {controller}", f"round {r}: {low} z RMSE {100 * z:.2f} cm")
 
-        result = fly_stage(options.plan, out / f"fly_{controller}", opts, on_round=on_round)
+        if options.fly_workers > 1:
+            from ndp_cli.execution import make_executor
+            from ndp_cli.fly.stage import fly_rounds_on
+
+            result = fly_rounds_on(make_executor("local", workers=options.fly_workers), options.plan,
+                                   out / f"fly_{controller}", opts, on_round=on_round)
+        else:
+            result = fly_stage(options.plan, out / f"fly_{controller}", opts, on_round=on_round)
         if not result.ok:  # no comparison from a run with a failsafe or an abort
             raise InputDataError(f"fly {controller} {result.status}: {'; '.join(result.failure)}", path=result.out)
         return result
 
-    base = timed("fly nmpc", lambda: fly("nmpc"))
-    ndp = timed("fly ndp-nmpc", lambda: fly("ndp-nmpc"))
-    comparison = compare(base.summary, ndp.summary)
+    flown = {c: timed(f"fly {c}", lambda c=c: fly(c)) for c in options.controllers}
+    summaries = {c: r.summary for c, r in flown.items()}
+    comparison = compare(summaries["nmpc"], summaries["ndp-nmpc"])  # the paper's headline
     comparison["gamma"] = options.fly_gamma
+    comparisons = {f"{c} vs {b}": compare(summaries[b], summaries[c])
+                   for b in BASELINES if b in summaries for c in summaries if c not in ("nmpc", b)}
     coverage = sweep.coverage.to_dict() if sweep.coverage is not None else None
+    names = ", ".join(DISPLAY[c] for c in options.controllers)
     report = timed("report", lambda: build_report(
-        [out / "fly_nmpc", out / "fly_ndp-nmpc", out / "train"],
-        ReportOptions(out=out / "report", baseline="nmpc", title="ndp demo: NMPC against NDP-NMPC")))
+        [out / f"fly_{c}" for c in options.controllers] + [out / "train"],
+        ReportOptions(out=out / "report", baseline="nmpc", title=f"ndp demo: {names}")))
     write_json_atomic(out / "demo.json", {
-        "comparison": comparison, "stage_wall_s": walls, "campaign_s": options.campaign_s,
+        "comparison": comparison, "comparisons": comparisons, "controllers": list(options.controllers),
+        "adaptation_fallbacks": {c: s["adaptation_fallbacks"] for c, s in summaries.items()
+                                 if "adaptation_fallbacks" in s},
+        "stage_wall_s": walls, "campaign_s": options.campaign_s,
         "campaign_style": options.campaign_style, "coverage": coverage,
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
         "plan": str(options.plan), "report": str(report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
+        "fly_workers": options.fly_workers,
     })
-    return DemoResult(out, comparison, report.html, walls, {"nmpc": base.summary, "ndp-nmpc": ndp.summary},
-                      coverage)
+    return DemoResult(out, comparison, report.html, walls, summaries, coverage, comparisons)

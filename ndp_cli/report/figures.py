@@ -14,7 +14,7 @@ import numpy as np
 
 from ndp_cli.errors import ArtifactError
 from ndp_cli.report import metrics as m
-from ndp_cli.report.analysis import RunResult
+from ndp_cli.report.analysis import RunResult, lower_vehicle
 
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
 ZONE_COLOR = "#f2c14e"
@@ -232,4 +232,62 @@ def fig6_maps(bundles: dict[str, Path], path: Path, title: str = "") -> Path | N
     fig.colorbar(im, ax=list(axes), label="predicted F_z on ego (N)")
     if title:
         fig.suptitle(title)
+    return save_png(fig, path)
+
+
+ADAPT_GAINS = ("adapt_gain_x", "adapt_gain_y", "adapt_gain_z")
+
+
+def adapted_runs(runs: Sequence[RunResult]) -> list[RunResult]:
+    """The runs whose tracking tables log adapted gains (``ndp fly --controller ndp-nmpc-adaptive``)."""
+    out = []
+    for r in runs:
+        tables = [rnd.table for rnd in r.run.rounds]
+        if tables and all(c in t.columns for t in tables for c in ADAPT_GAINS) and any(
+                np.isfinite(t[list(ADAPT_GAINS)].to_numpy(float)).any() for t in tables):
+            out.append(r)
+    return out
+
+
+def adaptation(runs: Sequence[RunResult], path: Path) -> Path | None:
+    """The adapted gains per axis over time (each round a line) and the offset and drag beneath, per vehicle,
+    for every run that adapts; zone shaded. None when no run adapts."""
+    runs = adapted_runs(runs)
+    if not runs:
+        return None
+    vehicles = sorted({v for r in runs for v in r.vehicles}, key=lambda v: (v != lower_vehicle(runs[0]), v))
+    fig = _figure(5.2 * len(vehicles) + 0.6, 2.6 * 2 * len(runs) + 0.4)
+    axes = np.atleast_2d(fig.subplots(2 * len(runs), len(vehicles), sharex=True, squeeze=False))
+    styles = {"x": ":", "y": "--", "z": "-"}
+    for k, r in enumerate(runs):
+        for j, veh in enumerate(vehicles):
+            ax_g, ax_b = axes[2 * k, j], axes[2 * k + 1, j]
+            for n, rnd in enumerate(r.run.rounds):
+                rows = rnd.table[rnd.table["vehicle"] == veh]
+                if len(rows) < 2:
+                    continue
+                t = rows["t_s"].to_numpy(float)
+                if n == 0 and "in_downwash_zone" in rows:
+                    for ax in (ax_g, ax_b):
+                        for a, b in _intervals(t, rows["in_downwash_zone"].to_numpy(bool)):
+                            ax.axvspan(a, b, color=ZONE_COLOR, alpha=0.3, lw=0)
+                color = PALETTE[n % len(PALETTE)]
+                for axis, ls in styles.items():
+                    ax_g.plot(t, rows[f"adapt_gain_{axis}"].to_numpy(float), color=color, ls=ls, lw=1.1,
+                              label=f"{rnd.name} {axis}" if j == 0 else None)
+                ax_b.plot(t, rows["adapt_offset_z_n"].to_numpy(float), color=color, lw=1.1,
+                          label=f"{rnd.name} offset z (N)" if j == 0 else None)
+                ax_b.plot(t, rows["adapt_drag_x_nspm"].to_numpy(float), color=color, ls="--", lw=1.1,
+                          label=f"{rnd.name} drag x (N s/m)" if j == 0 else None)
+            ax_g.axhline(1.0, color="k", lw=0.8)
+            ax_g.set_title(f"{_label(r)}: {veh}", fontsize=9)
+            ax_g.set_ylabel("gain")
+            ax_b.set_ylabel("offset z (N), drag x (N s/m)")
+            ax_b.axhline(0.0, color="k", lw=0.8)
+            for ax in (ax_g, ax_b):
+                ax.grid(True, alpha=0.3)
+        axes[2 * k, 0].legend(loc="best", fontsize=7, ncol=3)
+        axes[2 * k + 1, 0].legend(loc="best", fontsize=7, ncol=2)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
     return save_png(fig, path)

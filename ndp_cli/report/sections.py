@@ -302,3 +302,40 @@ def leaves_table(title: str, data: dict[str, Any], limit: int = 80) -> Table | N
     items = list(flat.items())
     note = f"first {limit} of {len(items)} values; all are in the source JSON" if len(items) > limit else ""
     return Table(title, ("key", "value"), tuple((k, _cell(v)) for k, v in items[:limit]), note)
+
+
+def adaptation_table(results: Sequence[RunResult]) -> Table:
+    """Per adapting run and vehicle: the gains and the residual terms at the end of the rounds, the gain's
+    range in flight, the time its gains were frozen and the divergences that fell back to plain NDP-NMPC."""
+    import numpy as np
+
+    rows = []
+    for r in results:
+        fallbacks = (r.run.summary or {}).get("adaptation_fallbacks", {})
+        for veh in r.vehicles:
+            ends, lo, hi, frozen = [], [], [], []
+            for rnd in r.run.rounds:
+                t = rnd.table[rnd.table["vehicle"] == veh]
+                if len(t) == 0:
+                    continue
+                last = t.iloc[-1]
+                ends.append([float(last[f"adapt_gain_{a}"]) for a in "xyz"]
+                            + [float(last["adapt_offset_z_n"]), float(last["adapt_drag_x_nspm"])])
+                lo.append(float(t["adapt_gain_z"].min()))
+                hi.append(float(t["adapt_gain_z"].max()))
+                frozen.append(float(np.mean(t["adapt_state"].to_numpy(float) == 2.0)))
+            if not ends:
+                continue
+            e = np.mean(np.array(ends), axis=0)
+            rows.append((label(r), veh) + tuple(fmt(x, 3) for x in e)
+                        + (f"{fmt(min(lo), 3)} – {fmt(max(hi), 3)}", fmt(100.0 * float(np.mean(frozen)), 1),
+                           str(fallbacks.get(veh, DASH))))
+    return Table(
+        "Adaptation: the coefficients at the end of the pattern (mean over rounds)",
+        ("run", "vehicle", "gain x", "gain y", "gain z", "offset z (N)", "drag x (N s/m)", "gain z in flight",
+         "gains frozen (% of steps)", "fallbacks"),
+        tuple(rows),
+        "Gains multiply the network's force per axis; offset and drag are the residual observer's terms. Frozen: "
+        "no neighbour in range. A fallback is a divergence (a gain at its clamp too long, or a non-finite estimate) "
+        "after which the vehicle flew plain NDP-NMPC for a while.",
+    )

@@ -40,6 +40,9 @@ class ReportOptions:
 
     out: Path
     baseline: str | None = None
+    # further baselines (run names or controllers): a reduction table against each one present follows the
+    # baseline's (the reactive baseline by default; absent ones are skipped)
+    also_against: tuple[str, ...] = ("nmpc-observer",)
     title: str = "ndp report"
     zone_radius_m: float = m.DEFAULT_ZONE_RADIUS_M
     jump_window_s: float = m.DEFAULT_JUMP_WINDOW_S
@@ -152,6 +155,13 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
     reductions = {
         r.name: analysis.reductions(baseline, r) for r in results if baseline is not None and r is not baseline
     }
+    against = {}  # further baselines: name -> (run, reductions of the others against it)
+    for name in options.also_against:
+        other = next((r for r in results if r.name == name), None) or next(
+            (r for r in results if r.run.controller == name), None)
+        if other is not None and other is not baseline and other.name not in against:
+            against[other.name] = (other, {r.name: analysis.reductions(other, r) for r in results
+                                           if r is not other and r is not baseline})
     lower = analysis.lower_vehicle(baseline or results[0]) if results else None
     # a headline for every vehicle that spent time in a downwash zone (the lower one first), for any number of them
     in_zone = (analysis.zone_vehicles(baseline) or [lower]) if baseline is not None else []
@@ -188,6 +198,10 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
             tables = []
             if baseline is not None and reductions:
                 tables.append(sections.reduction_table(baseline, reductions))
+            for other, reds in against.values():
+                if reds:
+                    tables.append(sections.reduction_table(other, reds))
+            summary += _against_paragraphs(against, lower)
             tables.append(sections.rmse_table(ordered))
             secs.append(sections.Section("Summary", tuple(summary + notes), tuple(tables)))
             fig7 = [
@@ -220,6 +234,14 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
                     (sections.Figure(hist, "Solver time per control step, all vehicles and rounds."),) if hist else (),
                 )
             )
+            adapted = figures.adapted_runs(ordered)
+            if adapted:
+                fig = rel(figures.adaptation(adapted, fig_dir / "adaptation.png"))
+                secs.append(sections.Section(
+                    "Online adaptation", (), (sections.adaptation_table(adapted),),
+                    (sections.Figure(fig, "Adapted gain on the network's force per axis (x dotted, y dashed, z "
+                                          "solid) and the residual observer's offset z and drag x over time, each "
+                                          "round a colour; shaded: downwash zone of round 1."),)))
             secs.append(sections.Section("Rounds", (), (sections.rounds_table(ordered),)))
         for sw in sweeps:
             secs.append(_sweep_section(sw, fig_dir, rel))
@@ -247,6 +269,11 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
             "reductions": {
                 run: {veh: {k: dataclasses.asdict(v) for k, v in red.items()} for veh, red in per.items()}
                 for run, per in reductions.items()
+            },
+            "reductions_against": {
+                name: {run: {veh: {k: dataclasses.asdict(v) for k, v in red.items()} for veh, red in per.items()}
+                       for run, per in reds.items()}
+                for name, (_, reds) in against.items()
             },
             "training": {sw.name: {"path": str(sw.path), "gammas": sections.gamma_rows(sw.metrics)} for sw in sweeps},
             "diagnose": {dg.name: {"path": str(dg.path), "data": dg.data} for dg in diagnoses},
@@ -298,6 +325,21 @@ def _summary_paragraphs(
         for r in ordered
     )
     out.append(f"Runs: {runs}." + (f" Baseline: '{baseline.name}'." if baseline else ""))
+    return out
+
+
+def _against_paragraphs(against: dict, lower: str | None) -> list[str]:
+    """One line per further baseline: each run's lower-vehicle z RMSE as a ratio of that baseline's."""
+    out = []
+    for name, (_, reds) in against.items():
+        parts, base = [], None
+        for run, per in reds.items():
+            red = per.get(lower, {}).get("all.z_m")
+            if red is not None and math.isfinite(red.pct):
+                base = red.baseline_mean
+                parts.append(f"'{run}' {red.value_mean:.4f} m ({red.value_mean / red.baseline_mean:.2f}x)")
+        if parts:
+            out.append(f"Against '{name}' (z RMSE {base:.4f} m), lower vehicle {lower}: " + "; ".join(parts) + ".")
     return out
 
 

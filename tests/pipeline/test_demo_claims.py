@@ -36,4 +36,18 @@ def test_default_demo_beats_the_paper_with_a_field_that_matches_the_air(tmp_path
     assert 0.85 <= fid.peak_ratio(0.5) <= 1.15 and 0.85 <= fid.peak_ratio(0.6) <= 1.15, fid
     assert fid.rmse_plan_n <= 0.5 * 1.211, fid  # half of the earlier demo model's 1.211 N on the plan's states
     assert math.isfinite(fid.far_n)
+    # beyond the paper: the network's prediction corrected online against nmpc and the reactive nmpc-observer
+    s = result.summaries
+    lower, upper = c["vehicle"], next(v for v in s["nmpc"]["vehicles"] if v != c["vehicle"])
+
+    def mean(controller, vehicle=lower, key="all.z_m"):
+        return s[controller]["vehicles"][vehicle]["over_rounds"][key]["mean"]
+
+    assert result.comparisons["ndp-nmpc-adaptive vs nmpc"]["reduction_pct"] >= 85.0, result.comparisons
+    assert mean("ndp-nmpc-adaptive") <= 0.5 * mean("nmpc-observer"), result.comparisons
+    assert min(mean(k, upper, "all.xyz_m") for k in ("nmpc-observer", "ndp-nmpc-adaptive")) <= 0.5 * mean(
+        "nmpc", upper, "all.xyz_m")  # the upper vehicle's unmodelled rotor drag
+    for controller in ("nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive"):
+        assert mean(controller, key="jump.jump_m") <= mean("nmpc", key="jump.jump_m"), controller
+    assert s["ndp-nmpc-adaptive"]["adaptation_fallbacks"] == {lower: 0, upper: 0}
     assert max(result.stage_wall_s.values()) < 600 and sum(result.stage_wall_s.values()) < 600

@@ -24,3 +24,15 @@ def test_demo_options_refuse_bad_values(tmp_path):
         DemoOptions(campaign_s=10.0)
     with pytest.raises(InputDataError, match="campaign_style"):
         DemoOptions(campaign_style="pilots")
+
+
+def test_demo_flies_every_controller_and_refuses_other_sets():
+    o = load_demo_options(PIPELINES / "demo.toml")
+    assert o.controllers == ("nmpc", "nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive") == DemoOptions().controllers
+    assert o.fly_workers == 1
+    for controllers in (("nmpc", "pid", "ndp-nmpc"), ("nmpc-observer", "ndp-nmpc"), ("nmpc", "ndp-nmpc", "nmpc")):
+        with pytest.raises(InputDataError, match="field 'controllers'"):
+            DemoOptions(controllers=controllers)
+    for workers in (0, 1.5, True):
+        with pytest.raises(InputDataError, match="field 'fly_workers'"):
+            DemoOptions(fly_workers=workers)
