@@ -105,3 +105,33 @@ def test_reset_estimates_returns_every_estimate_to_its_prior(short_plan, tmp_pat
     ctl.online.meter.samples = 30
     ctl.reset_estimates()
     assert np.array_equal(ctl.online.adapter.gain, [1.0, 1.0, 1.0]) and ctl.online.meter.samples == 0
+
+
+def test_a_hover_command_or_failsafe_resets_the_estimates(short_plan, tmp_path, monkeypatch):
+    from ndp_cli.control import nmpc as nmpc_mod
+    from ndp_cli.fly.controller import VehicleController
+
+    real_step, calls, resets = nmpc_mod.Nmpc.step, {"n": 0}, []
+
+    def failing(self, *args, **kwargs):  # every solve after 2 s of flight fails: hover commands, then Hold
+        import dataclasses
+
+        res = real_step(self, *args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] <= 200:
+            return res
+        return dataclasses.replace(res, fallback=True, status=nmpc_mod.STATUS_FALLBACK_HOVER,
+                                   u=self.hover_input.copy())
+
+    real_reset = VehicleController.reset_estimates
+
+    def reset(self):
+        resets.append((self.name, self.online.observer.updates))
+        real_reset(self)
+
+    monkeypatch.setattr(nmpc_mod.Nmpc, "step", failing)
+    monkeypatch.setattr(VehicleController, "reset_estimates", reset)
+    result = fly(short_plan, tmp_path / "run", FlyOptions(controller="nmpc-observer"))
+    assert result.status == "failed"  # the hold after repeated NMPC failures
+    assert {name for name, _ in resets} == {"uav0", "uav1"}
+    assert resets[0][1] > 0  # the observer had an estimate when the first hover command reset it
