@@ -5,7 +5,7 @@ lockstep SITL through MAVLink (the SITL's own physics for the hidden effect), lo
 diagnosed without figures, and also given to the peer (:mod:`benchmarks.scripted.peer`: PySINDy's STLSQ over a
 polynomial library of body velocity and rotor speed, threshold by blocked cross-validation, on the same
 residual). ``--source generator`` (a fast check): the in-repo scripted flights of
-``ndp_cli.diagnose.generator``.
+``benchmarks.scripted.flights``.
 
 Scored per flight: the top-named effect against the case (the mass / thrust-coefficient pair counts when the
 case's effect is the named one or named as its ambiguous alternative), the recovered quantity within 15 %,
@@ -124,7 +124,7 @@ def _row(case, seed, top, ok, pok, peer_top, peer_ok, result, wall, detail) -> R
 
 
 def _run_generator(args, tmp: Path, opts: DiagnoseOptions) -> list[Row]:
-    from ndp_cli.diagnose.generator import CASES, generate_flights, write_flight
+    from benchmarks.scripted.flights import CASES, generate_flights, write_flight
 
     vehicle = load_vehicle()
     rows = []

@@ -5,7 +5,7 @@ ingested from its MCAP log and labelled by the real stages; the SITL's truth fil
 applied disturbance force per frame) is read only here, for scoring, on the airborne
 samples (the floor's reaction before take-off is not a disturbance the truth records).
 
-Data (``--source synthetic``): the in-repo two-vehicle simulation (``ndp_cli.labels.synthetic``: nominal model,
+Data (``--source synthetic``): the in-repo two-vehicle simulation (``benchmarks.scripted.flights``: nominal model,
 known Gaussian downwash on the lower vehicle, 2 % thrust-coefficient bias, position
 sigma 1 mm, velocity sigma 0.01 m/s, integer ESC rpm, IMU vibration noise), written as
 a MAVROS bag, ingested and labelled by the real stages. The truth force is read only
@@ -18,9 +18,12 @@ Run: .venv/bin/python benchmarks/label_accuracy.py [--source sitl|synthetic] [--
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
@@ -32,10 +35,10 @@ def main() -> None:
     ap.add_argument("--source", choices=("sitl", "synthetic"), default="sitl")
     args = ap.parse_args()
 
+    from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
     from ndp_cli import tables
     from ndp_cli.labels.forces import disturbance_finite_difference, disturbance_from_imu, nominal_force_W_n
     from ndp_cli.labels.label import LabelOptions, label
-    from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
     from ndp_cli.logs.ingest import ingest, read_flight_table
     from ndp_cli.logs.mavros_writer import write_mavros_log
     from ndp_cli.model.vehicle import load_vehicle

@@ -16,9 +16,11 @@ cross-validated on it. A candidate passes when
 
 - its cross-validated gain is at least ``min_gain`` of the force residual, or at
   least ``min_local_gain`` where it acts (its fitted force above the noise floor
-  in some channel; at least ``min_support`` samples) with a positive overall gain;
-  it wins in most folds and the BIC with the effective sample size of the
-  autocorrelated residual (``n_eff = n / (1 + 2 sum rho_k)``) prefers it;
+  in some channel) with a positive overall gain; it wins in most folds and the
+  BIC with the effective sample size of the autocorrelated residual
+  (``n_eff = n / (1 + 2 sum rho_k)``) prefers it; its force exceeds the noise
+  floor on at least ``min_support`` fitted samples (a systematic effect below the
+  floor everywhere is not one this flight resolves);
 - refitted jointly with the chosen effects, every parameter lies strictly
   inside its range (within ``bound_margin`` of the range from a bound is "at
   bound": a finding about the candidate library, not a discovery);
@@ -64,7 +66,7 @@ class SelectOptions:
     max_nfev: int = 40
     tie_gain: float = 0.01  # candidates this close to the best gain are told apart by BIC
     min_local_gain: float = 0.3  # fraction removed where the candidate acts (see the module docstring)
-    min_support: int = 100  # fitted samples where it acts, for the local test
+    min_support: int = 50  # fitted samples where it acts (2.5 s at the default stride)
     bound_margin: float = 1e-3  # a parameter this close to a bound (fraction of its range) is at the bound
     max_correlation: float = 0.95  # |correlation| of a candidate's parameter with a chosen effect's
     ambiguity_correlation: float = 0.98  # fitted force signatures this alike are one explanation
@@ -367,7 +369,7 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
                               reason=f"training gain {train_gain:.1%} below {opts.min_gain:.0%}"
                               + (f" ({local_train:.1%} where it acts, below {opts.min_local_gain:.0%})"
                                  if local_ok else " (too few samples where it acts for the local test)"), **common)
-    if bound:
+    if bound and not chosen:  # with chosen effects, the joint refit below decides (they may have absorbed part)
         return CandidateScore(gain=float(train_gain), fold_wins=0, n_folds=0, accepted=False,
                               local_gain=float(local_train), at_bound=tuple(bound),
                               reason="fit at a bound (" + "; ".join(bound) + "): its form does not match this "
@@ -397,6 +399,9 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
     if delta_bic >= 0:
         return CandidateScore(accepted=False, reason=f"the BIC does not prefer it (delta BIC {delta_bic:+.1f})",
                               **common)
+    if support < opts.min_support:
+        return CandidateScore(accepted=False, reason=f"its force exceeds the noise floor on only {support} fitted "
+                              f"samples (needs {opts.min_support}): below what this flight resolves", **common)
     # jointly with the chosen effects: inside the ranges, identifiable, better on the held-out fifth
     effects = [*chosen, candidate]
     frozen = [e for e in chosen if e.interaction]  # fitted where they act, in their own round

@@ -167,7 +167,7 @@ def test_write_errors_name_the_target_not_the_staging_folder(tmp_path):
 
 def test_ingest_into_the_folder_of_its_input_deletes_nothing(tmp_path):
     """``ndp ingest DIR/a.bag --out DIR`` deleted the log, its siblings and the user's notes, exit 0."""
-    from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
+    from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
     from ndp_cli.logs.mavros_writer import write_mavros_log
     from ndp_cli.model.vehicle import load_vehicle
 

@@ -40,7 +40,7 @@ def world(tmp_path_factory):
     from synthetic import make_fly_run
     from ulog_fixture import write_ulog
 
-    from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
+    from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
     from ndp_cli.learn.synthetic import SyntheticOptions, write_synthetic_labels
     from ndp_cli.logs.mavros_writer import write_mavros_log
     from ndp_cli.model.vehicle import load_vehicle

@@ -1,6 +1,6 @@
 import pytest
 
-from ndp_cli.diagnose.generator import GeneratorOptions, generate_flight, write_flight
+from benchmarks.scripted.flights import GeneratorOptions, generate_flight, write_flight
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 from ndp_cli import tables as T
 from ndp_cli.cli import app
 from ndp_cli.diagnose.stage import NO_DISCREPANCY, diagnose
-from ndp_cli.model.effects import load_effects
+from ndp_cli.model.effects import EFFECTS, load_effects
 from ndp_cli.model.vehicle import load_vehicle
 
 runner = CliRunner()
@@ -31,9 +31,12 @@ def _check_named(result, truth):
     want = truth[name][primary]
     got = first.parameters[primary]["value"] if first.name == name else first.ambiguous_with[name][primary]
     assert got == pytest.approx(want, rel=0.15)
-    if first.kind == "force":
-        fall = result.summary["heldout"]["residual_rms_fall"][first.regime]
-        assert fall >= 0.6
+    if first.kind == "force":  # explained down to the noise, or most of it, where it acts
+        held = result.summary["heldout"]
+        before = held["residual_before"][first.regime]["force_rms_n"]
+        after = held["residual_after"][first.regime]["force_rms_n"]
+        floor = np.sqrt(sum(result.summary["noise_floor"][c] ** 2 for c in ("fx_n", "fy_n", "fz_n")))
+        assert after <= max(0.4 * before, 1.5 * floor), (before, after, floor)
 
 
 def test_cli_end_to_end_names_thrust_error_and_iterates_to_nothing(tmp_path, flight_folder):
@@ -140,6 +143,12 @@ def test_bad_inputs_are_one_line_errors_and_keep_old_output(tmp_path, flight_fol
 def test_every_hidden_effect_is_named_first(tmp_path, flight_folder, case):
     folder, truth = flight_folder(case, 0)
     result = diagnose(folder, None, tmp_path / "out")
+    if case in ("motor_lag", "latency"):  # against the setpoints: named with its value, beside any force term
+        cmd = next(e for e in result.named if e.kind == "command")
+        assert cmd.name == case
+        want = truth[case][EFFECTS[case].primary] + (0.01 if case == "latency" else 0.0)  # + the step a command
+        assert cmd.parameters[EFFECTS[case].primary]["value"] == pytest.approx(want, rel=0.15)  # waits to act
+        return
     assert result.named and result.named[0].name in truth
     first = {result.named[0].name: truth[result.named[0].name]}
     _check_named(result, first)

@@ -5,16 +5,13 @@ The workflow never reads the SITL's truth file; the hidden effects are the SITL'
 """
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import pytest
 
+from benchmarks.scripted import sitl_cases
 from ndp_cli.diagnose.stage import DiagnoseOptions, diagnose
 from ndp_cli.model.vehicle import load_vehicle
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from benchmarks.scripted import sitl_cases  # noqa: E402
 
 
 def _campaign_flight(tmp_path_factory, duration_s, ports, style="paper"):

@@ -3,12 +3,12 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
 from ndp_cli import tables
 from ndp_cli.cli import app
 from ndp_cli.errors import InputDataError
 from ndp_cli.labels.forces import disturbance_tustin, nominal_force_W_n
 from ndp_cli.labels.label import LabelOptions, label
-from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
 from ndp_cli.logs.ingest import ingest
 from ndp_cli.logs.mavros_writer import write_mavros_log
 from ndp_cli.logs.streams import VehicleStreams

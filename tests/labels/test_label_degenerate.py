@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
 from ndp_cli.cli import app
-from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
 from ndp_cli.logs.ingest import ingest
 from ndp_cli.logs.mavros_writer import write_mavros_log
 

@@ -10,8 +10,8 @@ from ndp_cli.cli import app
 
 @pytest.mark.slow
 def test_train_reads_label_stage_output(tmp_path):
+    from benchmarks.scripted.flights import SyntheticFlightOptions, simulate_flight
     from ndp_cli.labels.label import LabelOptions, label
-    from ndp_cli.labels.synthetic import SyntheticFlightOptions, simulate_flight
     from ndp_cli.logs.ingest import ingest
     from ndp_cli.logs.mavros_writer import write_mavros_log
     from ndp_cli.model.vehicle import load_vehicle
