@@ -54,8 +54,13 @@ STATE_CODES = {STATE_OFF: 0, STATE_ADAPTING: 1, STATE_FROZEN: 2, STATE_FALLBACK:
 class AdaptationOptions:
     """Ranges and rates of the adaptation (``ndp fly --adapt KEY=VALUE``); all per axis, world ENU."""
 
-    gain_min: float = 0.5
+    gain_min: float = 0.5  # the vertical gain (z: the downwash itself)
     gain_max: float = 2.0
+    # The lateral gains (x, y): the network's small horizontal force, which holds whatever the labels' horizontal
+    # residual correlated with in the training flights (the ego's rotor drag among it, which the drag term here
+    # models too): it may well be worth much less than the prediction says.
+    lateral_gain_min: float = 0.0
+    lateral_gain_max: float = 2.0
     gain_std: float = 0.25  # prior std of each gain (prior 1)
     gain_random_walk_per_sqrt_s: float = 0.05  # while a neighbour is in range
     offset_max_fraction: float = 0.3  # |b| <= this fraction of the weight
@@ -84,6 +89,11 @@ class AdaptationOptions:
         if not self.gain_min < 1.0 < self.gain_max:
             raise InputDataError(f"expected gain_min < 1 < gain_max, got {self.gain_min} and {self.gain_max}",
                                  field="adaptation.gain_max")
+        check("lateral_gain_min", 0.0, 1.0, lo_open=False)
+        check("lateral_gain_max", 1.0, 10.0, lo_open=False)
+        if not self.lateral_gain_min < 1.0 < self.lateral_gain_max:
+            raise InputDataError(f"expected lateral_gain_min < 1 < lateral_gain_max, got {self.lateral_gain_min} and "
+                                 f"{self.lateral_gain_max}", field="adaptation.lateral_gain_max")
         check("gain_std", 0.0, 5.0)
         check("gain_random_walk_per_sqrt_s", 0.0, 5.0, lo_open=False)
         check("offset_max_fraction", 0.0, 1.0, lo_open=False)
@@ -135,8 +145,10 @@ class CoefficientAdapter:
         self.options = opt = options or AdaptationOptions()
         self.T = float(sample_period_s)
         self.prior = np.array([1.0, 0.0, 0.0])
-        self.lo = np.array([opt.gain_min, -opt.offset_max_fraction * weight_n, -opt.drag_max_nspm])
-        self.hi = np.array([opt.gain_max, opt.offset_max_fraction * weight_n, opt.drag_max_nspm])
+        b_max, d_max = opt.offset_max_fraction * weight_n, opt.drag_max_nspm
+        # per axis (rows x, y, z) and coefficient (columns gain, offset, drag)
+        self.lo = np.array([[opt.lateral_gain_min, -b_max, -d_max]] * 2 + [[opt.gain_min, -b_max, -d_max]])
+        self.hi = np.array([[opt.lateral_gain_max, b_max, d_max]] * 2 + [[opt.gain_max, b_max, d_max]])
         self.P0 = np.diag([opt.gain_std**2, opt.offset_std_n**2, opt.drag_std_nspm**2])
         self.q = np.array([opt.gain_random_walk_per_sqrt_s**2, opt.offset_random_walk_n_per_sqrt_s**2,
                            opt.drag_random_walk_nspm_per_sqrt_s**2]) * self.T
@@ -192,7 +204,7 @@ class CoefficientAdapter:
         # random walk only up to its prior (an unexcited coefficient does not become arbitrarily loose).
         mv, fr = ((0,), (1, 2)) if neighbour_in_range else ((1, 2), (0,))
         q, p0, r = self._q, self._p0, self.r
-        lo, hi = self._lo, self._hi
+        lo, hi = self._lo, self._hi  # per axis
         vmax = self.options.max_speed_mps
         thetas, covs = self.theta.tolist(), self.P.tolist()
         measured = None if measured_n is None else measured_n.tolist()
@@ -217,14 +229,15 @@ class CoefficientAdapter:
                     row = P[k]
                     for m in range(3):
                         row[m] -= K[k] * Pphi[m]
+            lo_a, hi_a = lo[a], hi[a]
             for k in range(3):
-                th[k] = min(max(th[k], lo[k]), hi[k])
+                th[k] = min(max(th[k], lo_a[k]), hi_a[k])
         self.theta[:] = thetas
         self.P[:] = covs
         if not math.isfinite(sum(map(sum, thetas)) + sum(sum(map(sum, c)) for c in covs)):
             return self._diverge("a non-finite estimate")
         g = [t[0] for t in thetas]
-        clamped = [gi <= lo[0] + 1e-9 or gi >= hi[0] - 1e-9 for gi in g]
+        clamped = [g[a] <= lo[a][0] + 1e-9 or g[a] >= hi[a][0] - 1e-9 for a in range(3)]
         if any(clamped) or self.at_clamp_s.any():
             # time at the clamp while the gain adapts (a frozen gain is not pushed against its bound)
             self.at_clamp_s = np.where(clamped, self.at_clamp_s + (self.T if neighbour_in_range else 0.0), 0.0)

@@ -139,7 +139,21 @@ def test_the_force_never_leaves_the_stated_ranges():
     _fly(adapter, net, v, net * 0.2 - 5.0 + 3.0 * v)
     assert np.all(np.abs(adapter.offset_n) <= 0.1 * WEIGHT_N + 1e-12)
     assert np.all(np.abs(adapter.drag_nspm) <= 0.2 + 1e-12)
-    assert np.all(adapter.gain >= 0.5 - 1e-12)
+    assert adapter.gain[2] >= 0.5 and np.all(adapter.gain[:2] >= 0.0)  # the lateral gains may go lower
+
+
+def test_lateral_gains_have_their_own_range():
+    opts = AdaptationOptions(lateral_gain_min=0.3, lateral_gain_max=1.2)
+    t, net, v = _passes(20.0)
+    net = net * [5.0, 1.0, 1.0]  # a lateral prediction large enough to learn from quickly
+    adapter = CoefficientAdapter(WEIGHT_N, T, opts)
+    _fly(adapter, net, v, net * [0.4, 1.0, 0.6])  # within the lateral range, below the vertical one's 0.5..2
+    assert adapter.gain[0] == pytest.approx(0.4, abs=0.02) and adapter.fallbacks == 0
+    np.testing.assert_array_equal(adapter.lo[:, 0], [0.3, 0.3, 0.5])
+    np.testing.assert_array_equal(adapter.hi[:, 0], [1.2, 1.2, 2.0])
+    assert adapter.gain[2] == pytest.approx(0.6, abs=0.02)
+    _fly(adapter, net, v, net * [0.0, 1.0, 0.6])  # below the lateral range: held at its clamp, then a fallback
+    assert adapter.fallbacks >= 1 and adapter.fallback_reasons[0] == "gain x at its clamp for more than 3 s"
 
 
 @pytest.mark.parametrize("changes, field", [
@@ -150,6 +164,8 @@ def test_the_force_never_leaves_the_stated_ranges():
     ({"clamp_timeout_s": 0.0}, "adaptation.clamp_timeout_s"),
     ({"measurement_std_n": math.nan}, "adaptation.measurement_std_n"),
     ({"offset_max_fraction": -0.1}, "adaptation.offset_max_fraction"),
+    ({"lateral_gain_min": -0.1}, "adaptation.lateral_gain_min"),
+    ({"lateral_gain_max": 1.0}, "adaptation.lateral_gain_max"),
 ])
 def test_options_out_of_range_are_one_line_errors(changes, field):
     with pytest.raises(InputDataError, match=f"field '{field}'"):
