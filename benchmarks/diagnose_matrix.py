@@ -80,9 +80,14 @@ def _score(case: str, truth: dict, accept: set, result, recovered) -> tuple[str,
 
 
 def _peer_correct(case: str, accept: set, peer_top: str) -> bool:
+    """The peer's rotor-speed terms are the thrust family: right for a mass or a thrust-coefficient error alike."""
     from benchmarks.scripted.peer import NOTHING
 
-    return peer_top == NOTHING if case == "null" else peer_top in accept
+    if case == "null":
+        return peer_top == NOTHING
+    if case in ("mass_error", "thrust_coefficient_error"):
+        return peer_top == "thrust_coefficient_error"
+    return peer_top in accept
 
 
 def _run_sitl(args, tmp: Path, opts: DiagnoseOptions) -> list[Row]:

@@ -13,7 +13,7 @@ SITL's truth (scoring only):
 - ``downwash``: the mean downward force on the lower vehicle directly below, at the kernel's reference
   separation, as a fraction of its weight;
 - ``motor_lag``, ``latency``: the time constant, and the delay (s) a log shows between a setpoint and the
-  thrust's response (the hidden latency plus the frame in which the autopilot takes a setpoint);
+  thrust's response (the hidden latency, rounded up to the frame at which the autopilot takes the setpoint);
 - ``mass_error`` (kg), ``thrust_coefficient_error`` (fraction): a pair with one force signature, each scored
   on its own value when the diagnosis names the pair as one explanation;
 - ``wind``: a steady wind through the rotor drag: the steady force (N) or the drag coefficient.
@@ -188,7 +188,7 @@ def make_case(name: str, seed: int) -> Case:
         delay = rng.uniform(0.04, 0.08)
         s = base.replace(autopilot=dataclasses.replace(base.autopilot, setpoint_latency_s=delay))
 
-        truth = {"latency": delay + s.frame_dt_s}
+        truth = {"latency": math.ceil(delay / s.frame_dt_s - 1e-9) * s.frame_dt_s}
     elif name == "mass_error":
         scale = 1.0 + sign * rng.uniform(0.06, 0.1)
         s = base.replace(true_vehicle=dataclasses.replace(base.true_vehicle, mass_scale=scale))

@@ -74,29 +74,44 @@ class _Problem:
                 x = first_order_lag(t, x, tau)
             block = np.zeros((len(t), 4 * self.n_vehicles))
             block[:, 4 * v : 4 * v + 4] = np.column_stack([x, x * x, np.ones_like(x), dt * x])
-            rows.append(block[ok])
-            ys.append(thrust[ok])
-            fs.append(f[ok])
+            keep = ok & (np.arange(len(t)) % 2 == 0)  # every other sample enters the regression
+            rows.append(block[keep])
+            ys.append(thrust[keep])
+            fs.append(f[keep])
         return np.concatenate(rows), np.concatenate(ys), np.concatenate(fs)
 
     def score(self, tau: float, d: float, n_folds: int) -> tuple[float, float]:
-        """(cross-validated SSE over folds 1.., SSE on fold 0 of the fit on folds 1..)."""
+        """(cross-validated SSE over folds 1.., SSE on fold 0 of the fit on folds 1..), by normal equations."""
         A, y, f = self.design(tau, d)
-        cv = 0.0
-        for k in range(1, n_folds):
-            tr = (f != k) & (f != 0)
-            coef, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
-            r = y[f == k] - A[f == k] @ coef
-            cv += float(r @ r)
-        tr = f != 0
-        coef, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
-        r = y[~tr] - A[~tr] @ coef
-        return cv, float(r @ r)
+        grams, rhs, yy = [], [], []
+        for k in range(n_folds):
+            Ak, yk = A[f == k], y[f == k]
+            grams.append(Ak.T @ Ak)
+            rhs.append(Ak.T @ yk)
+            yy.append(float(yk @ yk))
+        ridge = 1e-9 * np.eye(A.shape[1])
+
+        def held_sse(k: int, train: list[int]) -> float:
+            G = sum(grams[j] for j in train) + ridge
+            c = np.linalg.solve(G, sum(rhs[j] for j in train))
+            return float(yy[k] - 2.0 * c @ rhs[k] + c @ grams[k] @ c)
+
+        folds = list(range(1, n_folds))
+        cv = sum(held_sse(k, [j for j in folds if j != k]) for k in folds)
+        return cv, held_sse(0, folds)
 
 
 def _scan(problem: _Problem, grid: np.ndarray, make, n_folds: int) -> tuple[int, list[tuple[float, float]]]:
-    scores = [problem.score(*make(v), n_folds) for v in grid]
-    return int(np.argmin([s[0] for s in scores])), scores
+    """The grid's best (by cross-validated SSE): every other point first, then the neighbours of the best."""
+    scores: dict[int, tuple[float, float]] = {}
+    for i in range(0, len(grid), 2):
+        scores[i] = problem.score(*make(grid[i]), n_folds)
+    best = min(scores, key=lambda i: scores[i][0])
+    for i in (best - 1, best + 1):
+        if 0 <= i < len(grid) and i not in scores:
+            scores[i] = problem.score(*make(grid[i]), n_folds)
+    best = min(scores, key=lambda i: scores[i][0])
+    return best, [scores.get(i, (np.inf, np.inf)) for i in range(len(grid))]
 
 
 def command_response(data: FlightData, vehicle: Vehicle, folds: Sequence[np.ndarray], n_folds: int,
@@ -118,10 +133,10 @@ def command_response(data: FlightData, vehicle: Vehicle, folds: Sequence[np.ndar
         "thrust_source": "rotor speeds" if data.has_rotor_speed else "IMU specific force (m a_z)",
         "declared_time_constant_s": declared,
         "baseline": {"time_constant_s": tau0, "delay_s": 0.0,
-                     "cv_rms_n": float(np.sqrt(base_cv / max(problem.samples * (n_folds - 1) / n_folds, 1)))},
+                     "cv_rms_n": float(np.sqrt(base_cv / max(problem.samples * (n_folds - 1) / n_folds / 2, 1)))},
         "candidates": [],
     }
-    taus = np.concatenate([[0.0], np.geomspace(0.004, opts.max_time_constant_s, 72)])
+    taus = np.concatenate([[0.0], np.geomspace(0.004, opts.max_time_constant_s, 60)])
     delays = np.arange(0.0, opts.max_delay_s + 1e-9, max(period / 2.0, 1e-3))
     hypotheses = (
         ("motor_lag", "time_constant_s", taus, lambda v: (v, 0.0), tau0),

@@ -375,9 +375,10 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
                               reason="fit at a bound (" + "; ".join(bound) + "): its form does not match this "
                               "residual, a finding about the candidate library", **common)
     cv, base_cv, cv_local, base_cv_local = [], [], [], []
+    fold_opts = dataclasses.replace(opts, max_nfev=max(opts.max_nfev // 3, 5))  # from the full fit: near already
     for fold in train_folds:
         others = fs.masks([f for f in train_folds if f != fold])
-        f_k = fit(fs, [candidate], others, full.flat, opts, resid)
+        f_k = fit(fs, [candidate], others, full.flat, fold_opts, resid)
         held = fs.masks([fold])
         held_where = _and(held, where)
         cv.append(sse(fs, [candidate], f_k.flat, held, resid))
@@ -408,7 +409,7 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
     free = [e for e in chosen if not e.interaction] + [candidate]
     targets = _residual_after(fs, frozen) if frozen else None
     flat0 = np.concatenate([*(e.theta for e in free[:-1]), full.flat])
-    part = fit(fs, free, train, flat0, opts, targets)
+    part = full if len(free) == 1 and not frozen else fit(fs, free, train, flat0, opts, targets)
     values = {e.name: e for e in part.effects}
     joint_effects = tuple(values.get(e.name, e) for e in effects)
     joint = Fit(joint_effects, np.concatenate([e.theta for e in joint_effects]), part.sse, part.n, None)
