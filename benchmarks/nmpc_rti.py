@@ -149,6 +149,7 @@ def _timed_swarm_loop(controller, server, steps, predictor, k, pace_s=0.0):
     own = server.reference(0.0).states
     own_plan = SharedPlan("uav0", -dt, dtp, own)
     total = np.empty(steps)
+    total_cpu = np.empty(steps)
     predict = np.empty(steps)
     gated = 0
     for i in range(steps):
@@ -160,20 +161,25 @@ def _timed_swarm_loop(controller, server, steps, predictor, k, pace_s=0.0):
             neighbours.append(SharedPlan(f"uav{j + 1}", t - dt, dtp, states))
         if pace_s:
             time.sleep(pace_s)
+        c0 = time.thread_time()
         w0 = time.perf_counter()
         times = t + offsets
         fd_seq = predictor.sequence(times, own_plan, neighbours)  # the ego from its last solution, as in flight
         w1 = time.perf_counter()
+        c1 = time.thread_time()
         ref = server.reference(t, fd_seq)  # timed apart, as in the loop without neighbours
+        c2 = time.thread_time()
         w2 = time.perf_counter()
         res = controller.step(x, ref, fd_seq)
         w3 = time.perf_counter()
+        c3 = time.thread_time()
         total[i], predict[i] = (w1 - w0) + (w3 - w2), w1 - w0
+        total_cpu[i] = (c1 - c0) + (c3 - c2)
         gated += int(np.count_nonzero(predictor.features(times, own_plan, neighbours)[1]))
         own = res.predicted_states
         own_plan = SharedPlan("uav0", t, dtp, own)
         x = rk4_step(f, x, dt, res.u, fd_seq[0])
-    return total, predict, gated / steps
+    return total, predict, gated / steps, total_cpu
 
 
 def _plugin_qp_times(snapshots, solver: str, opts: dict) -> tuple[float, float]:
@@ -313,17 +319,20 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             predictor = DownwashPredictor(_swarm_bundle(Path(tmp)))
         base_wall, *_ = _timed_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps, pulse, args.pace_ms * 1e-3)
-        sw_total, sw_predict, rows = _timed_swarm_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps, predictor,
-                                                       args.neighbours, args.pace_ms * 1e-3)
+        sw_total, sw_predict, rows, sw_cpu = _timed_swarm_loop(Nmpc(vehicle, NmpcOptions()), server, args.steps,
+                                                               predictor, args.neighbours, args.pace_ms * 1e-3)
         smed, sp99 = _stats_us(sw_total)
+        scmed, scp99 = _stats_us(sw_cpu)
         pmed, pp99 = _stats_us(sw_predict)
         b0med, b0p99 = _stats_us(base_wall)
         print(f"with NDP-NMPC's prediction from {args.neighbours} neighbours ({rows:.0f} gated (neighbour, node) rows "
               f"a step, one batch):")
         print(f"  prediction + RTI step  wall median {smed:8.1f} us  p99 {sp99:8.1f} us "
               f"(same process, RTI step with no neighbour: median {b0med:.1f} us p99 {b0p99:.1f} us)")
+        print(f"  prediction + RTI step  cpu  median {scmed:8.1f} us  p99 {scp99:8.1f} us")
         print(f"  prediction alone       wall median {pmed:8.1f} us  p99 {pp99:8.1f} us")
         swarm = (f" neighbours={args.neighbours} swarm_median_us={smed:.1f} swarm_p99_us={sp99:.1f} "
+                 f"swarm_cpu_median_us={scmed:.1f} swarm_cpu_p99_us={scp99:.1f} "
                  f"swarm_predict_median_us={pmed:.1f} swarm_predict_p99_us={pp99:.1f} swarm_gated_rows={rows:.0f} "
                  f"swarm_baseline_median_us={b0med:.1f} swarm_baseline_p99_us={b0p99:.1f}")
     load1 = os.getloadavg()[0]
