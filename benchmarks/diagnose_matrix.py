@@ -115,8 +115,10 @@ def _run_sitl(args, tmp: Path, opts: DiagnoseOptions) -> list[Row]:
                 peer_top = sindy_peer(flight, load_vehicle(nominal)).top
                 peer_ok = _peer_correct(case, accept, peer_top)
             rows.append(_row(case, seed, top, ok, pok, peer_top, peer_ok, result, wall, detail))
-            print(f"{case:<26} seed {seed}: ndp {top:<28} peer {peer_top or '-':<26} "
-                  f"{detail} (fly {fly_s:.0f} s, diagnose {wall:.1f} s)", flush=True)
+            r = rows[-1]
+            print(f"{case:<26} seed {seed}: ndp {top:<28} peer {peer_top or '-':<26} {detail} "
+                  f"[named {result.verdict}; negative {r.negative}, at bound {r.at_bound}] "
+                  f"(fly {fly_s:.0f} s, diagnose {wall:.1f} s)", flush=True)
     return rows
 
 

@@ -86,7 +86,7 @@ def test_fast_figure_eight_names_the_rotor_drag(tmp_path):
         sensors=dataclasses.replace(case.scenario.sensors, gyro_sigma_radps=0.0),
     )
     case = dataclasses.replace(case, scenario=scenario)
-    flight = sitl_cases.fly_case(case, tmp_path / "fig8", port_base=16900)
+    flight = sitl_cases.fly_case(case, tmp_path / "fig8", port_base=21900)
     res = diagnose(flight, sitl_cases.nominal_vehicle(tmp_path / "v.toml"), tmp_path / "diag",
                    options=DiagnoseOptions(figures=False))
     assert res.named and res.named[0].name in ("rotor_drag", "rotor_drag_scaled"), res.verdict
@@ -104,7 +104,7 @@ def test_sitl_hidden_effect_is_named_with_its_value(tmp_path, case):
     """One seed of the SITL matrix per case: the top-named effect is the case's (nothing for the null case),
     its value within 15 %, nothing named that hurts the held-out fifth or sits at a bound."""
     c = sitl_cases.make_case(case, 0)
-    flight = sitl_cases.fly_case(c, tmp_path / case, port_base=16000 + 60 * sitl_cases.CASES.index(case))
+    flight = sitl_cases.fly_case(c, tmp_path / case, port_base=21000 + 60 * sitl_cases.CASES.index(case))
     res = diagnose(flight, sitl_cases.nominal_vehicle(tmp_path / "v.toml"), tmp_path / "diag",
                    options=DiagnoseOptions(figures=False))
     for e in res.named:
