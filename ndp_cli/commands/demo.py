@@ -60,6 +60,15 @@ def register(app: typer.Typer) -> None:
         for key, c in result.comparisons.items():
             if key != "ndp-nmpc vs nmpc":
                 print_comparison(c)
+        if result.diagnosis is not None:
+            d = result.diagnosis
+            console.print(f"diagnose (campaign flights): {d['verdict']}; labels are the residual beyond "
+                          f"{d['augmented_model'] or 'the nominal model'}", soft_wrap=True)
+            for controller, vehicles in (d.get("before_after") or {}).items():
+                for veh, v in vehicles.items():
+                    console.print(f"  {controller} {veh}: z RMSE {100 * v['z_m_before']:.2f} -> "
+                                  f"{100 * v['z_m_after']:.2f} cm, 3-D {100 * v['xyz_m_before']:.2f} -> "
+                                  f"{100 * v['xyz_m_after']:.2f} cm with the augmented model", soft_wrap=True)
         if result.coverage is not None:
             from ndp_cli.campaign.coverage import Coverage, CoverageOptions
 

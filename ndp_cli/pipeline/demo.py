@@ -55,6 +55,11 @@ class DemoOptions:
     train_focus_weight: float = 10.0
     controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
+    # ``ndp diagnose`` on the campaign's flights: the own-vehicle effects it names (e.g. rotor drag) are taken
+    # out of the labels (``ndp label --model``), so the network learns the downwash alone, and
+    # ``augmented_controllers`` fly again with the augmented model in their NMPC (before and after).
+    diagnose: bool = True
+    augmented_controllers: tuple[str, ...] = ("nmpc", "ndp-nmpc")
 
     def __post_init__(self) -> None:
         if self.fly_gamma not in self.gammas:
@@ -70,6 +75,10 @@ class DemoOptions:
                 self.controllers):
             raise InputDataError(f"expected distinct controllers of {list(FLOWN)} with nmpc and ndp-nmpc, got "
                                  f"{list(self.controllers)}", field="controllers")
+        object.__setattr__(self, "augmented_controllers", tuple(self.augmented_controllers))
+        if not set(self.augmented_controllers) <= set(self.controllers):
+            raise InputDataError(f"expected controllers among {list(self.controllers)}, got "
+                                 f"{list(self.augmented_controllers)}", field="augmented_controllers")
         workers = self.fly_workers
         if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 64:
             raise InputDataError(f"expected an integer from 1 to 64, got {self.fly_workers!r}", field="fly_workers")
@@ -89,7 +98,7 @@ def load_demo_options(path: str | Path, **overrides: Any) -> DemoOptions:
             values[k] = p if (p.is_absolute() or k == "out") else (Path(path).parent / p)
         elif k == "gammas":
             values[k] = tuple(float(g) for g in v)
-        elif k == "controllers":
+        elif k in ("controllers", "augmented_controllers"):
             values[k] = tuple(str(c) for c in v)
         else:
             values[k] = v
@@ -106,6 +115,7 @@ class DemoResult:
     summaries: dict[str, dict[str, Any]]
     coverage: dict[str, Any] | None = None
     comparisons: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)  # "<run> vs <baseline>"
+    diagnosis: dict[str, Any] | None = None  # the named effects, and each augmented controller before and after
 
 
 def run_demo(options: DemoOptions = DemoOptions(),
@@ -143,8 +153,15 @@ def run_demo(options: DemoOptions = DemoOptions(),
         port_bases=(free_port_base(2), free_port_base(2)),
         progress=campaign_progress))
     timed("ingest", lambda: ingest([campaign.logs["mcap"]], out / "flight"))
+    augmented = None
+    if options.diagnose:
+        from ndp_cli.diagnose.stage import diagnose
+
+        diagnosis = timed("diagnose", lambda: diagnose(out / "flight", None, out / "diagnose"))
+        augmented = diagnosis.augmented_model
+        say("diagnose", f"named: {diagnosis.verdict}")
     timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
-        plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s)))
+        plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s), model_file=augmented))
     sweep = timed("train", lambda: run_sweep(
         out / "labels", out / "train",
         TrainOptions(gammas=tuple(options.gammas), schedule=FAST.replace(focus_weight=options.train_focus_weight),
@@ -155,9 +172,11 @@ def run_demo(options: DemoOptions = DemoOptions(),
         reasons = "; ".join(f"γ={f['gamma']}: {f['error']}" for f in sweep.failures) or "no bundle written"
         raise InputDataError(f"training γ = {options.fly_gamma} failed ({reasons})", path=out / "train")
 
-    def fly(controller: str):
+    def fly(controller: str, vehicle_file: Path | None = None, ignore: tuple[str, ...] = ()):
         opts = FlyOptions(controller=controller, model=model if "ndp" in controller else None,
-                          rounds=options.rounds, seed=options.seed)
+                          rounds=options.rounds, seed=options.seed, vehicle_file=vehicle_file,
+                          ignore_effects=ignore)
+        folder = f"fly_{controller}" + ("_augmented" if vehicle_file is not None else "")
 
         def on_round(r: int, rm: dict) -> None:
             low = rm.get("lower_vehicle")
@@ -169,23 +188,44 @@ def run_demo(options: DemoOptions = DemoOptions(),
             from ndp_cli.fly.stage import fly_rounds_on
 
             result = fly_rounds_on(make_executor("local", workers=options.fly_workers), options.plan,
-                                   out / f"fly_{controller}", opts, on_round=on_round)
+                                   out / folder, opts, on_round=on_round)
         else:
-            result = fly_stage(options.plan, out / f"fly_{controller}", opts, on_round=on_round)
+            result = fly_stage(options.plan, out / folder, opts, on_round=on_round)
         if not result.ok:  # no comparison from a run with a failsafe or an abort
             raise InputDataError(f"fly {controller} {result.status}: {'; '.join(result.failure)}", path=result.out)
         return result
 
     flown = {c: timed(f"fly {c}", lambda c=c: fly(c)) for c in options.controllers}
     summaries = {c: r.summary for c, r in flown.items()}
+    before_after, runs = None, [out / f"fly_{c}" for c in options.controllers]
+    if augmented is not None:
+        from ndp_cli.control.model_effects import unusable_effects
+        from ndp_cli.model.vehicle import load_vehicle
+
+        aug_vehicle = load_vehicle(augmented)
+        ignore = tuple(sorted(unusable_effects(aug_vehicle)))  # the downwash: the network's part
+        if set(aug_vehicle.effects) - set(ignore):
+            after = {c: timed(f"fly {c} augmented", lambda c=c: fly(c, augmented, ignore)).summary
+                     for c in options.augmented_controllers}
+            runs += [out / f"fly_{c}_augmented" for c in after]
+            before_after = {c: _before_after(summaries[c], after[c]) for c in after}
+        diagnosis_doc = {"verdict": diagnosis.verdict, "augmented_model": str(augmented),
+                         "named": [{"name": e.name, "regime": e.regime,
+                                    "heldout_variance_explained": e.heldout_variance_explained,
+                                    "parameters": {k: dict(v) for k, v in e.parameters.items()}}
+                                   for e in diagnosis.named],
+                         "left_out_of_the_nmpc": list(ignore), "before_after": before_after}
+    else:
+        diagnosis_doc = None if not options.diagnose else {"verdict": diagnosis.verdict, "augmented_model": None}
     comparison = compare(summaries["nmpc"], summaries["ndp-nmpc"])  # the paper's headline
     comparison["gamma"] = options.fly_gamma
     comparisons = {f"{c} vs {b}": compare(summaries[b], summaries[c])
                    for b in BASELINES if b in summaries for c in summaries if c not in ("nmpc", b)}
     coverage = sweep.coverage.to_dict() if sweep.coverage is not None else None
     names = ", ".join(DISPLAY[c] for c in options.controllers)
+    extra = [out / "diagnose"] if options.diagnose else []
     report = timed("report", lambda: build_report(
-        [out / f"fly_{c}" for c in options.controllers] + [out / "train"],
+        runs + [out / "train"] + extra,
         ReportOptions(out=out / "report", baseline="nmpc", title=f"ndp demo: {names}")))
     write_json_atomic(out / "demo.json", {
         "comparison": comparison, "comparisons": comparisons, "controllers": list(options.controllers),
@@ -196,6 +236,18 @@ def run_demo(options: DemoOptions = DemoOptions(),
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
         "plan": str(options.plan), "report": str(report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
-        "fly_workers": options.fly_workers,
+        "fly_workers": options.fly_workers, "diagnosis": diagnosis_doc,
     })
-    return DemoResult(out, comparison, report.html, walls, summaries, coverage, comparisons)
+    return DemoResult(out, comparison, report.html, walls, summaries, coverage, comparisons, diagnosis_doc)
+
+
+def _before_after(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """Each vehicle's z and 3-D RMSE (m, mean over rounds) flown with the nominal and the augmented model."""
+    out = {}
+    for veh, b in before["vehicles"].items():
+        a = after["vehicles"].get(veh)
+        if a is None:
+            continue
+        out[veh] = {f"{key}_{when}": s["over_rounds"][f"all.{key}"]["mean"]
+                    for when, s in (("before", b), ("after", a)) for key in ("z_m", "xyz_m")}
+    return out

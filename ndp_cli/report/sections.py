@@ -86,6 +86,44 @@ def rmse_table(results: Sequence[RunResult]) -> Table:
     )
 
 
+def active_effects(r: RunResult) -> dict[str, Any]:
+    """The vehicle-file effects a run's NMPC flew with (empty: the nominal model)."""
+    effects = (r.run.manifest or {}).get("effects") or {}
+    return dict(effects.get("active") or {})
+
+
+def augmented_table(results: Sequence[RunResult]) -> Table | None:
+    """Each run flown with an augmented model beside the run of the same controller with the nominal one:
+    every vehicle's z and 3-D RMSE before and after (None when no run pairs up)."""
+    rows = []
+    for after in results:
+        effects = active_effects(after)
+        if not effects:
+            continue
+        before = next((r for r in results if r.run.controller == after.run.controller and not active_effects(r)),
+                      None)
+        if before is None:
+            continue
+        for veh, va in after.vehicles.items():
+            vb = before.vehicles.get(veh)
+            if vb is None:
+                continue
+            cells = []
+            for key in ("all.z_m", "all.xyz_m"):
+                b, a = vb.over_rounds[key].mean, va.over_rounds[key].mean
+                change = 100.0 * (a - b) / b if b > 0 else float("nan")
+                cells += [fmt(b), fmt(a), f"{change:+.1f} %" if math.isfinite(change) else DASH]
+            rows.append((after.run.controller, veh, ", ".join(sorted(effects)), *cells))
+    if not rows:
+        return None
+    return Table(
+        "Nominal model (before) and augmented model (after): RMSE (m), mean over rounds",
+        ("controller", "vehicle", "effects", "z before", "z after", "z change", "3-D before", "3-D after",
+         "3-D change"),
+        tuple(rows),
+    )
+
+
 def reduction_table(baseline: RunResult, reductions: dict[str, dict[str, dict[str, Reduction]]]) -> Table:
     keys = (
         ("all.z_m", "z"),

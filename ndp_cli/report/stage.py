@@ -242,6 +242,13 @@ def build_report(inputs: Sequence[str | Path], options: ReportOptions, *, overwr
                     (sections.Figure(fig, "Adapted gain on the network's force per axis (x dotted, y dashed, z "
                                           "solid) and the residual observer's offset z and drag x over time, each "
                                           "round a colour; shaded: downwash zone of round 1."),)))
+            aug = sections.augmented_table(ordered)
+            if aug is not None:
+                secs.append(sections.Section(
+                    "Augmented model: before and after",
+                    ("The same controller flown with the nominal vehicle and with the vehicle file's effects in "
+                     "its NMPC (the effects named by `ndp diagnose`, with their intervals, are in its section).",),
+                    (aug,)))
             secs.append(sections.Section("Rounds", (), (sections.rounds_table(ordered),)))
         for sw in sweeps:
             secs.append(_sweep_section(sw, fig_dir, rel))

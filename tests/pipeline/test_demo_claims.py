@@ -50,4 +50,12 @@ def test_default_demo_beats_the_paper_with_a_field_that_matches_the_air(tmp_path
     for controller in ("nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive"):
         assert mean(controller, key="jump.jump_m") <= mean("nmpc", key="jump.jump_m"), controller
     assert s["ndp-nmpc-adaptive"]["adaptation_fallbacks"] == {lower: 0, upper: 0}
+    # the discrepancy loop in flight: diagnose names the rotor drag of the campaign's flights, the labels are the
+    # residual beyond it, and with it in their NMPC the upper vehicle's 3-D error falls by more than half
+    d = result.diagnosis
+    assert "rotor_drag" in d["verdict"] and "downwash" in d["verdict"], d
+    drag = next(e for e in d["named"] if e["name"] == "rotor_drag")
+    assert 0.85 * 0.4 <= drag["parameters"]["d_xy_nspm"]["value"] <= 1.15 * 0.4  # the SITL's 0.4 N s/m
+    for controller, vehicles in d["before_after"].items():
+        assert vehicles[upper]["xyz_m_after"] <= 0.5 * vehicles[upper]["xyz_m_before"], (controller, vehicles)
     assert max(result.stage_wall_s.values()) < 600 and sum(result.stage_wall_s.values()) < 600

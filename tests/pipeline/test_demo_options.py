@@ -12,6 +12,7 @@ def test_shipped_demo_pipeline_trains_on_unbiased_labels_with_balanced_batches()
     assert o.train_focus_weight == DemoOptions().train_focus_weight > 1.0
     assert o.campaign_s == DemoOptions().campaign_s and o.fly_gamma in o.gammas
     assert o.campaign_style == "cover" and o.plan.name == "paper_experiment.toml"  # designed from the plan
+    assert o.diagnose and o.augmented_controllers == ("nmpc", "ndp-nmpc")  # the discrepancy loop closes in flight
     assert load_demo_options(PIPELINES / "demo.toml", campaign_s=60.0).campaign_s == 60.0
 
 
@@ -24,6 +25,8 @@ def test_demo_options_refuse_bad_values(tmp_path):
         DemoOptions(campaign_s=10.0)
     with pytest.raises(InputDataError, match="campaign_style"):
         DemoOptions(campaign_style="pilots")
+    with pytest.raises(InputDataError, match="augmented_controllers"):
+        DemoOptions(controllers=("nmpc", "ndp-nmpc"), augmented_controllers=("nmpc-observer",))
 
 
 def test_demo_flies_every_controller_and_refuses_other_sets():
