@@ -17,7 +17,6 @@ SITL's truth file.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from typing import Any
 from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.tomlio import read_toml
+from ndp_cli.pipeline.timing import StageTimer
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 DEFAULT_PLAN = PIPELINES / "paper_experiment.toml"
@@ -135,15 +135,8 @@ def run_demo(options: DemoOptions = DemoOptions(),
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda stage, msg: None)
-    walls: dict[str, float] = {}
-
-    def timed(stage: str, fn: Callable[[], Any]) -> Any:
-        say(stage, "start")
-        t0 = time.perf_counter()
-        value = fn()
-        walls[stage] = time.perf_counter() - t0
-        say(stage, f"done in {walls[stage]:.1f} s")
-        return value
+    timed = StageTimer(say)
+    walls = timed.walls
 
     campaign_opts = CampaignOptions(duration_s=options.campaign_s, seed=options.seed, formats=("mcap",),
                                     style=options.campaign_style,

@@ -13,13 +13,13 @@ function and reads only the previous stage's artifact; nothing reads the SITL's 
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
+from ndp_cli.pipeline.timing import StageTimer
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 STACK_PLAN = PIPELINES / "stack3.toml"
@@ -70,15 +70,8 @@ def run_swarm(options: SwarmOptions = SwarmOptions(),
     out.mkdir(parents=True, exist_ok=True)
     n = len(load_plan(options.plan).vehicles)
     say = progress or (lambda stage, msg: None)
-    walls: dict[str, float] = {}
-
-    def timed(stage: str, fn: Callable[[], Any]) -> Any:
-        say(stage, "start")
-        t0 = time.perf_counter()
-        value = fn()
-        walls[stage] = time.perf_counter() - t0
-        say(stage, f"done in {walls[stage]:.1f} s")
-        return value
+    timed = StageTimer(say)
+    walls = timed.walls
 
     campaign_opts = CampaignOptions(duration_s=options.campaign_s, seed=options.seed, formats=("mcap",),
                                     style="cover", cover_plan=str(options.plan), vehicles=n)
