@@ -23,6 +23,21 @@ from ndp_cli.logs.streams import (
 )
 
 
+def request_recording_streams(client) -> None:
+    """Trim a connected client's streams to what a recording keeps and needs.
+
+    ODOMETRY carries the pose, so ATTITUDE, ATTITUDE_QUATERNION and LOCAL_POSITION_NED are
+    stopped; the landed state comes at 10 Hz and heartbeats at 5 Hz.
+    """
+    from ndp_cli.link.dialect import mavlink
+
+    for msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                   mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        client.set_message_interval(msg_id, None)
+    client.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0)
+    client.set_message_interval(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 5.0)
+
+
 class StreamRecorder:
     def __init__(self, client, ns: str):
         self.client = client

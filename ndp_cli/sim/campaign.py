@@ -161,8 +161,7 @@ def _fly(folder: Path, plan: FlightPlan, scen: Scenario, opts: CampaignOptions, 
     """Fly ``plan`` with one position pilot per vehicle; return the recorded streams, the SITL's report and the
     closest approach (m). The SITL writes its truth file into ``folder``."""
     from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
-    from ndp_cli.link.dialect import mavlink
-    from ndp_cli.link.recorder import StreamRecorder
+    from ndp_cli.link.recorder import StreamRecorder, request_recording_streams
     from ndp_cli.sim.server import Ports, SitlProcess
 
     paths = [FlightPath(plan, v) for v in plan.vehicles]
@@ -189,11 +188,7 @@ def _fly(folder: Path, plan: FlightPlan, scen: Scenario, opts: CampaignOptions, 
     try:
         for c in clients:
             c.connect(10.0)
-            for msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                           mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
-                c.set_message_interval(msg_id, None)
-            c.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0)
-            c.set_message_interval(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 5.0)
+            request_recording_streams(c)
         recorders = [StreamRecorder(c, v.name) for c, v in zip(clients, plan.vehicles, strict=True)]
         pilots = [PositionPilot() for _ in clients]
         for c in clients:

@@ -31,8 +31,7 @@ def fly_references(
 ) -> list[VehicleStreams]:
     """Fly ``references`` (one per vehicle of ``scenario``) for ``duration_s``, land, and return the streams."""
     from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
-    from ndp_cli.link.dialect import mavlink
-    from ndp_cli.link.recorder import StreamRecorder
+    from ndp_cli.link.recorder import StreamRecorder, request_recording_streams
     from ndp_cli.sim.server import Ports, SitlProcess
 
     if len(references) != scenario.vehicles:
@@ -47,11 +46,7 @@ def fly_references(
     try:
         for c in clients:
             c.connect(10.0)
-            for msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                           mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
-                c.set_message_interval(msg_id, None)
-            c.set_message_interval(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0)
-            c.set_message_interval(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 5.0)
+            request_recording_streams(c)
         recorders = [StreamRecorder(c, n) for c, n in zip(clients, names, strict=True)]
         pilots = [PositionPilot() for _ in clients]
         for c in clients:
