@@ -573,7 +573,11 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
     """Fly each round as an independent lockstep SITL task on ``executor``; the same run folder as :func:`fly`.
 
     Rounds are deterministic for their seed, so the numbers equal a sequential
-    :func:`fly` of the same rounds. Needs the in-process lockstep SITL.
+    :func:`fly` of the same rounds. Needs the in-process lockstep SITL. Every round
+    flies (they run at once); a round that ended in a failsafe or abort, or a task
+    that failed, makes the run "failed", and a failed run goes beside a complete
+    one at ``out`` as :func:`fly` does. When no round could be flown at all the
+    error is the whole answer and nothing is written.
     """
     import json
     import shutil
@@ -589,33 +593,50 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
     extra = {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k in TASK_FIELDS
              if (v := getattr(options, k)) is not None and v != getattr(FlyOptions(), k)}
     out = Path(out)
+    owned = _owned_inputs(plan_path, options)
     rounds = range(options.first_round, options.first_round + plan.rounds)
-    check_output_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite)
-    with atomic_dir(out, _owned_inputs(plan_path, options), stage=STAGE, overwrite=overwrite) as tmp:
-        work = tmp / "tasks"
-        tasks = [Task(f"round_{r:02d}", "ndp_cli.fly.tasks:fly_round",
-                      {"plan": str(Path(plan_path).resolve()), "controller": options.controller,
-                       "model": str(options.model) if options.model else None, "round": r, "seed": options.seed,
-                       **extra}, work / f"round_{r:02d}") for r in rounds]
-        results = executor.run(tasks)
-        failed = [res for res in results if res.status == "failed"]
-        if failed:
-            raise NdpError(f"{len(failed)} round(s) failed: " + "; ".join(f"{f.key}: {f.error}" for f in failed),
-                           field="rounds")
-        round_metrics = []
-        for r in rounds:
-            name = f"round_{r:02d}"
-            shutil.move(str(work / name / "rounds" / name), str(tmp / "rounds" / name))
-            rm = json.loads((tmp / "rounds" / name / outputs.METRICS_NAME).read_text())
-            rm["round"], rm["seed"] = r, options.seed + r - 1
-            round_metrics.append(rm)
-            if on_round is not None:
-                on_round(r, rm)
-        shutil.rmtree(work)
-        inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
-        manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry,
-                                             "sitl-inprocess-lockstep-tasks", False, effects_entry=effects_entry)
-    return FlyResult(out, manifest, summary, False)
+    check_output_dir(out, owned, stage=STAGE, overwrite=overwrite)
+    written = out
+    failures: list[str] = []
+    try:
+        with atomic_dir(out, owned, stage=STAGE, overwrite=overwrite) as tmp:
+            work = tmp / "tasks"
+            tasks = [Task(f"round_{r:02d}", "ndp_cli.fly.tasks:fly_run_round",
+                          {"plan": str(Path(plan_path).resolve()), "controller": options.controller,
+                           "model": str(options.model) if options.model else None, "round": r,
+                           "seed": options.seed, **extra}, work / f"round_{r:02d}") for r in rounds]
+            results = {res.key: res for res in executor.run(tasks)}
+            if all(res.status == "failed" for res in results.values()):
+                raise NdpError(f"{len(results)} round(s) failed: "
+                               + "; ".join(f"{k}: {res.error}" for k, res in results.items()), field="rounds")
+            round_metrics = []
+            for r in rounds:
+                name = f"round_{r:02d}"
+                if results[name].status == "failed":
+                    failures.append(f"round {r}: not flown: {results[name].error}")
+                    continue
+                shutil.move(str(work / name / "rounds" / name), str(tmp / "rounds" / name))
+                rm = json.loads((tmp / "rounds" / name / outputs.METRICS_NAME).read_text())
+                rm["round"], rm["seed"] = r, options.seed + r - 1
+                round_metrics.append(rm)
+                failures += [f"round {r}: {reason}" for reason in rm.get("failure", [])]
+                if on_round is not None:
+                    on_round(r, rm)
+            shutil.rmtree(work)
+            inputs = [plan.source] if plan.source and Path(plan.source).is_file() else []
+            status = "failed" if failures else "complete"
+            manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry,
+                                                 "sitl-inprocess-lockstep-tasks", False, status, failures,
+                                                 effects_entry)
+            if status != "complete" and not overwrite and is_complete_run(out):
+                written = _beside(out)  # a failed run never replaces a complete one
+                with atomic_dir(written, owned, stage=STAGE) as staging:
+                    for item in tmp.iterdir():
+                        os.replace(item, staging / item.name)
+                raise _WroteBeside
+    except _WroteBeside:
+        pass
+    return FlyResult(written, manifest, summary, False, status, tuple(failures))
 
 
 class FlyInterrupted(KeyboardInterrupt):

@@ -9,14 +9,8 @@ from ndp_cli.errors import NdpError
 from ndp_cli.execution.sweep import register_stage
 
 
-def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = None, round: int = 1,  # noqa: A002
-              seed: int = 1, **options: Any) -> dict:
-    """Fly round ``round`` of ``plan`` (seed ``seed + round - 1``) into ``out_dir``; its metrics, flat.
-
-    Keys: ``<vehicle>.<metric>`` (``report.metrics.flatten`` names), ``lower.<metric>`` for the lower vehicle,
-    ``wall_s``. Extra keyword options are the :class:`~ndp_cli.fly.stage.FlyOptions` fields in
-    :data:`~ndp_cli.fly.stage.TASK_FIELDS`; anything else (``connect``, ``arm``, a transport or a bus) is refused.
-    """
+def _fly_task_round(out_dir: Path, plan: str, controller: str, model: str | None, round: int,  # noqa: A002
+                    seed: int, options: dict[str, Any]):
     from ndp_cli.fly.stage import TASK_FIELDS, FlyOptions, fly
 
     allowed = set(TASK_FIELDS)
@@ -28,8 +22,20 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
             options[name] = Path(options[name])
     opts = FlyOptions(controller=controller, model=Path(model) if model else None, rounds=1, sitl=True,
                       lockstep=True, transport="inprocess", seed=int(seed), first_round=int(round), **options)
-    result = fly(plan, out_dir, opts)
-    if not result.ok:  # the task fails, with the reason; the run folder stays for inspection
+    return fly(plan, out_dir, opts)
+
+
+def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = None, round: int = 1,  # noqa: A002
+              seed: int = 1, **options: Any) -> dict:
+    """Fly round ``round`` of ``plan`` (seed ``seed + round - 1``) into ``out_dir``; its metrics, flat.
+
+    Keys: ``<vehicle>.<metric>`` (``report.metrics.flatten`` names), ``lower.<metric>`` for the lower vehicle,
+    ``wall_s``. Extra keyword options are the :class:`~ndp_cli.fly.stage.FlyOptions` fields in
+    :data:`~ndp_cli.fly.stage.TASK_FIELDS`; anything else (``connect``, ``arm``, a transport or a bus) is refused.
+    A round that ended in a failsafe or an abort fails the task, with the reason.
+    """
+    result = _fly_task_round(out_dir, plan, controller, model, round, seed, options)
+    if not result.ok:  # the task fails, with the reason
         raise NdpError(f"round {round} {result.status}: {'; '.join(result.failure)}", path=result.out)
     out: dict[str, float] = {}
     for name, v in result.summary["vehicles"].items():
@@ -44,6 +50,14 @@ def fly_round(out_dir: Path, plan: str, controller: str, model: str | None = Non
     rm = json.loads(next((Path(out_dir) / "rounds").glob("round_*/metrics.json")).read_text())
     out["wall_s"] = float(rm["wall_s"])
     return out
+
+
+def fly_run_round(out_dir: Path, plan: str, controller: str, model: str | None = None, round: int = 1,  # noqa: A002
+                  seed: int = 1, **options: Any) -> dict:
+    """One round of ``ndp fly --executor``: as :func:`fly_round`, but a round that ended in a failsafe or an
+    abort comes back with its folder, its status and reasons, for the run to report (and go beside a good one)."""
+    result = _fly_task_round(out_dir, plan, controller, model, round, seed, options)
+    return {"status": result.status, "failure": list(result.failure)}
 
 
 register_stage("fly", "ndp_cli.fly.tasks:fly_round")

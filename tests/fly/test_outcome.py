@@ -124,3 +124,24 @@ def test_a_vehicle_left_armed_fails_the_round():
                         still_armed=("uav1",))
     assert round_status(armed) == "failed"
     assert round_failures(armed) == ["uav1: not_landed (armed=True)", "uav1: still armed at the end of the round"]
+
+
+def test_rounds_on_an_executor_fail_honestly_and_go_beside_a_complete_run(short_plan, tmp_path, failing_nmpc):
+    """``ndp fly --executor``: a round that ends in a failsafe makes the run failed (exit 3), kept beside a
+    complete earlier run, with the failed round's own folder and reasons."""
+    from ndp_cli.cli import app
+
+    out = tmp_path / "run"
+    good = _complete_run_stub(out)
+    failing_nmpc["after"] = 200
+    r = CliRunner().invoke(app, ["fly", str(short_plan), "--sitl", "--lockstep", "--executor", "local",
+                                 "--workers", "1", "--out", str(out)])
+    assert r.exit_code == 3, r.output
+    beside = tmp_path / "run.failed"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == good  # the complete run is untouched
+    s = _summary(beside)
+    assert s["status"] == "failed" and not is_complete_run(beside)
+    assert s["failure"] and all("failsafe_hold" in f for f in s["failure"]), s["failure"]
+    assert not (beside / "tasks").exists()
+    rm = json.loads((beside / "rounds" / "round_01" / "metrics.json").read_text())
+    assert rm["status"] == "failed" and rm["still_armed"] == []
