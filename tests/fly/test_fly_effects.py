@@ -138,7 +138,12 @@ def test_sitl_hidden_drag_is_named_and_the_augmented_model_tracks_better(tmp_pat
     scenario = write_plan(tmp_path, "[disturbances.downwash]\nenabled = false\n", "scenario.toml")
     nominal = fly(plan, tmp_path / "nominal", FlyOptions(scenario=scenario))
     diag = _diagnose_flight(nominal.out, tmp_path, "nominal")
-    assert [e.name for e in diag.named] == ["rotor_drag"]
+    names = [e.name for e in diag.named]
+    # the drag first; the SITL's motors also lag their commands (0.05 s) and the vehicle file declares no
+    # time constant, so motor lag, found against the setpoints, may follow at its value
+    assert names[0] == "rotor_drag" and set(names[1:]) <= {"motor_lag"}, names
+    for e in diag.named[1:]:
+        assert e.parameters["time_constant_s"]["value"] == pytest.approx(0.05, rel=0.25)
     d_xy = diag.named[0].parameters["d_xy_nspm"]["value"]
     assert 0.3 < d_xy < 0.5  # the SITL's 0.4 N s/m, scaled with the rotor speed
     aug = tmp_path / "nominal_diag" / "augmented_model.toml"
