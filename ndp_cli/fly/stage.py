@@ -425,10 +425,7 @@ def fly(
             manifest, summary = _write_run_files(tmp, plan, options, round_metrics, inputs, model_entry, mode,
                                                  interrupted, status, failures, effects_entry)
             if status != "complete" and not overwrite and is_complete_run(out):
-                written = _beside(out)  # a failed run never replaces a complete one
-                with atomic_dir(written, owned, stage=STAGE) as staging:
-                    for item in tmp.iterdir():
-                        os.replace(item, staging / item.name)
+                written = _move_beside(tmp, out, owned)  # a failed run never replaces a complete one
                 raise _WroteBeside
     except _WroteBeside:
         pass
@@ -485,6 +482,15 @@ def is_complete_run(folder: str | Path) -> bool:
     if not isinstance(manifest, dict) or manifest.get("stage") != STAGE:
         return False
     return manifest.get("status", "interrupted" if manifest.get("interrupted") else "complete") == "complete"
+
+
+def _move_beside(staged: Path, out: Path, owned: list[Any]) -> Path:
+    """Put a staged run that did not complete beside the complete one at ``out``; where it went."""
+    written = _beside(out)
+    with atomic_dir(written, owned, stage=STAGE) as staging:
+        for item in staged.iterdir():
+            os.replace(item, staging / item.name)
+    return written
 
 
 def _beside(out: Path) -> Path:
@@ -629,10 +635,7 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
                                                  "sitl-inprocess-lockstep-tasks", False, status, failures,
                                                  effects_entry)
             if status != "complete" and not overwrite and is_complete_run(out):
-                written = _beside(out)  # a failed run never replaces a complete one
-                with atomic_dir(written, owned, stage=STAGE) as staging:
-                    for item in tmp.iterdir():
-                        os.replace(item, staging / item.name)
+                written = _move_beside(tmp, out, owned)  # a failed run never replaces a complete one
                 raise _WroteBeside
     except _WroteBeside:
         pass
