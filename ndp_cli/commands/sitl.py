@@ -150,12 +150,13 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Output folder for the recordings."),
         scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML (default: built-in)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the recordings' noise."),
+        overwrite: bool = overwrite_option(),
     ) -> None:
         """Write load-cell and bifilar recordings of the SITL's true vehicle, as `ndp sysid` reads them."""
         from ndp_cli.sim.scenario import load_scenario
         from ndp_cli.sim.sysid_data import SysidDataOptions, write_sysid_data
 
-        result = write_sysid_data(out, load_scenario(scenario), SysidDataOptions(seed=seed))
+        result = write_sysid_data(out, load_scenario(scenario), SysidDataOptions(seed=seed), overwrite=overwrite)
         for path in result.loadcell:
             console.print(f"load cell: {path}")
         for axis, path in result.bifilar.items():

@@ -54,6 +54,23 @@ def test_sysid_data_command_writes_recordings_sysid_reads(tmp_path):
 
     truth = load_vehicle(out / "truth" / "vehicle.toml")
     assert truth.k_t_n_per_krpm2 == pytest.approx(2.8158e-2 * 0.97)
+    def recordings():  # every file but the manifest (its creation time)
+        return {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "manifest.json"}
+
+    first = recordings()
+    again = CliRunner().invoke(app, ["sitl", "sysid-data", "--out", str(out), "--scenario", str(scen)])
+    assert again.exit_code == 0, again.output  # its own folder is replaced, with the same recordings
+    assert recordings() == first
+
+
+def test_sysid_data_never_writes_into_a_folder_it_did_not_write(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("a researcher's own file")
+    res = CliRunner().invoke(app, ["sitl", "sysid-data", "--out", str(out)])
+    assert res.exit_code == 2 and res.output.count("ERROR:") == 1 and "--overwrite" in res.output, res.output
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["mine"]  # nothing left beside it
 
 
 def test_collect_rejects_bad_formats(tmp_path):
