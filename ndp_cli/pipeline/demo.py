@@ -16,8 +16,11 @@ SITL's truth file.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Callable
+import os
+import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -118,11 +121,79 @@ class DemoResult:
     diagnosis: dict[str, Any] | None = None  # the named effects, and each augmented controller before and after
 
 
+DEMO_RECORD = "demo.json"  # written last: a folder that holds it holds a finished demo
+
+
+def _written_by_demo(name: str) -> bool:
+    return name in ("campaign", "flight", "diagnose", "labels", "train", "report", DEMO_RECORD) or \
+        name.startswith("fly_")
+
+
+def _failed_path(out: Path) -> Path:
+    for k in range(1, 10_000):
+        candidate = out.with_name(f"{out.name}.failed" + (f"-{k}" if k > 1 else ""))
+        if not os.path.lexists(candidate):
+            return candidate
+    raise InputDataError("too many failed demos beside it; remove some", path=out)
+
+
+def _drop_previous(out: Path, previous: Path) -> None:
+    """After a finished demo: the previous demo's folders go; anything else in it comes back into ``out``."""
+    for item in sorted(previous.iterdir()):
+        if _written_by_demo(item.name) and item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        elif _written_by_demo(item.name):
+            item.unlink()
+        elif not os.path.lexists(out / item.name):
+            os.replace(item, out / item.name)
+    with contextlib.suppress(OSError):
+        previous.rmdir()  # left in place when something could not go back
+
+
+def _restore_previous(out: Path, previous: Path) -> None:
+    """After a failed or killed demo: its partial folder goes beside, the previous demo comes back."""
+    if os.path.lexists(out):
+        os.replace(out, _failed_path(out))
+    os.replace(previous, out)
+
+
+@contextlib.contextmanager
+def _keep_previous(out: Path) -> Iterator[None]:
+    previous = out.with_name(f"{out.name}.previous")
+    if previous.is_dir():  # a demo killed before it finished or before it cleaned up
+        if (out / DEMO_RECORD).is_file():
+            _drop_previous(out, previous)
+        else:
+            _restore_previous(out, previous)
+    if os.path.lexists(previous):
+        raise InputDataError(f"{previous} holds files that could not go back into the demo folder; move them",
+                             path=out)
+    kept = (out / DEMO_RECORD).is_file()
+    if kept:
+        os.replace(out, previous)
+    try:
+        yield
+    except BaseException:
+        if kept:
+            _restore_previous(out, previous)
+        raise
+    if kept:
+        _drop_previous(out, previous)
+
+
 def run_demo(options: DemoOptions = DemoOptions(),
              progress: Callable[[str, str], None] | None = None,
              campaign_progress: Callable[[float, float], None] | None = None) -> DemoResult:
     """Run every stage; ``progress(stage, message)`` is called as each starts and ends (and per round flown),
-    ``campaign_progress(simulated_s, total_s)`` every 2 s of the campaign."""
+    ``campaign_progress(simulated_s, total_s)`` every 2 s of the campaign. A complete demo already at
+    ``options.out`` is kept until this one completes (module docstring)."""
+    out = Path(options.out)
+    with _keep_previous(out):
+        return _run_stages(out, options, progress, campaign_progress)
+
+
+def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], None] | None,
+                campaign_progress: Callable[[float, float], None] | None) -> DemoResult:
     from ndp_cli.fly.stage import FlyOptions, compare, free_port_base
     from ndp_cli.fly.stage import fly as fly_stage
     from ndp_cli.labels.label import LabelOptions, label
@@ -132,7 +203,6 @@ def run_demo(options: DemoOptions = DemoOptions(),
     from ndp_cli.report.stage import ReportOptions, build_report
     from ndp_cli.sim.campaign import CampaignOptions, run_campaign
 
-    out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda stage, msg: None)
     timed = StageTimer(say)
@@ -220,7 +290,7 @@ def run_demo(options: DemoOptions = DemoOptions(),
     report = timed("report", lambda: build_report(
         runs + [out / "train"] + extra,
         ReportOptions(out=out / "report", baseline="nmpc", title=f"ndp demo: {names}")))
-    write_json_atomic(out / "demo.json", {
+    write_json_atomic(out / DEMO_RECORD, {
         "comparison": comparison, "comparisons": comparisons, "controllers": list(options.controllers),
         "adaptation_fallbacks": {c: s["adaptation_fallbacks"] for c, s in summaries.items()
                                  if "adaptation_fallbacks" in s},
