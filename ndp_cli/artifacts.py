@@ -89,6 +89,15 @@ def aside_path(target: Path) -> Path:
     return target.parent / f".{target.name}{_ASIDE_SUFFIX}"
 
 
+def failed_beside(target: Path) -> Path:
+    """A free path next to ``target`` for a run that must not replace it: ``T.failed``, ``T.failed-2``, ..."""
+    for k in range(1, 10_000):
+        candidate = target.with_name(f"{target.name}.failed" + (f"-{k}" if k > 1 else ""))
+        if not os.path.lexists(candidate):
+            return candidate
+    raise ArtifactError("too many failed runs beside it; remove some", path=target)
+
+
 def recover(target: str | Path) -> None:
     """Finish a swap that a killed process left half done, and remove its dead staging folders.
 

@@ -30,8 +30,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import atomic_dir, check_output_dir, make_manifest, sha256_file, write_json_atomic
-from ndp_cli.errors import ArtifactError, InputDataError, NdpError
+from ndp_cli.artifacts import atomic_dir, check_output_dir, failed_beside, make_manifest, sha256_file, write_json_atomic
+from ndp_cli.errors import InputDataError, NdpError
 from ndp_cli.fly import outputs
 from ndp_cli.fly.bus import LocalBus, UdpBus
 from ndp_cli.fly.controller import CONTROLLERS, NETWORK_CONTROLLERS, ControllerOptions, VehicleController
@@ -486,20 +486,11 @@ def is_complete_run(folder: str | Path) -> bool:
 
 def _move_beside(staged: Path, out: Path, owned: list[Any]) -> Path:
     """Put a staged run that did not complete beside the complete one at ``out``; where it went."""
-    written = _beside(out)
+    written = failed_beside(out)
     with atomic_dir(written, owned, stage=STAGE) as staging:
         for item in staged.iterdir():
             os.replace(item, staging / item.name)
     return written
-
-
-def _beside(out: Path) -> Path:
-    """A new folder next to ``out`` for a run that must not replace it: ``out.failed``, ``out.failed-2``, ..."""
-    for k in range(1, 10_000):
-        candidate = out.with_name(f"{out.name}.failed" + (f"-{k}" if k > 1 else ""))
-        if not os.path.lexists(candidate):
-            return candidate
-    raise ArtifactError("too many failed runs beside it; remove some", path=out)
 
 
 def _predictor(plan: FlightPlan, options: FlyOptions) -> tuple[DownwashPredictor | None, dict | None]:

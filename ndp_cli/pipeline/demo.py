@@ -24,7 +24,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import write_json_atomic
+from ndp_cli.artifacts import failed_beside, write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.tomlio import read_toml
 from ndp_cli.pipeline.timing import StageTimer
@@ -129,14 +129,6 @@ def _written_by_demo(name: str) -> bool:
         name.startswith("fly_")
 
 
-def _failed_path(out: Path) -> Path:
-    for k in range(1, 10_000):
-        candidate = out.with_name(f"{out.name}.failed" + (f"-{k}" if k > 1 else ""))
-        if not os.path.lexists(candidate):
-            return candidate
-    raise InputDataError("too many failed demos beside it; remove some", path=out)
-
-
 def _drop_previous(out: Path, previous: Path) -> None:
     """After a finished demo: the previous demo's folders go; anything else in it comes back into ``out``."""
     for item in sorted(previous.iterdir()):
@@ -153,7 +145,7 @@ def _drop_previous(out: Path, previous: Path) -> None:
 def _restore_previous(out: Path, previous: Path) -> None:
     """After a failed or killed demo: its partial folder goes beside, the previous demo comes back."""
     if os.path.lexists(out):
-        os.replace(out, _failed_path(out))
+        os.replace(out, failed_beside(out))
     os.replace(previous, out)
 
 
