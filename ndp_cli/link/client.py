@@ -334,6 +334,20 @@ def lockstep_advance(clients: list[Px4Client], frame: int, timeout_s: float = 10
     lockstep_wait(clients, frame, timeout_s)
 
 
+def lockstep_land(clients: list[Px4Client], frame: int, frame_dt_s: float, timeout_s: float,
+                  frames_per_grant: int = 10) -> int:
+    """Command every client to land and advance the world until none is armed or ``timeout_s`` of simulated
+    time has passed; returns the last frame granted."""
+    for c in clients:
+        c.land()
+    waited_s = 0.0
+    while waited_s < timeout_s and any(c.state.armed for c in clients):
+        frame += frames_per_grant
+        lockstep_advance(clients, frame)
+        waited_s += frames_per_grant * frame_dt_s
+    return frame
+
+
 def lockstep_wait(clients: list[Px4Client], frame: int, timeout_s: float = 10.0) -> None:
     """Wait until the world has reached ``frame`` (granted before) for every client."""
     for c in clients:

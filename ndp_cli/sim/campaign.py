@@ -160,7 +160,7 @@ def _fly(folder: Path, plan: FlightPlan, scen: Scenario, opts: CampaignOptions, 
          progress: Callable[[float, float], None] | None):
     """Fly ``plan`` with one position pilot per vehicle; return the recorded streams, the SITL's report and the
     closest approach (m). The SITL writes its truth file into ``folder``."""
-    from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
+    from ndp_cli.link.client import Px4Client, lockstep_land, lockstep_wait
     from ndp_cli.link.recorder import StreamRecorder, request_recording_streams
     from ndp_cli.sim.server import Ports, SitlProcess
 
@@ -177,13 +177,7 @@ def _fly(folder: Path, plan: FlightPlan, scen: Scenario, opts: CampaignOptions, 
 
     def land_all() -> None:
         nonlocal frame
-        for c in clients:
-            c.land()
-        t_land = 0.0
-        while t_land < opts.land_timeout_s and any(c.state.armed for c in clients):
-            frame += 10
-            lockstep_advance(clients, frame)
-            t_land += 10 * dt
+        frame = lockstep_land(clients, frame, dt, opts.land_timeout_s)
 
     try:
         for c in clients:

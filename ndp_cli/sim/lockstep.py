@@ -30,7 +30,7 @@ def fly_references(
     land_timeout_s: float = 20.0,
 ) -> list[VehicleStreams]:
     """Fly ``references`` (one per vehicle of ``scenario``) for ``duration_s``, land, and return the streams."""
-    from ndp_cli.link.client import Px4Client, lockstep_advance, lockstep_wait
+    from ndp_cli.link.client import Px4Client, lockstep_land, lockstep_wait
     from ndp_cli.link.recorder import StreamRecorder, request_recording_streams
     from ndp_cli.sim.server import Ports, SitlProcess
 
@@ -63,13 +63,7 @@ def fly_references(
                     c.set_body_rates(rates, thrust)
                     c.grant(frame)
             lockstep_wait(clients, frame)
-        for c in clients:
-            c.land()
-        waited = 0.0
-        while waited < land_timeout_s and any(c.state.armed for c in clients):
-            frame += 10
-            lockstep_advance(clients, frame)
-            waited += 10 * dt
+        frame = lockstep_land(clients, frame, dt, land_timeout_s)
         for r in recorders:
             r.recording = False
         streams = [r.streams() for r in recorders]
