@@ -592,7 +592,6 @@ def fly_rounds_on(executor: Any, plan_path: str | Path, out: str | Path, options
     out = Path(out)
     owned = _owned_inputs(plan_path, options)
     rounds = range(options.first_round, options.first_round + plan.rounds)
-    check_output_dir(out, owned, stage=STAGE, overwrite=overwrite)
     written = out
     failures: list[str] = []
     try:
