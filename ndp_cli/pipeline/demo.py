@@ -16,17 +16,15 @@ SITL's truth file.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import os
-import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ndp_cli.artifacts import failed_beside, write_json_atomic
+from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.tomlio import read_toml
+from ndp_cli.pipeline.folder import kept_until_done
 from ndp_cli.pipeline.timing import StageTimer
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
@@ -124,63 +122,14 @@ class DemoResult:
 DEMO_RECORD = "demo.json"  # written last: a folder that holds it holds a finished demo
 
 
-def _written_by_demo(name: str) -> bool:
-    return name in ("campaign", "flight", "diagnose", "labels", "train", "report", DEMO_RECORD) or \
-        name.startswith("fly_")
-
-
-def _drop_previous(out: Path, previous: Path) -> None:
-    """After a finished demo: the previous demo's folders go; anything else in it comes back into ``out``."""
-    for item in sorted(previous.iterdir()):
-        if _written_by_demo(item.name) and item.is_dir() and not item.is_symlink():
-            shutil.rmtree(item)
-        elif _written_by_demo(item.name):
-            item.unlink()
-        elif not os.path.lexists(out / item.name):
-            os.replace(item, out / item.name)
-    with contextlib.suppress(OSError):
-        previous.rmdir()  # left in place when something could not go back
-
-
-def _restore_previous(out: Path, previous: Path) -> None:
-    """After a failed or killed demo: its partial folder goes beside, the previous demo comes back."""
-    if os.path.lexists(out):
-        os.replace(out, failed_beside(out))
-    os.replace(previous, out)
-
-
-@contextlib.contextmanager
-def _keep_previous(out: Path) -> Iterator[None]:
-    previous = out.with_name(f"{out.name}.previous")
-    if previous.is_dir():  # a demo killed before it finished or before it cleaned up
-        if (out / DEMO_RECORD).is_file():
-            _drop_previous(out, previous)
-        else:
-            _restore_previous(out, previous)
-    if os.path.lexists(previous):
-        raise InputDataError(f"{previous} holds files that could not go back into the demo folder; move them",
-                             path=out)
-    kept = (out / DEMO_RECORD).is_file()
-    if kept:
-        os.replace(out, previous)
-    try:
-        yield
-    except BaseException:
-        if kept:
-            _restore_previous(out, previous)
-        raise
-    if kept:
-        _drop_previous(out, previous)
-
-
 def run_demo(options: DemoOptions = DemoOptions(),
              progress: Callable[[str, str], None] | None = None,
              campaign_progress: Callable[[float, float], None] | None = None) -> DemoResult:
     """Run every stage; ``progress(stage, message)`` is called as each starts and ends (and per round flown),
     ``campaign_progress(simulated_s, total_s)`` every 2 s of the campaign. A complete demo already at
-    ``options.out`` is kept until this one completes (module docstring)."""
+    ``options.out`` is kept until this one completes."""
     out = Path(options.out)
-    with _keep_previous(out):
+    with kept_until_done(out, DEMO_RECORD):
         return _run_stages(out, options, progress, campaign_progress)
 
 

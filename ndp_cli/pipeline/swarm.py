@@ -8,6 +8,7 @@ NMPC and NDP-NMPC (the sum over the gated neighbours, one batch a step) in the l
 SITL (``fly_nmpc/``, ``fly_ndp-nmpc/``) -> the reduction of every vehicle that spent time
 in a downwash zone -> ``ndp report`` (``report/``). Each stage is called as a Python
 function and reads only the previous stage's artifact; nothing reads the SITL's truth.
+A failed run never replaces a complete one (:func:`ndp_cli.pipeline.folder.kept_until_done`).
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ from typing import Any
 
 from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
+from ndp_cli.pipeline.folder import kept_until_done
 from ndp_cli.pipeline.timing import StageTimer
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 STACK_PLAN = PIPELINES / "stack3.toml"
+SWARM_RECORD = "swarm.json"  # written last
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +58,14 @@ class SwarmResult:
 
 def run_swarm(options: SwarmOptions = SwarmOptions(),
               progress: Callable[[str, str], None] | None = None) -> SwarmResult:
-    """Run every stage; ``progress(stage, message)`` as each starts and ends."""
+    """Run every stage; ``progress(stage, message)`` as each starts and ends. A complete run already at
+    ``options.out`` is kept until this one completes."""
+    out = Path(options.out)
+    with kept_until_done(out, SWARM_RECORD):
+        return _run_stages(out, options, progress)
+
+
+def _run_stages(out: Path, options: SwarmOptions, progress: Callable[[str, str], None] | None) -> SwarmResult:
     from ndp_cli.fly.plan import load_plan
     from ndp_cli.fly.stage import FlyOptions, compare_vehicles, free_port_base
     from ndp_cli.fly.stage import fly as fly_stage
@@ -66,7 +76,6 @@ def run_swarm(options: SwarmOptions = SwarmOptions(),
     from ndp_cli.report.stage import ReportOptions, build_report
     from ndp_cli.sim.campaign import CampaignOptions, run_campaign
 
-    out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     n = len(load_plan(options.plan).vehicles)
     say = progress or (lambda stage, msg: None)
@@ -103,7 +112,7 @@ def run_swarm(options: SwarmOptions = SwarmOptions(),
         [out / "fly_nmpc", out / "fly_ndp-nmpc", out / "train"],
         ReportOptions(out=out / "report", baseline="nmpc", title=f"ndp swarm: NMPC against NDP-NMPC, {n} vehicles")))
     coverage = sweep.coverage.to_dict() if sweep.coverage is not None else None
-    write_json_atomic(out / "swarm.json", {
+    write_json_atomic(out / SWARM_RECORD, {
         "comparisons": comparisons, "stage_wall_s": walls, "campaign_s": options.campaign_s, "vehicles": n,
         "plan": str(options.plan), "gamma": options.gamma, "neighbours": options.neighbours, "rounds": options.rounds,
         "coverage": coverage, "report": str(report.html),
