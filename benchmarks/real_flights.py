@@ -16,7 +16,11 @@ model's gate); the skill ``1 - MSE / Var`` of the held-out labels per axis (x, y
 every ego sample of the flight; and the diagnosis per vehicle. The network is asked only about neighbours
 inside its gate, as the NMPC asks it.
 
+Training keeps the schedule's last weights (``--keep last``): the validation loss over blocks of the training
+flights is flat within its noise from the first epochs on, so its minimum picks an early, shrunk network.
+
 Run: .venv/bin/python benchmarks/real_flights.py [--quick] [--work DIR] [--data DIR] [--gamma G] [--steps N]
+[--keep best|last] [--input-scaling none|data]
 Last line: ``real_flights lofo_skill_z_min=... lofo_skill_z_median=... lofo_under_err_max=... loco_skill_z_a=...
 loco_skill_z_b=... label_pwm_err_max=... flights=6``
 """
@@ -150,6 +154,9 @@ def main() -> None:
     ap.add_argument("--gamma", type=float, default=1.0)
     ap.add_argument("--steps", type=int, default=None, help="optimizer steps per training (default 6,000)")
     ap.add_argument("--hidden", default="128,64,128")
+    ap.add_argument("--keep", default="last", choices=("best", "last"),
+                    help="which weights training keeps (default: the schedule's last; see the README)")
+    ap.add_argument("--input-scaling", default="none", choices=("none", "data"))
     args = ap.parse_args()
     if not (args.data / "CARD.md").is_file():
         raise SystemExit(f"no development set at {args.data} (its CARD.md); give --data")
@@ -191,9 +198,9 @@ def run(args: argparse.Namespace, work: Path, steps: int) -> None:
     t_prep = time.perf_counter() - t_start
 
     options = TrainOptions(
-        gammas=(args.gamma,), schedule=FAST.replace(min_steps=steps, max_steps=steps), workers=1, device="cpu",
-        hidden=tuple(int(v) for v in args.hidden.split(",")), neighbours="sum", gate_height_m=GATE_HEIGHT_M,
-        weighting="uncertainty")
+        gammas=(args.gamma,), schedule=FAST.replace(min_steps=steps, max_steps=steps, keep=args.keep), workers=1,
+        device="cpu", hidden=tuple(int(v) for v in args.hidden.split(",")), neighbours="sum",
+        gate_height_m=GATE_HEIGHT_M, weighting="uncertainty", input_scaling=args.input_scaling)
     bundle = bundle_name(args.gamma)
     label_dirs = {name: work / name / "labels" for name in logs}
     t0 = time.perf_counter()
@@ -253,7 +260,8 @@ def diagnose_each(flight_dir: Path, vehicle_file: Path, out: Path, ingested) -> 
 
 
 def report(results: dict, loco: dict, work: Path, args, steps: int, t_prep: float, t_train: float) -> None:
-    print(f"work folder {work}; gamma {args.gamma:g}, hidden {args.hidden}, {steps} steps; "
+    print(f"work folder {work}; gamma {args.gamma:g}, hidden {args.hidden}, {steps} steps, keep {args.keep}, "
+          f"input scaling {args.input_scaling}; "
           f"prepare {t_prep:.0f} s, train {t_train:.0f} s")
     print(f"under: neighbour {UNDER_DZ_M[0]:g}-{UNDER_DZ_M[1]:g} m above, within {UNDER_RADIUS_M:g} m horizontally; "
           "mN, label / PWM residual (same thrusts and bias) / raw PWM residual / predicted (held out)")

@@ -120,6 +120,14 @@ def register(app: typer.Typer) -> None:
             "none", "--weighting", help="'uncertainty': draw each label in proportion to 1 / fd_sigma_n^2 (its "
             "stated uncertainty: noisy flights and samples weigh less); 'none': every label alike."
         ),
+        input_scaling: str = typer.Option(
+            "none", "--input-scaling", help="'data': train on each feature less the training rows' mean over its "
+            "std (folded into the exported first layer, which still takes m, m/s); 'none': on the raw features."
+        ),
+        keep: str = typer.Option(
+            "best", "--keep", help="'best': keep the weights of the lowest validation loss (blocks of the train "
+            "rows); 'last': the schedule's last weights (the validation loss is still reported)."
+        ),
         envelope: bool = typer.Option(
             True, "--envelope/--no-envelope", help="State the bundle's envelope: beyond its training support the "
             "force fades to zero, and |F| is bounded by 1.25 x the 99.9th percentile of the labels' |F|."
@@ -154,7 +162,8 @@ def register(app: typer.Typer) -> None:
             if steps < 1:
                 raise NdpError(f"--steps {steps}: expected at least 1")
             schedule = schedule.replace(min_steps=steps, max_steps=steps)
-        schedule = schedule.replace(focus_weight=focus_weight, focus_radius_m=focus_radius, weight_decay=weight_decay)
+        schedule = schedule.replace(focus_weight=focus_weight, focus_radius_m=focus_radius, weight_decay=weight_decay,
+                                    keep=keep)
 
         if workers is not None and workers < 1:
             raise NdpError(f"--workers {workers}: expected at least 1")
@@ -163,7 +172,7 @@ def register(app: typer.Typer) -> None:
             seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
             executor=executor, ray_address=ray_address, coverage_plan=str(plan) if plan is not None else None,
             neighbours=neighbours, deterministic=deterministic, gate_height_m=gate_height, gate_radius_m=gate_radius,
-            weighting=weighting, envelope=envelope,
+            weighting=weighting, envelope=envelope, input_scaling=input_scaling,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:

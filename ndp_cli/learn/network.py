@@ -1,8 +1,13 @@
 """The downwash MLP in torch and its spectral normalization (the authors' form).
 
-The network maps raw features (m, m/s) to raw force (N); there is no input or
-output scaling, so the trained network is the exported one and its Lipschitz
-bound holds in those units (N per unit of the Euclidean norm of the 6-vector).
+The exported network maps raw features (m, m/s) to raw force (N), and its
+Lipschitz bound holds in those units (N per unit of the Euclidean norm of the
+6-vector). Trained with input scaling (``ndp train --input-scaling data``), the
+network sees each feature less the training data's mean over its standard
+deviation; that affine map is folded into the first layer before export
+(:func:`fold_input_scaling_`), so the exported network still takes raw features,
+and γ bounds each layer in the scaled units (the raw first layer's σ may reach
+γ / min std).
 
 Spectral normalization as the authors applied it: after every optimizer step,
 each weight matrix whose largest singular value σ(W) exceeds γ is replaced by
@@ -132,6 +137,23 @@ class PowerIterationNormalizer:
             return
         for lin, sigma in zip(self.layers, self._estimate(), strict=True):
             lin.weight.mul_(torch.clamp(self.gamma / sigma, max=1.0))
+
+
+def input_scaling(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, std)`` per feature of the rows ``x`` (n, n_in); a std below 1e-6 (a constant feature) is 1."""
+    x = np.asarray(x, dtype=float)
+    std = x.std(axis=0)
+    return x.mean(axis=0), np.where(std > 1e-6, std, 1.0)
+
+
+@torch.no_grad()
+def fold_input_scaling_(model: torch.nn.Module, mean: np.ndarray, std: np.ndarray) -> None:
+    """Fold ``(x - mean) / std`` into the first layer in place: W <- W / std, b <- b - (W / std) mean."""
+    first = linear_layers(model)[0]
+    w = first.weight.double() / torch.as_tensor(std, dtype=torch.float64, device=first.weight.device)
+    b = first.bias.double() - w @ torch.as_tensor(mean, dtype=torch.float64, device=first.weight.device)
+    first.weight.copy_(w.to(first.weight.dtype))
+    first.bias.copy_(b.to(first.bias.dtype))
 
 
 def weights_numpy(model: torch.nn.Module) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -7,7 +7,7 @@
 bounded to 12,000-16,000 optimizer steps (small tables get more epochs, large ones fewer).
 Every 10th block of 256 train rows (table order, so time-contiguous) is held out as a
 validation block; the weights with the lowest validation MSE are kept (no early stop by
-default; ``patience_fraction`` turns it on).
+default; ``patience_fraction`` turns it on; ``keep="last"`` keeps the schedule's last weights).
 
 The learning rate depends on the optimizer step alone, so the same labels, options and
 seed give the same model on any machine load and executor. ``max_wall_s`` is only a
@@ -18,6 +18,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+
+from ndp_cli.errors import NdpError
+
+KEEP = ("best", "last")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +44,13 @@ class Schedule:
     focus_weight: float = 1.0
     focus_radius_m: float = 1.0
     weight_decay: float = 0.0  # > 0: AdamW's decoupled weight decay (per step, times the learning rate)
+    # Which weights are kept: "best" (the epoch of the lowest validation loss) or "last" (the end of the
+    # schedule; the validation loss is still measured and reported)
+    keep: str = "best"
+
+    def __post_init__(self) -> None:
+        if self.keep not in KEEP:
+            raise NdpError(f"expected one of {list(KEEP)}, got {self.keep!r}", field="keep")
 
     def steps_per_epoch(self, n_rows: int) -> int:
         batch = n_rows if self.batch_size is None else min(self.batch_size, n_rows)

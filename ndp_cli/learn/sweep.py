@@ -50,6 +50,7 @@ from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
 
 STAGE = "train"
 WEIGHTINGS = ("none", "uncertainty")
+INPUT_SCALINGS = ("none", "data")
 METRICS_JSON = "metrics.json"
 FIGURE_PNG = "fz_maps.png"
 SWEEP_SCHEMA_VERSION = 1
@@ -94,6 +95,9 @@ class TrainOptions:
     # "uncertainty": minibatches draw each label in proportion to 1 / fd_sigma_n^2 (its stated uncertainty, the
     # label table's column), so noisy flights and samples weigh less; "none": every label alike
     weighting: str = "none"
+    # "data": the network trains on each feature less the training rows' mean over their std, folded into the
+    # exported first layer (ndp_cli.learn.network); "none": on the raw features
+    input_scaling: str = "none"
 
     def __post_init__(self) -> None:
         from ndp_cli.learn.trainer import NEIGHBOURS
@@ -102,6 +106,9 @@ class TrainOptions:
             raise NdpError(f"expected one of {list(NEIGHBOURS)}, got {self.neighbours!r}", field="neighbours")
         if self.weighting not in WEIGHTINGS:
             raise NdpError(f"expected one of {list(WEIGHTINGS)}, got {self.weighting!r}", field="weighting")
+        if self.input_scaling not in INPUT_SCALINGS:
+            raise NdpError(f"expected one of {list(INPUT_SCALINGS)}, got {self.input_scaling!r}",
+                           field="input_scaling")
 
     @property
     def seed_grid(self) -> tuple[int, ...]:
@@ -189,7 +196,10 @@ def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any]) -> dict[str,
         "output_activation": "linear",
         "gamma": result.gamma,
         "spectral_normalization": "after every optimizer step W <- γ W / σ(W) where σ(W) > γ; biases untouched",
-        "scaling": "none: the network maps raw inputs (m, m/s) to raw force (N)",
+        "scaling": "none: the network maps raw inputs (m, m/s) to raw force (N)" if result.input_scaling is None
+        else {"rule": "trained on (x - mean) / std per input, folded into the first layer: the exported network "
+                      "maps raw inputs (m, m/s) to raw force (N)",
+              "mean": list(result.input_scaling[0]), "std": list(result.input_scaling[1])},
         "inputs": [{"name": n, "unit": u} for n, u in zip(LABEL_FEATURES, FEATURE_UNITS, strict=True)],
         "outputs": [{"name": n, "unit": u} for n, u in zip(LABEL_TARGETS, TARGET_UNITS, strict=True)],
         "frames": "inputs neighbour - ego, world ENU; outputs disturbance force on the ego, world ENU",
@@ -233,7 +243,7 @@ def train_gamma(
         weight = (float(np.median(data.sigma_train)) / data.sigma_train) ** 2
     result = train_network(data, gamma, options.schedule, spec, seed=options.seed, device=options.device,
                            neighbours=options.neighbours, row_mask=None if gate_train.all() else gate_train,
-                           sample_weight=weight)
+                           sample_weight=weight, scale_inputs=options.input_scaling == "data")
     from ndp_cli.learn.support import support_pad
     from ndp_cli.model.bundle import Bundle
     from ndp_cli.model.envelope import envelope_from_data
@@ -267,7 +277,9 @@ def train_gamma(
         "test": fits["test"],
         "sigma": sigmas,
         "lipschitz_bound": bound,
-        "gamma_bound": gamma ** len(sigmas) if gamma > 0 else None,
+        # γ bounds each layer in the units the network trained in: raw units, or the scaled ones
+        "gamma_bound": (gamma ** len(sigmas) / (1.0 if result.input_scaling is None else min(result.input_scaling[1]))
+                        if gamma > 0 else None),
         "empirical_lipschitz": empirical_lipschitz(predictor.predict, data.x_train, options.lipschitz_pairs),
         "out_of_support": support.to_dict() | {
             "raw_max_force_n": raw_support.max_force_n, "raw_at_input": raw_support.at_input,
@@ -416,7 +428,7 @@ def _sweep(
                           "coverage_plan") and not (k == "neighbours" and v == "pairs")
              and not (k == "deterministic" and not v)
              and not (k in ("gate_height_m", "gate_radius_m") and v is None) and not (k == "envelope" and v)
-             and not (k == "weighting" and v == "none")}
+             and not (k == "weighting" and v == "none") and not (k == "input_scaling" and v == "none")}
     replace_complete = _complete_run(out)
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
         tasks = {}

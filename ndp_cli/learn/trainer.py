@@ -23,6 +23,8 @@ from ndp_cli.learn.network import (
     PowerIterationNormalizer,
     build_mlp,
     check_gamma,
+    fold_input_scaling_,
+    input_scaling,
     spectral_normalize_,
     weights_numpy,
 )
@@ -47,6 +49,7 @@ class TrainResult:
     history: list[dict[str, float]]  # per epoch: epoch, wall_s, lr, train_loss, val_mse
     steps_run: int = 0
     steps_planned: int = 0
+    input_scaling: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (mean, std) folded into layer 0
 
     @property
     def complete(self) -> bool:
@@ -118,6 +121,14 @@ def sum_over_neighbours(predict: Callable[[np.ndarray], np.ndarray], x: np.ndarr
     return out
 
 
+def validation_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """The validation loss (N^2): the MSE, weighted per sample (mean weight 1) as the minibatches draw them
+    when the labels are weighted, so the kept weights are those best at the loss the optimizer minimizes."""
+    if weight is None:
+        return torch.nn.functional.mse_loss(pred, target)
+    return torch.mean(weight[:, None] * (pred - target) ** 2)
+
+
 def train_network(
     data: LabelData,
     gamma: float,
@@ -130,6 +141,7 @@ def train_network(
     neighbours: str = "pairs",
     row_mask: np.ndarray | None = None,
     sample_weight: np.ndarray | None = None,
+    scale_inputs: bool = False,
 ) -> TrainResult:
     """Train from ``seed``: Adam on MSE, spectral normalization after every step (γ = 0: off).
 
@@ -138,17 +150,28 @@ def train_network(
     inside the network's domain; outside it a pair row is not trained on, and in a sum contributes nothing.
     ``schedule.weight_decay`` > 0 trains with AdamW (decoupled weight decay) instead of Adam.
     ``sample_weight`` (per train row; the rows of one ego sample share it): minibatches draw the samples in
-    proportion to it (times the focus weight), which weights the loss alike in expectation.
+    proportion to it (times the focus weight), which weights the loss alike in expectation; the validation
+    loss that picks the kept weights is weighted by it too (:func:`validation_mse`).
+    ``scale_inputs``: the network sees each feature less its mean over its std (of the train rows inside the
+    domain); the map is folded into the first layer of the kept weights (see :mod:`ndp_cli.learn.network`).
     """
     gamma = check_gamma(gamma)
     if neighbours not in NEIGHBOURS:
         raise ValueError(f"neighbours must be one of {NEIGHBOURS}, got {neighbours!r}")
     device = resolve_device(device)
     torch.manual_seed(seed)
-    model = build_mlp(spec, seed).to(device)
-    spectral_normalize_(model, gamma)  # the initial weights obey the bound too
-    normalizer = PowerIterationNormalizer(model, gamma, seed=seed)
+    model = net = build_mlp(spec, seed).to(device)
+    spectral_normalize_(net, gamma)  # the initial weights obey the bound too
+    normalizer = PowerIterationNormalizer(net, gamma, seed=seed)
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+    scaling = None
+    if scale_inputs:
+        inside = np.ones(len(data.x_train), bool) if row_mask is None else np.asarray(row_mask, dtype=bool)
+        scaling = input_scaling(data.x_train[inside])
+        shift_t, scale_t = as_t(scaling[0]), as_t(scaling[1])
+
+        def model(xb):  # noqa: F811 - the network on scaled inputs
+            return net((xb - shift_t) / scale_t)
     if neighbours == "sum":
         if data.group_train is None:
             raise ValueError("neighbours='sum' needs label data loaded with groups")
@@ -158,10 +181,12 @@ def train_network(
         x_val, y_val, m_val = as_t(x_all[val]), as_t(y_all[val]), as_t(m_all[val])
         near = focus_weights(x_all[~val].reshape(-1, x_all.shape[2]), schedule)
         weights = None if near is None else np.where(m_all[~val] > 0, near.reshape(m_all[~val].shape), 0.0).max(1)
+        w_val = None
         if sample_weight is not None:
             per_sample = np.zeros(len(x_all))
             per_sample[np.asarray(data.group_train, dtype=np.int64)] = np.asarray(sample_weight, dtype=float)
             weights = per_sample[~val] * (1.0 if weights is None else weights)
+            w_val = per_sample[val]
 
         def forward(xb, mb):
             f = model(xb.reshape(-1, xb.shape[-1])).reshape(xb.shape[0], xb.shape[1], -1)
@@ -178,18 +203,21 @@ def train_network(
         x_val, y_val = as_t(x_rows[val]), as_t(y_rows[val])
         m_fit = m_val = None
         weights = focus_weights(x_rows[~val], schedule)
+        w_val = None
         if w_rows is not None:
             weights = w_rows[~val] * (1.0 if weights is None else weights)
+            w_val = w_rows[val]
 
         def forward(xb, mb):
             return model(xb)
     n_fit = len(x_fit)
+    val_w = None if w_val is None or not len(w_val) else as_t(w_val / np.mean(w_val))
     draw_w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=device)
     batch = n_fit if schedule.batch_size is None else min(schedule.batch_size, n_fit)
     if schedule.weight_decay > 0:
-        opt = torch.optim.AdamW(model.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
+        opt = torch.optim.AdamW(net.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
     else:
-        opt = torch.optim.Adam(model.parameters(), lr=schedule.lr)
+        opt = torch.optim.Adam(net.parameters(), lr=schedule.lr)
     gen = torch.Generator(device=device).manual_seed(seed)
     best_val, best_epoch, best_state = np.inf, -1, None
     history: list[dict[str, float]] = []
@@ -205,7 +233,6 @@ def train_network(
             stopped_by = "wall"  # a safety cap, not a schedule: the run is incomplete
             break
         progress = epoch / n_epochs
-        model.train()
         if draw_w is not None:
             order = torch.multinomial(draw_w, n_fit, replacement=True, generator=gen)
         else:
@@ -230,28 +257,31 @@ def train_network(
         row = {"epoch": epoch, "wall_s": time.perf_counter() - t0, "lr": lr, "train_loss": loss_sum / n_fit}
         if len(x_val):
             with torch.no_grad():
-                val_mse = float(torch.nn.functional.mse_loss(forward(x_val, m_val), y_val))
+                val_mse = float(validation_mse(forward(x_val, m_val), y_val, val_w))
             row["val_mse"] = val_mse
             if val_mse < best_val:
                 best_val, best_epoch = val_mse, epoch
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                if schedule.keep == "best":
+                    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
             elif patience is not None and progress >= 0.5 and epoch - best_epoch >= patience:
                 history.append(row)
                 stopped_by = "patience"
                 break
         history.append(row)
         if on_epoch is not None:
-            on_epoch(epoch, row["wall_s"], model)
+            on_epoch(epoch, row["wall_s"], net)
     wall_s = time.perf_counter() - t0
     epochs_run = len(history)
     if best_state is not None:
-        model.load_state_dict(best_state)
-    else:
+        net.load_state_dict(best_state)
+    elif schedule.keep == "best" or best_epoch < 0:
         best_epoch = epochs_run - 1
-    spectral_normalize_(model, gamma)  # exact σ: the kept weights obey σ(W) ≤ γ
+    spectral_normalize_(net, gamma)  # exact σ: the kept weights obey σ(W) ≤ γ (in the scaled units)
+    if scaling is not None:
+        fold_input_scaling_(net, *scaling)
     return TrainResult(
-        weights=weights_numpy(model),
-        state_dict={k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        weights=weights_numpy(net),
+        state_dict={k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
         gamma=gamma,
         spec=spec,
         schedule=schedule,
@@ -266,4 +296,5 @@ def train_network(
         history=history,
         steps_run=step,
         steps_planned=total_steps,
+        input_scaling=None if scaling is None else (tuple(map(float, scaling[0])), tuple(map(float, scaling[1]))),
     )

@@ -198,7 +198,10 @@ def load_bundle(path: str | Path) -> Bundle:
             f"({', '.join(LABEL_FEATURES)}) to {len(LABEL_TARGETS)} force components ({', '.join(LABEL_TARGETS)})",
             path=npz_path, field="W0" if sizes[0] != len(LABEL_FEATURES) else f"W{last}")
     if gamma > 0:
-        sigmas = [float(np.linalg.norm(w, 2)) for w, _ in weights]
+        # Trained on scaled inputs, γ bounds the first layer in those units: W0 diag(std) (the folded scaling)
+        std = _input_std(meta, sizes[0], meta_path)
+        sigmas = [float(np.linalg.norm(w * std if k == 0 and std is not None else w, 2))
+                  for k, (w, _) in enumerate(weights)]
         worst = int(np.argmax(sigmas))
         if not sigmas[worst] <= gamma * (1.0 + GAMMA_TOLERANCE):
             raise ArtifactError(
@@ -345,3 +348,15 @@ def check_forces(bundle: Bundle, weight_n: float, plan_features: np.ndarray | No
                             f"{fraction:g} of the vehicle's weight ({limit:.4g} N) wherever it will be asked",
                             path=bundle.path / MODEL_NPZ)
     return worst
+
+
+def _input_std(meta: dict, n_in: int, meta_path: Path) -> np.ndarray | None:
+    """The input scaling's std per feature folded into the first layer (meta ``scaling.std``), or None."""
+    scaling = meta.get("scaling")
+    if not isinstance(scaling, dict):
+        return None
+    std = np.asarray(scaling.get("std", []), dtype=float)
+    if std.shape != (n_in,) or not np.all(np.isfinite(std) & (std > 0)):
+        raise ArtifactError(f"scaling.std: expected {n_in} positive numbers (the folded input scaling)",
+                            path=meta_path, field="scaling")
+    return std
