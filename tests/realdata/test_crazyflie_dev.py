@@ -130,7 +130,7 @@ def test_one_flight_left_out_is_predicted_and_the_model_is_bounded_off_its_data(
     held = "19_12_11_2019_random_walk_small_small_04"
     train = [p / "labels" for n, p in work.items() if n != held]
     res = run_sweep(train, tmp_path / "lofo", TrainOptions(
-        gammas=(1.0,), schedule=FAST.replace(min_steps=2500, max_steps=2500), workers=1, device="cpu",
+        gammas=(1.0,), schedule=FAST.replace(min_steps=2500, max_steps=2500, keep="last"), workers=1, device="cpu",
         neighbours="sum", gate_height_m=0.1, weighting="uncertainty"), test_labels=[work[held] / "labels"])
     row = res.rows[0]
     assert row["out_of_support"]["passed"]
@@ -140,9 +140,10 @@ def test_one_flight_left_out_is_predicted_and_the_model_is_bounded_off_its_data(
     t = t.assign(pz=bundle.predict(x)[:, 2] * gated_rows(x, 0.1, None))
     ego = t.groupby(["vehicle", "t_s"]).agg(fz=("fdz_n", "first"), pz=("pz", "sum"))
     skill = 1.0 - np.mean((ego["fz"] - ego["pz"]) ** 2) / np.var(ego["fz"])
-    assert skill >= 0.6  # 0.78 with 6,000 steps; the target is 0.5
-    u = t[under(t) & (t["vehicle"] == "cf50")]
-    assert abs(u["pz"].mean() - u["fdz_n"].mean()) <= 0.3 * abs(u["fdz_n"].mean())  # 18 % measured
+    assert skill >= 0.7  # 0.81 measured (the benchmark's 6,000 steps: 0.81); the target is 0.5
+    for ego, share in (("cf50", 0.15), ("cf51", 0.2)):  # 9 % and 16 % measured (6,000 steps: 7 % and 14 %)
+        u = t[under(t) & (t["vehicle"] == ego)]
+        assert abs(u["pz"].mean() - u["fdz_n"].mean()) <= share * abs(u["fdz_n"].mean())
     # asked about neighbours far from every flight: nothing beyond the support, never more than the bound
     far = np.zeros((4, 6))
     far[:, 2] = [3.0, -2.0, 0.5, 0.5]
