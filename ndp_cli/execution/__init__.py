@@ -11,8 +11,9 @@ from ndp_cli.execution.executor import (
     LocalExecutor,
     RayExecutor,
     Task,
+    TaskPool,
     TaskResult,
     make_executor,
 )
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "Task", "TaskResult", "make_executor"]
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "Task", "TaskPool", "TaskResult", "make_executor"]

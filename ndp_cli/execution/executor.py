@@ -162,8 +162,9 @@ def _error_line(exc: BaseException) -> str:
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(threads: int, parent_pid: int) -> None:
-    """Pool initializer: the worker dies with its parent, and its BLAS and OpenMP get their share of the cores.
+def _init_worker(threads: int, parent_pid: int, niceness: int = 0) -> None:
+    """Pool initializer: the worker dies with its parent, and its BLAS and OpenMP get their share of the cores;
+    ``niceness`` > 0 lowers its scheduling priority by that much (work beside the stages that others wait on).
 
     (The thread variables are set before numpy loads.)
     """
@@ -173,6 +174,8 @@ def _init_worker(threads: int, parent_pid: int) -> None:
 
     die_with_parent(parent_pid)
     _job_parent = parent_pid
+    if niceness > 0:
+        os.nice(niceness)
     for name in _THREAD_VARIABLES:
         os.environ[name] = "1" if numerics.deterministic() else str(threads)  # the mode's one thread stays
 
@@ -263,6 +266,84 @@ class LocalExecutor:
                             retry.append(task)
             pending = retry
         return _ordered(tasks, results)
+
+
+class TaskPool:
+    """A local process pool kept open across submissions: :meth:`submit` hands tasks to the workers at once and
+    returns; :meth:`Submitted.results` waits for them, in the tasks' order. Stages that wait on nothing can so run
+    beside the stages of a chain that do. A context manager; the workers start in :meth:`__enter__` (a worker dies
+    with the thread that started it), and leaving it cancels what has not started and waits for the rest.
+
+    A task that raises, or whose worker dies, is tried again in this process, up to ``retries`` times in all.
+    ``niceness`` > 0: the workers run at that much lower priority.
+    """
+
+    def __init__(self, workers: int, retries: int = 2, niceness: int = 0):
+        self.workers = max(1, int(workers))
+        self.retries = retries
+        self.niceness = niceness
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> TaskPool:
+        import multiprocessing
+
+        share = max(1, (os.cpu_count() or 1) // self.workers)
+        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init_worker, initargs=(share, os.getpid(), self.niceness))
+        warm = [self._pool.submit(os.getpid) for _ in range(self.workers)]  # every worker starts from this thread
+        spawn = getattr(self._pool, "_adjust_process_count", None)
+        processes = getattr(self._pool, "_processes", None)
+        while spawn is not None and processes is not None and len(processes) < self.workers:
+            spawn()
+        cf.wait(warm)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def submit(self, tasks: Sequence[Task]) -> Submitted:
+        """Start ``tasks`` (those with a finished artifact are skipped) and return at once."""
+        if self._pool is None:
+            raise ExecutionError("the task pool is not open", field="executor")
+        skipped, todo = _skip_finished(tasks, None)
+        _make_job_folders(todo)
+        return Submitted(self, list(tasks), skipped, {t.key: self._pool.submit(run_task, t, 1) for t in todo})
+
+    def run(self, tasks: Sequence[Task], progress: ProgressCallback | None = None) -> list[TaskResult]:
+        return self.submit(tasks).results(progress)
+
+
+class Submitted:
+    """Tasks handed to a :class:`TaskPool`; :meth:`results` collects them."""
+
+    def __init__(self, pool: TaskPool, tasks: list[Task], skipped: list[TaskResult],
+                 futures: dict[str, cf.Future]):
+        self.pool, self.tasks, self.skipped, self.futures = pool, tasks, skipped, futures
+
+    def results(self, progress: ProgressCallback | None = None) -> list[TaskResult]:
+        """Wait for every task (retrying failures in this process); the results in the tasks' order."""
+        results = list(self.skipped)
+        for r in results:
+            if progress:
+                progress(r)
+        todo = [t for t in self.tasks if t.key in self.futures]
+        book = _Attempts(todo, self.pool.retries, results, progress)
+        for task in todo:
+            book.next_try(task)
+            try:
+                book.done(task, self.futures[task.key].result())
+                continue
+            except Exception as exc:  # noqa: BLE001 - recorded, not raised
+                again = book.failed(task, exc)
+            while again:
+                try:
+                    book.done(task, run_task(task, book.next_try(task)))
+                    break
+                except Exception as exc:  # noqa: BLE001
+                    again = book.failed(task, exc)
+        return _ordered(self.tasks, results)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -133,6 +133,8 @@ class Px4Client:
         self._last_setpoint_sent = -math.inf
         self._params: dict[str, float] = {}
         self._clock_offsets: collections.deque = collections.deque()  # (host s, vehicle - host s), falling offsets
+        self.on_wait: Callable[[], None] | None = None  # called before each wait for messages (an in-process SITL
+        # serves there)
 
     def close(self) -> None:
         self.conn.close()
@@ -141,6 +143,8 @@ class Px4Client:
     def poll(self, timeout_s: float = 0.0) -> int:
         """Handle every waiting message (waiting up to ``timeout_s`` for the first); returns the count."""
         count = 0
+        if timeout_s > 0 and self.on_wait is not None:
+            self.on_wait()
         fd = self.conn.port.fileno() if hasattr(self.conn, "port") else None
         if timeout_s > 0 and fd is not None:
             select.select([fd], [], [], timeout_s)

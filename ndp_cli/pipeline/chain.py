@@ -11,13 +11,17 @@ between chains is only :class:`ChainOptions`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ndp_cli.errors import InputDataError
 from ndp_cli.pipeline.timing import StageTimer
+
+BACKGROUND_NICENESS = 5  # the background flights' workers yield to the stages the chain waits on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,9 +41,14 @@ class ChainOptions:
     fly_gamma: float = 4.0
     neighbours: str | None = None  # the training loss (None: the training's default)
     train_focus_weight: float = 10.0
+    train_plan_focus_weight: float = 1.0  # TrainOptions.plan_focus_weight against ``plan`` (1: off)
     rounds: int = 3
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
     augmented_controllers: tuple[str, ...] = ()  # flown again with the diagnosis's augmented model
+    # True: the flights that need no trained model fly on a background process pool beside the campaign, the
+    # diagnosis and the training, the others on every core once the model is there (the same numbers; not with
+    # ``observe``, whose hooks need the flights in this process)
+    overlap: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,66 +99,135 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
                                     style=options.campaign_style, vehicles=n,
                                     cover_plan=str(options.plan) if options.campaign_style == "cover" else None)
     scenario = load_scenario(options.scenario) if options.scenario is not None else None
-    campaign = timed("campaign", lambda: run_campaign(out / "campaign", campaign_opts, scenario,
-                                                      port_bases=(free_port_base(n), free_port_base(n)),
-                                                      progress=campaign_progress))
-    timed("ingest", lambda: ingest([campaign.logs["mcap"]], out / "flight"))
-    diagnosis = augmented = None
-    if options.diagnose:
-        from ndp_cli.diagnose.stage import diagnose
-
-        diagnosis = timed("diagnose", lambda: diagnose(out / "flight", None, out / "diagnose"))
-        augmented = diagnosis.augmented_model
-        say("diagnose", f"named: {diagnosis.verdict}")
-    timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
-        plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s), model_file=augmented))
-    loss = {} if options.neighbours is None else {"neighbours": options.neighbours}
-    sweep = timed("train", lambda: run_sweep(
-        out / "labels", out / "train",
-        TrainOptions(gammas=tuple(options.gammas), schedule=FAST.replace(focus_weight=options.train_focus_weight),
-                     coverage_plan=str(options.plan), **loss),
-        on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
     model = out / "train" / bundle_name(options.fly_gamma)
-    if not (model / "model.npz").is_file():
-        reasons = "; ".join(f"γ={f['gamma']}: {f['error']}" for f in sweep.failures) or "no bundle written"
-        raise InputDataError(f"training γ = {options.fly_gamma} failed ({reasons})", path=out / "train")
 
-    def fly(controller: str, vehicle_file: Path | None = None, ignore: tuple[str, ...] = ()):
-        opts = FlyOptions(controller=controller, model=model if "ndp" in controller else None,
+    def fly_options(controller: str, vehicle_file: Path | None, ignore: tuple[str, ...]) -> FlyOptions:
+        return FlyOptions(controller=controller, model=model if "ndp" in controller else None,
                           rounds=options.rounds, seed=options.seed, vehicle_file=vehicle_file,
                           ignore_effects=ignore, scenario=options.scenario)
-        folder = f"fly_{controller}" + ("_augmented" if vehicle_file is not None else "")
 
+    def folder_of(controller: str, vehicle_file: Path | None) -> str:
+        return f"fly_{controller}" + ("_augmented" if vehicle_file is not None else "")
+
+    def on_round_of(controller: str):
         def on_round(r: int, rm: dict) -> None:
             low = rm.get("lower_vehicle")
             z = rm["vehicles"].get(low, {}).get("metrics", {}).get("all.z_m", float("nan"))
             say(f"fly {controller}", f"round {r}: {low} z RMSE {100 * z:.2f} cm")
+        return on_round
 
+    def checked(controller: str, result):
+        if not result.ok:  # no comparison from a run with a failsafe or an abort
+            raise InputDataError(f"fly {controller} {result.status}: {'; '.join(result.failure)}", path=result.out)
+        return result
+
+    def fly(controller: str, vehicle_file: Path | None = None, ignore: tuple[str, ...] = ()):
+        opts = fly_options(controller, vehicle_file, ignore)
+        folder = folder_of(controller, vehicle_file)
         if options.fly_workers > 1:
             from ndp_cli.execution import make_executor
             from ndp_cli.fly.parallel import fly_rounds_on
 
             result = fly_rounds_on(make_executor("local", workers=options.fly_workers), options.plan,
-                                   out / folder, opts, on_round=on_round)
+                                   out / folder, opts, on_round=on_round_of(controller))
         else:
-            result = fly_stage(options.plan, out / folder, opts, on_round=on_round,
+            result = fly_stage(options.plan, out / folder, opts, on_round=on_round_of(controller),
                                **(observe(folder) if observe is not None else {}))
-        if not result.ok:  # no comparison from a run with a failsafe or an abort
-            raise InputDataError(f"fly {controller} {result.status}: {'; '.join(result.failure)}", path=result.out)
-        return result
+        return checked(controller, result)
 
-    flown = {c: timed(f"fly {c}", lambda c=c: fly(c)) for c in options.controllers}
-    after: dict[str, Any] | None = None
-    ignore: tuple[str, ...] = ()
-    if augmented is not None:
-        from ndp_cli.control.model_effects import unusable_effects
-        from ndp_cli.model.vehicle import load_vehicle
+    overlap = options.overlap and observe is None
+    pending: dict[tuple[str, bool], Any] = {}  # (controller, augmented) -> PendingRun, while its rounds fly
 
-        aug_vehicle = load_vehicle(augmented)
-        ignore = tuple(sorted(unusable_effects(aug_vehicle)))  # the downwash: the network's part
-        if set(aug_vehicle.effects) - set(ignore):
-            after = {c: timed(f"fly {c} augmented", lambda c=c: fly(c, augmented, ignore))
-                     for c in options.augmented_controllers}
+    def start(pool, controller: str, vehicle_file: Path | None = None, ignore: tuple[str, ...] = ()) -> None:
+        from ndp_cli.fly.parallel import start_rounds
+
+        stage = f"fly {controller}" + (" augmented" if vehicle_file is not None else "")
+        timed.begin(stage)
+        pending[(controller, vehicle_file is not None)] = start_rounds(
+            pool, options.plan, out / folder_of(controller, vehicle_file), fly_options(controller, vehicle_file,
+                                                                                       ignore))
+
+    def finish(controller: str, augmented_run: bool):
+        run = pending.pop((controller, augmented_run))
+        stage = f"fly {controller}" + (" augmented" if augmented_run else "")
+        return timed.end(stage, checked(controller, run.finish(on_round_of(controller))))
+
+    def abandon_pending() -> None:
+        for run in pending.values():
+            run.abandon()
+        pending.clear()
+
+    with contextlib.ExitStack() as pools:
+        pools.callback(abandon_pending)  # after the pools have stopped (callbacks run last to first)
+        background = foreground = None
+        if overlap:
+            from ndp_cli.execution import TaskPool
+
+            cores = os.cpu_count() or 1
+            free = [c for c in options.controllers if "ndp" not in c] + [
+                c for c in options.augmented_controllers if "ndp" not in c]
+            background = pools.enter_context(TaskPool(min(max(1, cores - 1), max(1, len(free) * options.rounds)),
+                                                      niceness=BACKGROUND_NICENESS))
+            for c in options.controllers:
+                if "ndp" not in c:
+                    start(background, c)
+        campaign = timed("campaign", lambda: run_campaign(out / "campaign", campaign_opts, scenario,
+                                                          port_bases=(free_port_base(n), free_port_base(n)),
+                                                          progress=campaign_progress))
+        timed("ingest", lambda: ingest([campaign.logs["mcap"]], out / "flight"))
+        diagnosis = augmented = None
+        if options.diagnose:
+            from ndp_cli.diagnose.stage import diagnose
+
+            diagnosis = timed("diagnose", lambda: diagnose(out / "flight", None, out / "diagnose"))
+            augmented = diagnosis.augmented_model
+            say("diagnose", f"named: {diagnosis.verdict}")
+        ignore: tuple[str, ...] = ()
+        fly_augmented = False
+        if augmented is not None:
+            from ndp_cli.control.model_effects import unusable_effects
+            from ndp_cli.model.vehicle import load_vehicle
+
+            aug_vehicle = load_vehicle(augmented)
+            ignore = tuple(sorted(unusable_effects(aug_vehicle)))  # the downwash: the network's part
+            fly_augmented = bool(set(aug_vehicle.effects) - set(ignore))
+        if overlap and fly_augmented:
+            for c in options.augmented_controllers:
+                if "ndp" not in c:
+                    start(background, c, augmented, ignore)
+        timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
+            plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s), model_file=augmented))
+        loss = {} if options.neighbours is None else {"neighbours": options.neighbours}
+        sweep = timed("train", lambda: run_sweep(
+            out / "labels", out / "train",
+            TrainOptions(gammas=tuple(options.gammas),
+                         schedule=FAST.replace(focus_weight=options.train_focus_weight),
+                         coverage_plan=str(options.plan), plan_focus_weight=options.train_plan_focus_weight, **loss),
+            on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
+        if not (model / "model.npz").is_file():
+            reasons = "; ".join(f"γ={f['gamma']}: {f['error']}" for f in sweep.failures) or "no bundle written"
+            raise InputDataError(f"training γ = {options.fly_gamma} failed ({reasons})", path=out / "train")
+        if overlap:
+            from ndp_cli.execution import TaskPool
+
+            runs = [c for c in options.controllers if "ndp" in c] + [
+                c for c in options.augmented_controllers if "ndp" in c and fly_augmented]
+            if runs:
+                foreground = pools.enter_context(TaskPool(
+                    min(max(options.fly_workers, os.cpu_count() or 1), len(runs) * options.rounds)))
+                for c in options.controllers:
+                    if "ndp" in c:
+                        start(foreground, c)
+                if fly_augmented:
+                    for c in options.augmented_controllers:
+                        if "ndp" in c:
+                            start(foreground, c, augmented, ignore)
+            flown = {c: finish(c, False) for c in options.controllers}
+            after = {c: finish(c, True) for c in options.augmented_controllers} if fly_augmented else None
+        else:
+            flown = {c: timed(f"fly {c}", lambda c=c: fly(c)) for c in options.controllers}
+            after = ({c: timed(f"fly {c} augmented", lambda c=c: fly(c, augmented, ignore))
+                      for c in options.augmented_controllers} if fly_augmented else None)
     coverage = sweep.coverage.to_dict() if sweep.coverage is not None else None
     result = ChainResult(out, flown, after, diagnosis, ignore, coverage, None, timed.walls)
     extra = [out / "diagnose"] if options.diagnose else []

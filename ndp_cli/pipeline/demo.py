@@ -6,8 +6,9 @@ collect --cover PLAN``, or the paper's pilot style with ``campaign_style =
 γ = 0 with the plan's coverage (``train/``) -> fly NMPC, NMPC-observer (the
 reactive baseline: a disturbance estimate from the measured residual force),
 NDP-NMPC and NDP-NMPC-adaptive with the flown γ in the lockstep SITL
-(``fly_<controller>/``; one after another, or ``fly_workers`` rounds at a time
-on the local executor: the same numbers) -> the RMSE table and each controller
+(``fly_<controller>/``; those that need no model on a background process pool beside the
+campaign, the diagnosis and the training, the others on every core once the model is there; or one after
+another, or ``fly_workers`` rounds at a time: the same numbers) -> the RMSE table and each controller
 against NMPC and against NMPC-observer -> ``ndp report`` (``report/``). Each
 stage is called as a Python function and reads only the previous stage's
 artifact (:func:`ndp_cli.pipeline.chain.run_chain`, the stages every chain runs). The model is trained
@@ -55,8 +56,15 @@ class DemoOptions:
     # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
     # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
     train_focus_weight: float = 10.0
+    # and the rows whose relative state and own velocity come near a state of the plan up to this many times as
+    # often (``TrainOptions.plan_focus_weight``; 1: off): where the inputs cannot tell a wake trailing behind two
+    # vehicles flying together from one under a hovering vehicle, the network learns the plan's kind
+    train_plan_focus_weight: float = 1.0
     controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
+    # The flights that need no model beside the campaign, diagnosis and training on a background process pool,
+    # the others on every core once the model is there (:attr:`ChainOptions.overlap`; the same numbers)
+    overlap: bool = True
     # ``ndp diagnose`` on the campaign's flights: the own-vehicle effects it names (e.g. rotor drag) are taken
     # out of the labels (``ndp label --model``), so the network learns the downwash alone, and
     # ``augmented_controllers`` fly again with the augmented model in their NMPC (before and after).
@@ -83,6 +91,8 @@ class DemoOptions:
         if not set(self.augmented_controllers) <= set(self.controllers):
             raise InputDataError(f"expected controllers among {list(self.controllers)}, got "
                                  f"{list(self.augmented_controllers)}", field="augmented_controllers")
+        if not isinstance(self.overlap, bool):
+            raise InputDataError(f"expected true or false, got {self.overlap!r}", field="overlap")
         workers = self.fly_workers
         if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 64:
             raise InputDataError(f"expected an integer from 1 to 64, got {self.fly_workers!r}", field="fly_workers")
@@ -157,8 +167,10 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         report_title=f"ndp demo: {names}" + (f" in {air['name']}" if options.scenario is not None else ""),
         campaign_style=options.campaign_style, scenario=options.scenario, diagnose=options.diagnose,
         label_zero_phase=options.label_zero_phase, label_tau_s=options.label_tau_s, gammas=tuple(options.gammas),
-        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight, rounds=options.rounds,
-        fly_workers=options.fly_workers, augmented_controllers=options.augmented_controllers),
+        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight,
+        train_plan_focus_weight=options.train_plan_focus_weight, rounds=options.rounds,
+        fly_workers=options.fly_workers, augmented_controllers=options.augmented_controllers,
+        overlap=options.overlap),
         progress, campaign_progress, observe)
     summaries, walls, diagnosis = chain.summaries, chain.stage_wall_s, chain.diagnosis
     if diagnosis is None:
@@ -188,6 +200,7 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
         "plan": str(options.plan), "report": str(chain.report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
+        "train_plan_focus_weight": options.train_plan_focus_weight,
         "fly_workers": options.fly_workers, "diagnosis": diagnosis_doc, "air": air,
     })
     return DemoResult(out, comparison, chain.report.html, walls, summaries, coverage, comparisons, diagnosis_doc)

@@ -3,8 +3,9 @@
 Each vehicle follows its reference (a function of time) with the pilot it is handed (a
 :class:`~ndp_cli.sim.inprocess.Pilot`, e.g. :class:`~ndp_cli.control.pilot.PositionPilot`), through its
 :class:`~ndp_cli.link.client.Px4Client`
-(body rates and thrust, as any offboard client); the SITL runs as its own process over UDP and advances
-only when every client has granted the frame. The recording is the MAVROS-style telemetry and setpoints of
+(body rates and thrust, as any offboard client); the SITL speaks UDP on its own ports and advances only when
+every client has granted the frame, served in this thread whenever a client waits (no process wake-up a
+frame) or, with ``sitl_process``, in its own process. The recording is the MAVROS-style telemetry and setpoints of
 :class:`~ndp_cli.link.recorder.StreamRecorder`; the SITL's truth file is written beside, for scoring only.
 """
 
@@ -33,25 +34,44 @@ def fly_references(
     land_timeout_s: float = 20.0,
     report_path: str | Path | None = None,
     on_step: Callable[[int, float, list], None] | None = None,
+    sitl_process: bool | None = None,
 ) -> list[VehicleStreams]:
     """Fly ``references`` (one per vehicle of ``scenario``, each with its one of ``pilots``) for ``duration_s``,
     land, and return the streams.
 
     ``on_step(step, t_s, clients)`` after each control step is flown; ``report_path``: where the SITL writes its
-    report as it stops. Ctrl-C lands every vehicle before it is raised."""
+    report as it stops. ``sitl_process``: the SITL in its own process (:class:`~ndp_cli.sim.server.SitlProcess`)
+    rather than served in this thread whenever a client waits (:class:`~ndp_cli.sim.server.SitlInline`); the
+    same datagrams either way, so the same streams. None: in this thread, unless the deterministic mode is on in a
+    process that did not start with its pinned environment (then a fresh process computes the world's bits).
+    Ctrl-C lands every vehicle before it is raised."""
     from ndp_cli.link.client import Px4Client, lockstep_land, lockstep_wait
     from ndp_cli.link.recorder import StreamRecorder, request_recording_streams
-    from ndp_cli.sim.server import Ports, SitlProcess
+    from ndp_cli.sim.server import Ports, SitlInline, SitlProcess
 
     if len(references) != scenario.vehicles or len(pilots) != scenario.vehicles:
         raise ValueError(f"{len(references)} references and {len(pilots)} pilots for {scenario.vehicles} vehicles")
     names = list(names or [f"uav{i}" for i in range(scenario.vehicles)])
     dt = scenario.frame_dt_s
-    server = SitlProcess(scenario, lockstep=True, ports=Ports(port_bases[0], port_bases[1]), truth_path=truth_path,
-                         report_path=report_path)
-    server.start()
+    ports = Ports(port_bases[0], port_bases[1])
+    if sitl_process is None:
+        from ndp_cli import numerics
+
+        sitl_process = numerics.deterministic() and not numerics.process_started_pinned()
+    if sitl_process:
+        server = SitlProcess(scenario, lockstep=True, ports=ports, truth_path=truth_path, report_path=report_path)
+        server.start()
     clients = [Px4Client(f"udpin:127.0.0.1:{port_bases[1] + i}", target_system=i + 1)
                for i in range(scenario.vehicles)]
+    if not sitl_process:
+        try:
+            server = SitlInline(scenario, ports=ports, truth_path=truth_path, report_path=report_path).start()
+        except BaseException:
+            for c in clients:
+                c.close()
+            raise
+        for c in clients:
+            c.on_wait = server.serve
     frame = 0
     try:
         for c in clients:

@@ -131,6 +131,7 @@ class SitlServer:
         self.spin_s = spin_s
         self.realtime_priority = realtime_priority
         self.priority_granted = False
+        self._last_out = time.monotonic()  # lockstep: when the last frame or idle repeat went out
 
     # --- lifecycle ------------------------------------------------------------------------------
     def start(self) -> SitlServer:
@@ -190,24 +191,36 @@ class SitlServer:
                 e.send_due(tel.t_s, tel)
 
     def _run_lockstep(self) -> None:
-        last_out = time.monotonic()
+        self._last_out = time.monotonic()
         while not self._stop.is_set():
-            self._poll_all()
-            grants = [e.lockstep_grant or 0 for e in self.endpoints if e.client_seen]
-            if any(e.lockstep_grant is not None for e in self.endpoints) and self.world.frame < min(grants):
-                self.world.step()
-                self._send_all()
-                for e in self.endpoints:
-                    e.ack_advance_if_reached(self.world.frame)
-                last_out = time.monotonic()
-                continue
+            if not self._lockstep_once():
+                self._wait(min(0.05, IDLE_REPEAT_S))
+
+    def _lockstep_once(self) -> bool:
+        """Handle what has arrived and advance one frame if every grant allows it (True), else acknowledge the
+        grants reached and repeat the idle streams when due (False)."""
+        self._poll_all()
+        grants = [e.lockstep_grant or 0 for e in self.endpoints if e.client_seen]
+        if any(e.lockstep_grant is not None for e in self.endpoints) and self.world.frame < min(grants):
+            self.world.step()
+            self._send_all()
             for e in self.endpoints:
                 e.ack_advance_if_reached(self.world.frame)
-            now = time.monotonic()
-            if now - last_out >= IDLE_REPEAT_S:
-                self._send_all(force=True)
-                last_out = now
-            self._wait(min(0.05, IDLE_REPEAT_S))
+            self._last_out = time.monotonic()
+            return True
+        for e in self.endpoints:
+            e.ack_advance_if_reached(self.world.frame)
+        now = time.monotonic()
+        if now - self._last_out >= IDLE_REPEAT_S:
+            self._send_all(force=True)
+            self._last_out = now
+        return False
+
+    def serve_pending(self) -> None:
+        """Lockstep in the caller's thread: what the serving loop does until it would wait (every datagram that
+        has arrived handled, the world advanced as far as the grants allow, the grants reached acknowledged)."""
+        while self._lockstep_once():
+            pass
 
     def _run_realtime(self) -> None:
         if self.realtime_priority is not None:  # SCHED_FIFO for the serving thread; it sleeps between frames
@@ -243,8 +256,6 @@ class SitlServer:
 
 def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path, realtime_priority=None,
                  parent_pid=None) -> None:
-    import json
-
     if parent_pid is not None:  # never outlive the process that started it (ports, SCHED_FIFO)
         from ndp_cli.execution.lifetime import die_with_parent
 
@@ -267,22 +278,67 @@ def _serve_child(scenario, lockstep, ports, truth_path, ready, stop, report_path
         if profiler is not None:
             profiler.disable()
             profiler.dump_stats(profile_path)
-        for e in server.endpoints:
-            e.close()
-        if truth_path is not None:
-            world.write_truth(truth_path)
-        if report_path is not None:
-            periods = np.diff(np.asarray(server.frame_wall_s)) if len(server.frame_wall_s) > 2 else np.zeros(0)
-            jitter = np.abs(periods - world.dt_s) * 1e3
-            report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
-                      "realtime_priority_granted": server.priority_granted,
-                      "cpu_s_serving": time.process_time() - cpu0,
-                      "frame_jitter_ms": {"p50": float(np.median(jitter)) if len(jitter) else None,
-                                          "p99": float(np.percentile(jitter, 99)) if len(jitter) else None},
-                      "hard_landings": [c.hard_landings for c in world.commanders],
-                      "max_impact_mps": [c.max_impact_mps for c in world.commanders]}
-            with open(report_path, "w") as fh:
-                json.dump(report, fh)
+        _close_and_report(server, truth_path, report_path, time.process_time() - cpu0)
+
+
+def _close_and_report(server: SitlServer, truth_path, report_path, cpu_s_serving: float) -> None:
+    """Close the endpoints, write the truth file and the JSON report (frames, counters, CPU, landings)."""
+    import json
+
+    world = server.world
+    for e in server.endpoints:
+        e.close()
+    if truth_path is not None:
+        world.write_truth(truth_path)
+    if report_path is not None:
+        periods = np.diff(np.asarray(server.frame_wall_s)) if len(server.frame_wall_s) > 2 else np.zeros(0)
+        jitter = np.abs(periods - world.dt_s) * 1e3
+        report = {"frames": world.frame, "sim_time_s": world.t_s, "counters": server.counters(),
+                  "realtime_priority_granted": server.priority_granted,
+                  "cpu_s_serving": cpu_s_serving,
+                  "frame_jitter_ms": {"p50": float(np.median(jitter)) if len(jitter) else None,
+                                      "p99": float(np.percentile(jitter, 99)) if len(jitter) else None},
+                  "hard_landings": [c.hard_landings for c in world.commanders],
+                  "max_impact_mps": [c.max_impact_mps for c in world.commanders]}
+        with open(report_path, "w") as fh:
+            json.dump(report, fh)
+
+
+class SitlInline:
+    """The lockstep :class:`SitlServer` in this process and thread, behind the same UDP endpoints as
+    :class:`SitlProcess`: it serves only when a client is about to wait (:meth:`serve`, a
+    :attr:`~ndp_cli.link.client.Px4Client.on_wait` hook), so a frame costs no process wake-up. The same
+    datagrams in the same order as the SITL in its own process; truth and report are written when it stops."""
+
+    def __init__(self, scenario, *, ports: Ports = Ports(), truth_path=None, report_path=None):
+        self.scenario, self.ports = scenario, ports
+        self.truth_path, self.report_path = truth_path, report_path
+        self.server: SitlServer | None = None
+        self.cpu_s_serving = 0.0
+
+    def start(self) -> SitlInline:
+        """Build the world and its endpoints (the clients' ports are bound before: the first state reaches them)."""
+        world = World(self.scenario, record_truth=self.truth_path is not None)
+        self.server = SitlServer(world, lockstep=True, ports=self.ports)
+        self.server._send_all(force=True)
+        self.server._last_out = time.monotonic()
+        return self
+
+    def serve(self) -> None:
+        cpu0 = time.process_time()
+        self.server.serve_pending()
+        self.cpu_s_serving += time.process_time() - cpu0
+
+    def stop(self) -> None:
+        if self.server is not None:
+            server, self.server = self.server, None
+            _close_and_report(server, self.truth_path, self.report_path, self.cpu_s_serving)
+
+    def __enter__(self) -> SitlInline:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 class SitlProcess:

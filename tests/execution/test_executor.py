@@ -67,6 +67,30 @@ def test_a_failing_task_is_retried_then_recorded_without_stopping_the_others(tin
     assert not (tmp_path / "bad").exists()
 
 
+def test_a_task_pool_runs_what_was_submitted_beside_the_caller_in_the_tasks_order(tiny_labels, tmp_path):
+    """Tasks submitted to an open pool fly while the caller works; their results are the local pool's, bit for bit,
+    in the tasks' order; a failing task is tried again (in this process) and then recorded; a re-run skips."""
+    from ndp_cli.execution import TaskPool
+
+    tasks = _tasks(tiny_labels, tmp_path / "pool", gammas=(4.0,), seeds=(0, 1))
+    bad = Task("bad", TRAIN, {**tasks[0].kwargs, "labels": str(tmp_path / "missing")}, tmp_path / "pool" / "bad")
+    reference = LocalExecutor(workers=1).run(_tasks(tiny_labels, tmp_path / "seq", gammas=(4.0,), seeds=(0, 1)))
+    with TaskPool(2, retries=1, niceness=1) as pool:
+        submitted = pool.submit([tasks[1], bad, tasks[0]])
+        assert all(not f.done() or f.result() for f in submitted.futures.values())  # submit does not wait
+        results = submitted.results()
+        again = pool.run(tasks)
+    assert [r.key for r in results] == ["g4_s1", "bad", "g4_s0"]
+    assert [r.status for r in results] == ["done", "failed", "done"] and results[1].attempts == 2
+    assert "no such label table" in results[1].error
+    for r, ref in ((results[2], reference[0]), (results[0], reference[1])):
+        assert r.value["test"]["mse"] == ref.value["test"]["mse"]
+    assert np.array_equal(_weights(tmp_path / "pool" / "g4_s0"), _weights(tmp_path / "seq" / "g4_s0"))
+    assert [r.status for r in again] == ["skipped", "skipped"]
+    with pytest.raises(ExecutionError, match="not open"):
+        pool.submit(tasks)
+
+
 def test_unknown_executor_and_missing_ray_say_what_to_do(monkeypatch):
     with pytest.raises(ExecutionError, match="expected 'local' or 'ray'"):
         make_executor("dask")

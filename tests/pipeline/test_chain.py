@@ -61,7 +61,7 @@ def calls(monkeypatch):
 
 def test_the_demo_and_the_swarm_chain_run_one_list_of_stages_with_their_options(calls, tmp_path):
     with pytest.raises(_Stop):
-        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "demo"))
+        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "demo", overlap=False))
     demo = list(calls)
     calls.clear()
     with pytest.raises(_Stop):
@@ -83,3 +83,93 @@ def test_the_demo_and_the_swarm_chain_run_one_list_of_stages_with_their_options(
                                     "diagnose"]
     assert dict(swarm)["report"] == ["fly_nmpc", "fly_ndp-nmpc", "train"]
     assert dict(demo)["label"].zero_phase and dict(demo)["label"].tau_s == 0.0 == dict(swarm)["label"].tau_s
+
+
+def test_the_overlapped_demo_starts_each_flight_once_its_inputs_exist(calls, monkeypatch, tmp_path):
+    """Flights that need no model start before the campaign (the augmented nmpc once the diagnosis has named an
+    effect the NMPC holds), the network's flights after training; every run is assembled in the chain's order."""
+    import ndp_cli.execution as execution
+    import ndp_cli.fly.parallel as parallel
+
+    aug = tmp_path / "augmented_model.toml"
+    aug.write_text("")
+    monkeypatch.setattr("ndp_cli.diagnose.stage.diagnose", lambda flights, vehicle, out: calls.append(
+        ("diagnose", Path(out).name)) or SimpleNamespace(augmented_model=aug, verdict="rotor_drag"))
+    monkeypatch.setattr("ndp_cli.model.vehicle.load_vehicle", lambda path: SimpleNamespace(
+        effects={"rotor_drag": {}, "downwash": {}}))
+    monkeypatch.setattr("ndp_cli.control.model_effects.unusable_effects", lambda vehicle: {"downwash"})
+    pools = []
+
+    class Pool:
+        def __init__(self, workers, niceness=0):
+            self.workers, self.niceness = workers, niceness
+            pools.append(self)
+
+        def __enter__(self):
+            calls.append(("pool", self.niceness))
+            return self
+
+        def __exit__(self, *exc):
+            calls.append(("pool closed", self.niceness))
+
+    class Run:
+        def __init__(self, pool, out, opts):
+            self.pool, self.out, self.opts = pool, Path(out), opts
+
+        def finish(self, on_round=None):
+            calls.append(("finish", self.out.name))
+            return SimpleNamespace(ok=True, summary={"controller": self.opts.controller}, out=self.out)
+
+        def abandon(self):
+            calls.append(("abandon", self.out.name))
+
+    def start_rounds(pool, plan, out, opts):
+        calls.append(("start", (Path(out).name, pools.index(pool), opts.ignore_effects)))
+        return Run(pool, out, opts)
+
+    monkeypatch.setattr(execution, "TaskPool", Pool)
+    monkeypatch.setattr(parallel, "start_rounds", start_rounds)
+    with pytest.raises(_Stop):
+        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "demo"))
+    steps = [(s, v) for s, v in calls if s not in ("label", "train", "report")] + [("report", dict(calls)["report"])]
+    assert steps[:6] == [("pool", 5), ("start", ("fly_nmpc", 0, ())), ("start", ("fly_nmpc-observer", 0, ())),
+                         ("campaign", steps[3][1]), ("ingest", "flight"), ("diagnose", "diagnose")]
+    assert steps[6:12] == [("start", ("fly_nmpc_augmented", 0, ("downwash",))), ("pool", 0),
+                           ("start", ("fly_ndp-nmpc", 1, ())), ("start", ("fly_ndp-nmpc-adaptive", 1, ())),
+                           ("start", ("fly_ndp-nmpc_augmented", 1, ("downwash",))), ("finish", "fly_nmpc")]
+    assert [v for s, v in steps if s == "finish"] == ["fly_nmpc", "fly_nmpc-observer", "fly_ndp-nmpc",
+                                                      "fly_ndp-nmpc-adaptive", "fly_nmpc_augmented",
+                                                      "fly_ndp-nmpc_augmented"]
+    assert [s for s, _ in calls].index("train") < calls.index(("start", ("fly_ndp-nmpc", 1, ())))
+    assert steps[-3:-1] == [("pool closed", 0), ("pool closed", 5)] and not any(s == "abandon" for s, _ in steps)
+    assert steps[-1] == ("report", ["fly_nmpc", "fly_nmpc-observer", "fly_ndp-nmpc", "fly_ndp-nmpc-adaptive",
+                                    "fly_nmpc_augmented", "fly_ndp-nmpc_augmented", "train", "diagnose"])
+
+
+def test_a_failed_stage_gives_up_the_flights_already_started(calls, monkeypatch, tmp_path):
+    import ndp_cli.campaign.collect as campaign
+    import ndp_cli.execution as execution
+    import ndp_cli.fly.parallel as parallel
+
+    class Pool:
+        def __init__(self, workers, niceness=0):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            calls.append(("pool closed", None))
+
+    def start_rounds(pool, plan, out, opts):
+        return SimpleNamespace(abandon=lambda: calls.append(("abandon", Path(out).name)))
+
+    def run_campaign(out, opts, scenario=None, **kwargs):
+        raise _Stop
+
+    monkeypatch.setattr(execution, "TaskPool", Pool)
+    monkeypatch.setattr(parallel, "start_rounds", start_rounds)
+    monkeypatch.setattr(campaign, "run_campaign", run_campaign)
+    with pytest.raises(_Stop):
+        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "demo"))
+    assert calls == [("pool closed", None), ("abandon", "fly_nmpc"), ("abandon", "fly_nmpc-observer")]
