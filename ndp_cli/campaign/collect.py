@@ -87,8 +87,8 @@ def campaign_plan(opts: CampaignOptions) -> CampaignPlan:
 
 
 def _reference(path: FlightPath, t_s: float) -> Reference:
-    return Reference(path.derivative(t_s, 0)[0], path.derivative(t_s, 1)[0], path.derivative(t_s, 2)[0],
-                     path.yaw_rad)
+    flat = path.flat_outputs(t_s)  # one segment search for every derivative: path.derivative's bits
+    return Reference(flat.position_m[0], flat.velocity_mps[0], flat.acceleration_mps2[0], path.yaw_rad)
 
 
 def campaign_scenario(scenario: Scenario, plan: FlightPlan) -> Scenario:
