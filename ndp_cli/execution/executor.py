@@ -162,9 +162,8 @@ def _error_line(exc: BaseException) -> str:
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(threads: int, parent_pid: int, niceness: int = 0) -> None:
-    """Pool initializer: the worker dies with its parent, and its BLAS and OpenMP get their share of the cores;
-    ``niceness`` > 0 lowers its scheduling priority by that much (work beside the stages that others wait on).
+def _init_worker(threads: int, parent_pid: int) -> None:
+    """Pool initializer: the worker dies with its parent, and its BLAS and OpenMP get their share of the cores.
 
     (The thread variables are set before numpy loads.)
     """
@@ -174,8 +173,6 @@ def _init_worker(threads: int, parent_pid: int, niceness: int = 0) -> None:
 
     die_with_parent(parent_pid)
     _job_parent = parent_pid
-    if niceness > 0:
-        os.nice(niceness)
     for name in _THREAD_VARIABLES:
         os.environ[name] = "1" if numerics.deterministic() else str(threads)  # the mode's one thread stays
 
@@ -275,13 +272,11 @@ class TaskPool:
     with the thread that started it), and leaving it cancels what has not started and waits for the rest.
 
     A task that raises, or whose worker dies, is tried again in this process, up to ``retries`` times in all.
-    ``niceness`` > 0: the workers run at that much lower priority.
     """
 
-    def __init__(self, workers: int, retries: int = 2, niceness: int = 0):
+    def __init__(self, workers: int, retries: int = 2):
         self.workers = max(1, int(workers))
         self.retries = retries
-        self.niceness = niceness
         self._pool: cf.ProcessPoolExecutor | None = None
 
     def __enter__(self) -> TaskPool:
@@ -289,7 +284,7 @@ class TaskPool:
 
         share = max(1, (os.cpu_count() or 1) // self.workers)
         self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_init_worker, initargs=(share, os.getpid(), self.niceness))
+                                            initializer=_init_worker, initargs=(share, os.getpid()))
         warm = [self._pool.submit(os.getpid) for _ in range(self.workers)]  # every worker starts from this thread
         spawn = getattr(self._pool, "_adjust_process_count", None)
         processes = getattr(self._pool, "_processes", None)

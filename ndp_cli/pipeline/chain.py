@@ -21,8 +21,6 @@ from typing import Any
 from ndp_cli.errors import InputDataError
 from ndp_cli.pipeline.timing import StageTimer
 
-BACKGROUND_NICENESS = 5  # the background flights' workers yield to the stages the chain waits on
-
 
 @dataclasses.dataclass(frozen=True)
 class ChainOptions:
@@ -166,8 +164,9 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
             cores = os.cpu_count() or 1
             free = [c for c in options.controllers if "ndp" not in c] + [
                 c for c in options.augmented_controllers if "ndp" not in c]
-            background = pools.enter_context(TaskPool(min(max(1, cores - 1), max(1, len(free) * options.rounds)),
-                                                      niceness=BACKGROUND_NICENESS))
+            # at the machine's priority: a lower one would leave them for last on a busy machine, where they join
+            # the chain's tail
+            background = pools.enter_context(TaskPool(min(max(1, cores - 1), max(1, len(free) * options.rounds))))
             for c in options.controllers:
                 if "ndp" not in c:
                     start(background, c)

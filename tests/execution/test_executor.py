@@ -75,7 +75,7 @@ def test_a_task_pool_runs_what_was_submitted_beside_the_caller_in_the_tasks_orde
     tasks = _tasks(tiny_labels, tmp_path / "pool", gammas=(4.0,), seeds=(0, 1))
     bad = Task("bad", TRAIN, {**tasks[0].kwargs, "labels": str(tmp_path / "missing")}, tmp_path / "pool" / "bad")
     reference = LocalExecutor(workers=1).run(_tasks(tiny_labels, tmp_path / "seq", gammas=(4.0,), seeds=(0, 1)))
-    with TaskPool(2, retries=1, niceness=1) as pool:
+    with TaskPool(2, retries=1) as pool:
         submitted = pool.submit([tasks[1], bad, tasks[0]])
         assert all(not f.done() or f.result() for f in submitted.futures.values())  # submit does not wait
         results = submitted.results()

@@ -101,16 +101,16 @@ def test_the_overlapped_demo_starts_each_flight_once_its_inputs_exist(calls, mon
     pools = []
 
     class Pool:
-        def __init__(self, workers, niceness=0):
-            self.workers, self.niceness = workers, niceness
+        def __init__(self, workers):
+            self.workers = workers
             pools.append(self)
 
         def __enter__(self):
-            calls.append(("pool", self.niceness))
+            calls.append(("pool", len(pools) - 1))
             return self
 
         def __exit__(self, *exc):
-            calls.append(("pool closed", self.niceness))
+            calls.append(("pool closed", pools.index(self)))
 
     class Run:
         def __init__(self, pool, out, opts):
@@ -132,16 +132,16 @@ def test_the_overlapped_demo_starts_each_flight_once_its_inputs_exist(calls, mon
     with pytest.raises(_Stop):
         demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "demo"))
     steps = [(s, v) for s, v in calls if s not in ("label", "train", "report")] + [("report", dict(calls)["report"])]
-    assert steps[:6] == [("pool", 5), ("start", ("fly_nmpc", 0, ())), ("start", ("fly_nmpc-observer", 0, ())),
+    assert steps[:6] == [("pool", 0), ("start", ("fly_nmpc", 0, ())), ("start", ("fly_nmpc-observer", 0, ())),
                          ("campaign", steps[3][1]), ("ingest", "flight"), ("diagnose", "diagnose")]
-    assert steps[6:12] == [("start", ("fly_nmpc_augmented", 0, ("downwash",))), ("pool", 0),
+    assert steps[6:12] == [("start", ("fly_nmpc_augmented", 0, ("downwash",))), ("pool", 1),
                            ("start", ("fly_ndp-nmpc", 1, ())), ("start", ("fly_ndp-nmpc-adaptive", 1, ())),
                            ("start", ("fly_ndp-nmpc_augmented", 1, ("downwash",))), ("finish", "fly_nmpc")]
     assert [v for s, v in steps if s == "finish"] == ["fly_nmpc", "fly_nmpc-observer", "fly_ndp-nmpc",
                                                       "fly_ndp-nmpc-adaptive", "fly_nmpc_augmented",
                                                       "fly_ndp-nmpc_augmented"]
     assert [s for s, _ in calls].index("train") < calls.index(("start", ("fly_ndp-nmpc", 1, ())))
-    assert steps[-3:-1] == [("pool closed", 0), ("pool closed", 5)] and not any(s == "abandon" for s, _ in steps)
+    assert steps[-3:-1] == [("pool closed", 1), ("pool closed", 0)] and not any(s == "abandon" for s, _ in steps)
     assert steps[-1] == ("report", ["fly_nmpc", "fly_nmpc-observer", "fly_ndp-nmpc", "fly_ndp-nmpc-adaptive",
                                     "fly_nmpc_augmented", "fly_ndp-nmpc_augmented", "train", "diagnose"])
 
@@ -152,7 +152,7 @@ def test_a_failed_stage_gives_up_the_flights_already_started(calls, monkeypatch,
     import ndp_cli.fly.parallel as parallel
 
     class Pool:
-        def __init__(self, workers, niceness=0):
+        def __init__(self, workers):
             pass
 
         def __enter__(self):
