@@ -56,10 +56,6 @@ class DemoOptions:
     # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
     # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
     train_focus_weight: float = 10.0
-    # and the rows whose relative state and own velocity come near a state of the plan up to this many times as
-    # often (``TrainOptions.plan_focus_weight``; 1: off): where the inputs cannot tell a wake trailing behind two
-    # vehicles flying together from one under a hovering vehicle, the network learns the plan's kind
-    train_plan_focus_weight: float = 1.0
     controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
     # The flights that need no model beside the campaign, diagnosis and training on a background process pool,
@@ -167,8 +163,7 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         report_title=f"ndp demo: {names}" + (f" in {air['name']}" if options.scenario is not None else ""),
         campaign_style=options.campaign_style, scenario=options.scenario, diagnose=options.diagnose,
         label_zero_phase=options.label_zero_phase, label_tau_s=options.label_tau_s, gammas=tuple(options.gammas),
-        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight,
-        train_plan_focus_weight=options.train_plan_focus_weight, rounds=options.rounds,
+        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight, rounds=options.rounds,
         fly_workers=options.fly_workers, augmented_controllers=options.augmented_controllers,
         overlap=options.overlap),
         progress, campaign_progress, observe)
@@ -200,7 +195,6 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         "gammas": list(options.gammas), "fly_gamma": options.fly_gamma, "rounds": options.rounds,
         "plan": str(options.plan), "report": str(chain.report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
-        "train_plan_focus_weight": options.train_plan_focus_weight,
         "fly_workers": options.fly_workers, "diagnosis": diagnosis_doc, "air": air,
     })
     return DemoResult(out, comparison, chain.report.html, walls, summaries, coverage, comparisons, diagnosis_doc)
