@@ -16,6 +16,13 @@ training 25.5 s (both γ at once, two cores), the diagnosis 10.3 s, the 18 round
 report 2.3 s, ingest and labels 0.6 s. The flights of nmpc and nmpc-observer, and nmpc's with the augmented model,
 wait on nothing the training makes: they fill the core the campaign and the diagnosis leave idle.
 
+Measured since (2 shared cores, other people's jobs on them at load 2-4, so the wall times are inflated): one run
+pair, 198.0 s overlapped (its background flights then at a lower priority, which a busy machine left for last: the
+nmpc-observer run ended 171 s in, after the training; they run at the machine's priority now) against 211.4 s one
+stage after another, 151.8 against 144.5 CPU s, the same demo.json; overlapped alone at load 1.9-3.7: 169.0 s,
+149.2 CPU s. The 300 s campaign alone: 31.9 CPU s with its SITL served in the client's thread against 39.6 s (18.5
+client + 21.1 SITL process) over two processes, 45.2 against 60.6 s wall at load 3.4-4.0, the same bytes.
+
 Figures are medians of the repeats; the machine is shared, so the wall times are noisy (the load is printed).
 Ends with one line of ``key=value`` figures.
 """

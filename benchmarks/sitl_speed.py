@@ -11,7 +11,9 @@
    ``ndp fly`` round in the in-process lockstep SITL (NMPC per vehicle, 50 Hz)
    of ``pipelines/crossing5.toml`` (five vehicles; its first ``--vehicles`` when fewer).
 2. Lockstep over UDP: the SITL in its own process, two Px4Clients with
-   position pilots, one datagram per vehicle and frame each way.
+   position pilots, one datagram per vehicle and frame each way; and the same
+   datagrams with the SITL served in the clients' thread whenever they wait
+   (``SitlInline``, what ``ndp sitl collect`` and the demo's campaign fly).
 3. Real time over UDP: ODOMETRY inter-arrival period at a client (target
    10 ms) and the SITL's own frame period, jitter = |period - 10 ms|; again
    with SCHED_FIFO for the SITL process and the client where the system allows.
@@ -33,7 +35,11 @@ Where the time goes (per frame of 10 ms, medians; load 7-10 on the 2 shared core
   waits on the scheduler: a frame wakes the SITL process and the client twice each (one datagram per
   vehicle endpoint), and the time inside ``sendto`` and ``select`` is most of the wall time; the CPU
   of the client is its pilots and parsing six messages a vehicle, the SITL's the world plus five
-  encoded messages a vehicle.
+  encoded messages a vehicle. Served in the clients' thread (the same datagrams, byte for byte the same
+  logs and truth: ``tests/speed/test_lockstep_bits.py``) no frame waits on a wake-up: 7.6x against the
+  SITL process's 3.7x in the same run (load 3.3-3.8), 0.100 CPU s per simulated s against 0.142 for the
+  two processes together; what is left is Python on both sides of the wire (the pilots, pymavlink's
+  packing and parsing, the world's field and sensors).
 - A whole ``ndp fly`` round, 5 vehicles (cProfile, 38.6 s simulated): the flight paths' flat outputs
   for the 21-node references were 39 % of the time (12 piecewise-polynomial evaluations per vehicle and
   step, now one segment search per phase), the world's frames 9 %, the NMPC steps 4 %, the log writer 3 %.
@@ -124,8 +130,11 @@ def fly_round_speed(n: int) -> tuple[float, float, int]:
     return sim["world"].t_s / wall, sim["world"].t_s, len(plan.vehicles)
 
 
-def lockstep_udp(seconds: float) -> tuple[float, float, float]:
-    """(x real time, client CPU s per simulated s, SITL process CPU s per simulated s while serving)."""
+def lockstep_udp(seconds: float, served_here: bool = False) -> tuple[float, float, float]:
+    """(x real time, client CPU s per simulated s, SITL CPU s per simulated s while serving); ``served_here``: the
+    SITL served in the clients' thread whenever they wait (:class:`~ndp_cli.sim.server.SitlInline`, the same UDP
+    datagrams; the client's CPU then includes the SITL's)."""
+    import contextlib
     import json
     import tempfile
     from pathlib import Path
@@ -134,14 +143,20 @@ def lockstep_udp(seconds: float) -> tuple[float, float, float]:
     from ndp_cli.link.client import Px4Client, lockstep_wait
     from ndp_cli.link.ports import free_port_bases
     from ndp_cli.sim.scenario import Scenario
-    from ndp_cli.sim.server import Ports, SitlProcess
+    from ndp_cli.sim.server import Ports, SitlInline, SitlProcess
 
     v, c = free_port_bases(2)
     scen = Scenario(vehicles=2, initial_positions_m=((0.0, 0.0, 0.0), (1.5, 0.0, 0.0)))
     tmp = tempfile.TemporaryDirectory()
     report = Path(tmp.name) / "report.json"
-    with SitlProcess(scen, lockstep=True, ports=Ports(v, c), report_path=report):
+    with contextlib.ExitStack() as stack:
+        if not served_here:
+            stack.enter_context(SitlProcess(scen, lockstep=True, ports=Ports(v, c), report_path=report))
         clients = [Px4Client(f"udpin:127.0.0.1:{c + i}", target_system=i + 1) for i in range(2)]
+        if served_here:
+            server = stack.enter_context(SitlInline(scen, ports=Ports(v, c), report_path=report))
+            for cl in clients:
+                cl.on_wait = server.serve
         from ndp_cli.link.dialect import mavlink
 
         for cl in clients:
@@ -244,6 +259,10 @@ def main() -> None:
     print(f"lockstep over UDP, SITL process + 2 Px4Clients with pilots: {udp:.1f}x real time; CPU per simulated s: "
           f"clients {ccpu:.3f} s, SITL process {scpu:.3f} s -> "
           f"{1 / max(ccpu, scpu):.1f}x bound on two idle cores")
+    runs = [lockstep_udp(args.seconds, served_here=True) for _ in range(args.reps)]
+    here, here_cpu = med(r[0] for r in runs), med(r[1] for r in runs)
+    print(f"  the same datagrams, the SITL served in the clients' thread (what the campaign flies): {here:.1f}x real "
+          f"time, {here_cpu:.3f} CPU s per simulated s ({1 / here_cpu:.1f}x on one idle core)")
     jit = [realtime_jitter(args.seconds) for _ in range(args.reps)]
     c50, c99, s50, s99 = (med(j[k] for j in jit) for k in range(4))
     print(f"real time over UDP: ODOMETRY period jitter at the client p50 {c50:.3f} ms p99 {c99:.3f} ms; "
@@ -260,6 +279,7 @@ def main() -> None:
           f"inprocess_cpu_x={world_cpu:.1f} inprocess_pilots_cpu_x={pilot_cpu:.1f} "
           f"fly_nmpc_x={fly_x:.1f} interpreted_x={base:.1f} "
           f"udp_lockstep_x={udp:.1f} udp_client_cpu_s_per_s={ccpu:.3f} udp_sitl_cpu_s_per_s={scpu:.3f} "
+          f"udp_served_here_x={here:.1f} udp_served_here_cpu_s_per_s={here_cpu:.3f} "
           f"rt_client_jitter_p50_ms={c50:.3f} rt_client_jitter_p99_ms={c99:.3f} "
           f"rt_sitl_jitter_p99_ms={s99:.3f} rt_fifo_client_jitter_p99_ms={f99:.3f} "
           f"rt_fifo_sitl_jitter_p99_ms={fs99:.3f} "
