@@ -51,7 +51,7 @@ def test_a_bad_scenario_is_refused_before_anything_is_written(tmp_path):
 
 
 def test_the_campaign_and_every_flight_fly_in_the_scenario_and_the_record_names_the_air(monkeypatch, tmp_path):
-    """The chain's stages stubbed: what each is handed."""
+    """The chain's stages stubbed: what each is handed (one stage after another: the stubs run in this process)."""
     import ndp_cli.campaign.collect as campaign
     import ndp_cli.diagnose.stage as diagnose_stage
     import ndp_cli.fly.stage as fly_stage
@@ -83,7 +83,7 @@ def test_the_campaign_and_every_flight_fly_in_the_scenario_and_the_record_names_
     monkeypatch.setattr(sweep, "run_sweep", run_sweep)
     monkeypatch.setattr(fly_stage, "fly", fly)
     with pytest.raises(_Stop):
-        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "d", scenario=scenario))
+        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "d", scenario=scenario, overlap=False))
     (campaign_scenario,) = handed["campaign"]
     assert campaign_scenario.disturbances.downwash.shape == "narrow_jet"
     assert [o.scenario for o in handed["fly"]] == [scenario]
@@ -95,5 +95,5 @@ def test_the_campaign_and_every_flight_fly_in_the_scenario_and_the_record_names_
         "sitl_downwash_1.3.toml (formula x1.3)"
     handed["campaign"].clear()
     with pytest.raises(_Stop):
-        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "e"))
+        demo_pipeline.run_demo(demo_pipeline.DemoOptions(out=tmp_path / "e", overlap=False))
     assert handed["campaign"] == [None] and handed["fly"][-1].scenario is None  # the built-in air, as before
