@@ -28,6 +28,8 @@ import pandas as pd
 from ndp_cli import tables as T
 from ndp_cli.errors import InputDataError
 from ndp_cli.labels.contact import CONTACT_REASONS, ContactOptions, ground_contact, split_even
+from ndp_cli.labels.forces import lagged
+from ndp_cli.labels.label import ThrustModel, thrust_model
 from ndp_cli.model.dynamics import wrench_from_rotor_speeds
 from ndp_cli.model.effects import GROUND_HEIGHT_M, EffectInputs
 from ndp_cli.model.frames import quat_normalize
@@ -66,6 +68,9 @@ class FlightData:
     excluded: dict[str, int] = dataclasses.field(default_factory=dict)  # ground-contact samples left out, by reason
     diagnosed: tuple[str, ...] = ()  # the vehicles whose pieces these are
     rotor_thrust_commanded: bool = False  # the rotors' thrust is their command through a thrust curve, not measured
+    # per diagnosed vehicle (and flight): the labels' thrust model (ndp_cli.labels.label.thrust_model), where the
+    # table carries motor commands; empty: the rotor thrusts as the table gives them
+    thrust_model: dict[str, dict] = dataclasses.field(default_factory=dict)
 
     @property
     def has_setpoints(self) -> bool:
@@ -188,6 +193,39 @@ def _motor_limits(vehicle_rows: pd.DataFrame, g: pd.DataFrame) -> np.ndarray:
     return pd.Series(flags, index=rows["t_s"].to_numpy()).reindex(g["t_s"].to_numpy()).fillna(False).to_numpy(bool)
 
 
+def _on_rows(t_model: np.ndarray, values: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """``values`` (per time ``t_model``, sorted) on the times ``t_s`` (each one of ``t_model``)."""
+    return values[np.clip(np.searchsorted(t_model, t_s), 0, len(t_model) - 1)]
+
+
+def _labels_thrusts(df: pd.DataFrame, vehicle: Vehicle, table_file: Path,
+                    vehicle_name: str | None) -> tuple[pd.DataFrame, dict[tuple, ThrustModel]]:
+    """The table with the rotor thrusts of every diagnosed vehicle as the labels model them (a motor at its floor
+    makes none); each one's thrust model (its fitted lag), by (flight, vehicle)."""
+    models: dict[tuple, ThrustModel] = {}
+    thrust = df[list(T.ROTOR_THRUST)].to_numpy(float).copy()
+    for (flight, name), rows in df.groupby([T.FLIGHT, "vehicle"], sort=False):
+        if vehicle_name is not None and str(name) != vehicle_name:
+            continue
+        try:
+            model = thrust_model(rows, str(name), vehicle, table_file)
+        except InputDataError:  # too little of it to label: its thrusts as logged
+            continue
+        models[(flight, name)] = model
+        at = df.index.get_indexer(rows.index)
+        thrust[at] = _on_rows(model.t_s, model.thrusts_n, rows["t_s"].to_numpy(float))
+    return df.assign(**{c: thrust[:, i] for i, c in enumerate(T.ROTOR_THRUST)}), models
+
+
+def _rotor_speeds(rows: pd.DataFrame, t_s: np.ndarray, vehicle: Vehicle, model: ThrustModel | None) -> np.ndarray:
+    """(n, 4) rotor speeds (kRPM) of one evenly sampled piece; with the labels' thrust model, the speeds of its
+    thrusts after its lag (from the piece's start, as the labels' pieces)."""
+    if model is None or model.thrust_lag_s <= 0:
+        return rows[list(T.ROTOR_SPEED)].to_numpy(float)
+    thrust = lagged(t_s, rows[list(T.ROTOR_THRUST)].to_numpy(float), model.thrust_lag_s)
+    return np.sqrt(np.clip(thrust, 0.0, None) / vehicle.k_t_n_per_krpm2)
+
+
 def floor_height_m(t_s: np.ndarray, p_W: np.ndarray, v_W: np.ndarray, thrust_n: np.ndarray | None,
                    vehicle: Vehicle, contact: ContactOptions) -> float:
     """Where a vehicle's frame puts the floor, from the height it rests at (0: the model's ground plane).
@@ -218,12 +256,15 @@ def load_flight_data(
         raise InputDataError(f"no vehicle {vehicle_name!r} in the flight table (it holds {names})",
                              path=table_file, field="vehicle")
     commanded = not all(c in df.columns for c in T.ROTOR_SPEED) and all(c in df.columns for c in T.ROTOR_THRUST)
+    if T.FLIGHT not in df.columns:
+        df = df.assign(**{T.FLIGHT: 0})
+    thrust_models: dict[tuple, ThrustModel] = {}
+    if commanded and all(c in df.columns for c in T.ROTOR_COMMAND):
+        df, thrust_models = _labels_thrusts(df, vehicle, table_file, vehicle_name)
     if commanded:
         thrust = df[list(T.ROTOR_THRUST)].to_numpy(float)
         df = df.assign(**{c: np.sqrt(np.clip(thrust[:, i], 0.0, None) / vehicle.k_t_n_per_krpm2)
                           for i, c in enumerate(T.ROTOR_SPEED)})
-    if T.FLIGHT not in df.columns:
-        df = df.assign(**{T.FLIGHT: 0})
     has_rotor = all(c in df.columns for c in T.ROTOR_SPEED) and bool(df[list(T.ROTOR_SPEED)].notna().any().all())
     has_imu = all(c in df.columns for c in T.SPECIFIC_FORCE) and bool(df[list(T.SPECIFIC_FORCE)].notna().any().all())
     has_battery = "vbat_v" in df.columns and bool(df["vbat_v"].notna().any())
@@ -261,7 +302,11 @@ def load_flight_data(
             g = g.assign(pz_m=g["pz_m"] - floor)
             p_all = g[list(T.POSITION)].to_numpy(float)
         reason = ground_contact(t_all, p_all, g[list(T.VELOCITY)].to_numpy(float), thrust_all, vehicle, contact)
-        limit_all = _motor_limits(same_flight[same_flight["vehicle"] == name], g) if commanded else None
+        model = thrust_models.get((flight, name))
+        if model is not None:  # the labels' flags: a motor at its floor is modelled, the top flagged
+            limit_all = _on_rows(model.t_s, model.flagged, g["t_s"].to_numpy(float))
+        else:
+            limit_all = _motor_limits(same_flight[same_flight["vehicle"] == name], g) if commanded else None
         for k, key in enumerate(CONTACT_REASONS):
             excluded[key] += int(np.sum(reason == k + 1))
         for sl in _free_runs(split_even(t_all), reason == 0):
@@ -281,7 +326,7 @@ def load_flight_data(
                 v_W=rows[list(T.VELOCITY)].to_numpy(float),
                 q=quat_normalize(rows[list(T.QUATERNION)].to_numpy(float)),
                 omega_B=rows[list(T.BODY_RATE)].to_numpy(float),
-                rotor_speed_krpm=rows[list(T.ROTOR_SPEED)].to_numpy(float) if has_rotor else None,
+                rotor_speed_krpm=_rotor_speeds(rows, t, vehicle, model) if has_rotor else None,
                 vbat_v=rows["vbat_v"].to_numpy(float) if has_battery else None,
                 neighbor_dp_W=_neighbor_dp(same_flight, name, t, p),
                 thrust_override_n=thrust,
@@ -300,5 +345,7 @@ def load_flight_data(
     diagnosed = tuple(dict.fromkeys(p.vehicle for p in pieces))
     return FlightData(
         first, table_file, tuple(pieces), has_rotor, has_imu, has_battery, vehicles, dropped, excluded, diagnosed,
-        commanded,
+        commanded, {f"{name}" if df[T.FLIGHT].nunique() == 1 else f"{flight}:{name}": {
+            "thrust_lag_s": m.thrust_lag_s, "how": m.how, "floor_samples": m.floor_samples,
+            "flagged_samples": int(m.flagged.sum())} for (flight, name), m in thrust_models.items()},
     )

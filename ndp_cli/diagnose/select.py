@@ -397,12 +397,13 @@ def _gain(after: float, before: float) -> float:
 
 
 def _at_bound(effect: Effect, margin: float, vehicle=None) -> list[str]:
-    """The parameters within ``margin`` (a fraction of the range) of a bound of their range for ``vehicle``."""
+    """The parameters within ``margin`` (a fraction of the range) of a bound of their range for ``vehicle``; a low
+    bound that stands for a limit case of the form (:attr:`Parameter.limit_low`) is not one."""
     out = []
     for p, v in zip(effect.parameters, effect.theta, strict=True):
         low, high = p.range_for(vehicle)
         span = high - low
-        if v <= low + margin * span or v >= high - margin * span:
+        if (v <= low + margin * span and not p.limit_low) or v >= high - margin * span:
             out.append(f"{p.name} = {v:.4g} {p.unit} at its bound [{low:.4g}, {high:.4g}]")
     return out
 

@@ -416,6 +416,9 @@ def diagnose(
                 "range": [float(x) for x in p.range_for(model)],
                 "description": p.description,
             }
+            low, high = p.range_for(model)
+            if p.limit_low and v <= low + opts.select.bound_margin * (high - low):
+                params[p.name]["limit"] = p.limit_low  # at its low bound: the form's limit case
         alternatives = {s.name: s.values for s in rnd.scores if s.name in rnd.ambiguous_with}
         named.append(
             NamedEffect(
@@ -486,6 +489,8 @@ def diagnose(
             for p in data.pieces
         ],
         "dropped_short_pieces_s": data.dropped_s,
+        # the labels' thrust model where the table carries motor commands (ndp_cli.labels.label.thrust_model)
+        "thrust_model": dict(data.thrust_model) or "the rotor thrusts as the table gives them",
         "excluded_ground_contact": {
             "samples": int(sum(data.excluded.values())),
             "by_reason": dict(data.excluded),

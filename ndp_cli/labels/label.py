@@ -64,6 +64,7 @@ from ndp_cli.labels.forces import (
 from ndp_cli.labels.limits import (
     MOTOR_LIMIT_HANDLING,
     LimitOptions,
+    MotorLimits,
     modelled_thrusts_n,
     motor_limits,
     reach_samples,
@@ -207,6 +208,15 @@ def _pieces(rows: pd.DataFrame, vehicle: Vehicle, o: LabelOptions, source: Path,
     return out, tau, removed
 
 
+def _modelled_thrusts(rows: pd.DataFrame, vehicle: Vehicle, o: LabelOptions) -> tuple[np.ndarray, MotorLimits]:
+    """(n, 4) rotor thrusts (N) of one vehicle's sorted rows as the labels model them, and its motor limits."""
+    thrusts = rotor_thrusts_n(rows, vehicle)
+    limits = motor_limits(rows, thrusts, o.limits)
+    if o.motor_limits == "model":
+        thrusts = modelled_thrusts_n(thrusts, limits)
+    return thrusts, limits
+
+
 def _vehicle_forces(
     rows: pd.DataFrame, ns: str, vehicle: Vehicle, o: LabelOptions, source: Path, model: LabelModel | None = None
 ) -> tuple[pd.DataFrame, float, float]:
@@ -220,10 +230,7 @@ def _vehicle_forces(
             "[thrust_curve] in the vehicle file given to 'ndp ingest'; the nominal thrust needs one of them",
             path=source,
         )
-    thrusts_all = rotor_thrusts_n(rows, vehicle)
-    limits = motor_limits(rows, thrusts_all, o.limits)
-    if o.motor_limits == "model":
-        thrusts_all = modelled_thrusts_n(thrusts_all, limits)
+    thrusts_all, limits = _modelled_thrusts(rows, vehicle, o)
     contact = ground_contact(
         rows["t_s"].to_numpy(), rows[list(tables.POSITION)].to_numpy(), rows[list(tables.VELOCITY)].to_numpy(),
         np.nansum(thrusts_all, axis=1), vehicle, o.contact,
@@ -257,6 +264,30 @@ def _vehicle_forces(
         f"sigma) is within {THRUST_LAG_TOLERANCE:.0%} of the least")}
     frame.attrs["velocity_noise_mps"] = _velocity_noise_mps(rows)
     return frame, tau, removed
+
+
+@dataclasses.dataclass(frozen=True)
+class ThrustModel:
+    """The rotor thrusts the labels put in the nominal model of one vehicle in one flight."""
+
+    t_s: np.ndarray  # (n,) the vehicle's rows, sorted, one per time
+    thrusts_n: np.ndarray  # (n, 4) the map's rotor thrusts (N), none from a motor at its floor ("model" handling)
+    flagged: np.ndarray  # (n,) the samples the labels flag as at a motor limit
+    thrust_lag_s: float  # the lag the thrusts pass before they meet the motion (fitted under "auto")
+    how: str
+    floor_samples: int = 0  # samples with a motor at its floor
+
+
+def thrust_model(rows: pd.DataFrame, ns: str, vehicle: Vehicle, source: Path,
+                 o: LabelOptions = LabelOptions(zero_phase=True, thrust_lag_s="auto", plots=False)) -> ThrustModel:
+    """The labels' thrust model for one vehicle's rows of one flight: its motor limits handled as ``o`` says and
+    its thrust lag as the labels choose it (fitted on the labels' spread under ``"auto"``)."""
+    rows = rows.sort_values("t_s").drop_duplicates("t_s")
+    thrusts, limits = _modelled_thrusts(rows, vehicle, o)
+    forces, _, _ = _vehicle_forces(rows, ns, vehicle, o, source)
+    lag = forces.attrs["thrust_lag"]
+    return ThrustModel(rows["t_s"].to_numpy(float), thrusts, limits.top if o.motor_limits == "model"
+                       else limits.at_limit, float(lag["thrust_lag_s"]), str(lag["how"]), int(limits.floor.sum()))
 
 
 def _check_columns(table: pd.DataFrame, source: Path) -> None:

@@ -77,6 +77,9 @@ class Parameter:
     description: str
     per: str = ""
     per_range: tuple[float, float] | None = None
+    # the form the low bound stands for when the form converges there (a limit case that is itself physical): a
+    # fit at that bound is that form, not one pressed against its range
+    limit_low: str = ""
 
     def range_for(self, vehicle: Vehicle | None) -> tuple[float, float]:
         """``[low, high]`` narrowed to ``per_range`` times the vehicle's ``per`` (as it is without a vehicle)."""
@@ -529,7 +532,9 @@ class Downwash(Effect):
                   "downward force directly below at dz_ref, as a fraction of the neighbour's weight"),
         Parameter("width_m", "m", 0.01, 3.0, 0.3, "horizontal width sigma of the jet at dz_ref"),
         Parameter("core_m", "m", 0.01, 5.0, 0.3,
-                  "core length c: the peak falls as 1 / (dz^2 + c^2), the width grows as sqrt(dz^2 + c^2)"),
+                  "core length c: the peak falls as 1 / (dz^2 + c^2), the width grows as sqrt(dz^2 + c^2)",
+                  limit_low="a point source (the far field of a round jet: its width grows as dz, its peak falls "
+                  "as 1 / dz^2), a core below what separations between two vehicles resolve"),
     )
     requires = frozenset({"neighbor", "rotor_speed"})
     primary = "force_fraction"

@@ -13,7 +13,7 @@ from ndp_cli.cli import app
 from ndp_cli.diagnose import gap
 from ndp_cli.diagnose.command import UNTESTABLE, command_response
 from ndp_cli.diagnose.data import load_flight_data
-from ndp_cli.diagnose.select import FitSet, SelectOptions, assign_folds, forward_select, score_candidate
+from ndp_cli.diagnose.select import FitSet, SelectOptions, _at_bound, assign_folds, forward_select, score_candidate
 from ndp_cli.diagnose.stage import DiagnoseOptions, diagnose
 from ndp_cli.model.effects import EFFECTS, first_order_lag
 
@@ -159,3 +159,34 @@ def test_a_wrong_rotor_order_is_reported_as_a_rotor_check(tmp_path, flight_folde
     assert not right.summary["torque_check"]["alarm"]
     assert "check the rotor order" in (tmp_path / "out" / "report.md").read_text()
     assert json.loads((tmp_path / "out" / "diagnosis.json").read_text())["torque_check"]["alarm"]
+
+
+def test_a_point_source_jet_is_the_kernels_limit_not_a_bound(flight_folder, vehicle):
+    """A neighbour's wake from a point source (core 1 mm, below the kernel's 1 cm floor): the kernel fits with
+    its core at the low bound, which stands for that limit, and is accepted; a strength beyond its range is not."""
+
+    def wake(theta):
+        def targets(inputs):
+            rng = np.random.default_rng(3)
+            out = []
+            for x in inputs:
+                f, _ = EFFECTS["downwash"](theta).wrench(x)
+                noise = rng.normal(0, 0.002, (x.n, 3))
+                out.append(gap.smooth(x.t_s, np.concatenate([f + noise, np.zeros_like(f)], axis=-1)))
+            return out
+        return targets
+
+    fs, _ = _fitset(flight_folder, vehicle, case="downwash", targets=wake({"force_fraction": 0.3, "width_m": 0.3,
+                                                                          "core_m": 0.001}))
+    score = score_candidate(fs, [], EFFECTS["downwash"](), SelectOptions())
+    assert score.values["core_m"] < 0.05  # far below every separation flown: the point source's far field
+    assert score.values["force_fraction"] == pytest.approx(0.3, rel=0.05)
+    assert score.at_bound == () and score.accepted, score.reason
+    low = EFFECTS["downwash"]().parameter("core_m").low
+    assert _at_bound(EFFECTS["downwash"]({"core_m": low}), 1e-3) == []
+    assert _at_bound(EFFECTS["downwash"]({"core_m": low, "force_fraction": 1.0}), 1e-3) == [
+        "force_fraction = 1 1 at its bound [0, 1]"]
+    fs, _ = _fitset(flight_folder, vehicle, case="downwash", targets=wake({"force_fraction": 1.6, "width_m": 0.3,
+                                                                          "core_m": 0.3}))
+    score = score_candidate(fs, [], EFFECTS["downwash"](), SelectOptions())
+    assert not score.accepted and any("force_fraction" in b for b in score.at_bound)
