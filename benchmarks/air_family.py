@@ -3,7 +3,7 @@
 Usage::
 
     nice -n 10 .venv/bin/python benchmarks/air_family.py [--shapes formula trailing ...] [--seeds 1 2 3]
-        [--rounds 3] [--campaign-s 300] [--out runs/air_family] [--field-bundle DIR] [--reuse]
+        [--rounds 3] [--campaign-s 300] [--out runs/air_family] [--field-bundle DIR] [--reuse] [--train-seeds 1 2]
 
 For every shape (``pipelines/air/<shape>.toml``; ``formula`` is the built-in air; ``bundle`` a model
 bundle's network as the field: ``--field-bundle DIR``, else the network the chain learned here in the
@@ -21,7 +21,9 @@ targets name (ndp-nmpc / oracle <= 1.1, ndp-nmpc / nmpc-observer <= 1, ndp-nmpc-
 field's fidelity: its strongest push over the truth's at the plan's states (peak ratio) and their mean
 ratio, the plan-state RMSE, and how far the force ndp-nmpc gave its NMPC runs ahead of the downwash the SITL
 applied (> 0: early), with their ratio in the zone. ``--reuse`` keeps a shape and seed already in
-``--out``. Ends with one ``air_family key=value ...`` line.
+``--out``. ``--train-seeds``: γ trained again from each of these seeds on the chain's labels (the chain's options)
+and NDP-NMPC flown with each, beside the chain's own network (seed 0): the spread of the training alone against
+the gaps the targets measure. Ends with one ``air_family key=value ...`` line.
 """
 
 from __future__ import annotations
@@ -68,6 +70,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "air_family")
     ap.add_argument("--field-bundle", type=Path, default=None, help="the bundle shape's field (a model bundle)")
     ap.add_argument("--reuse", action="store_true", help="keep a shape and seed already scored in --out")
+    ap.add_argument("--train-seeds", nargs="*", type=int, default=[],
+                    help="training seeds besides the chain's (0) to fly NDP-NMPC with, on the same labels")
     args = ap.parse_args()
 
     from ndp_cli.pipeline.air import AirOptions, lockstep_plan, run_air_chain
@@ -94,7 +98,8 @@ def main() -> None:
                     sys.exit("the bundle shape needs --field-bundle DIR or another shape flown before it")
             t0 = time.perf_counter()
             res = run_air_chain(AirOptions(out=folder, scenario=_scenario(shape, args.out, field_bundle), seed=seed,
-                                           rounds=args.rounds, campaign_s=args.campaign_s, plan=plan),
+                                           rounds=args.rounds, campaign_s=args.campaign_s, plan=plan,
+                                           train_seeds=tuple(args.train_seeds)),
                                 progress=lambda stage, msg, s=shape, k=seed: print(f"  [{s} {k}] {stage}: {msg}",
                                                                                   flush=True))
             doc = res.to_dict() | {"wall_s": time.perf_counter() - t0, "field_bundle": str(field_bundle or "")}
@@ -146,6 +151,21 @@ def main() -> None:
                   f"(> 0: early), correlation {tm['correlation']:.3f}, zone mean ratio "
                   f"{tm['zone_mean_ratio']:.3f}")
         print("diagnose: " + "; ".join(f"seed {s}: {per_seed[s].get('diagnosis')}" for s in seeds))
+        for s in seeds:
+            extra = {int(k): v for k, v in (per_seed[s].get("train_seeds") or {}).items()}
+            if not extra:
+                continue
+            runs = {0: (per_seed[s]["z_m"]["ndp-nmpc"], per_seed[s]["timing"]["ndp-nmpc"]["zone_mean_ratio"])}
+            runs |= {k: (v["z_m"], v["timing"]["zone_mean_ratio"]) for k, v in extra.items()}
+            oracle = per_seed[s]["z_m"]["oracle"]
+            zs = [z for z, _ in runs.values()]
+            mean = _mean(zs)
+            print(f"seed {s}: ndp-nmpc by training seed (same labels): "
+                  + ", ".join(f"{k}: {100 * z:.2f} cm ({z / oracle:.2f}x oracle, zone mean ratio {r:.3f})"
+                              for k, (z, r) in sorted(runs.items()))
+                  + f"; mean {100 * mean:.2f} cm = {mean / oracle:.3f}x the oracle, range "
+                  f"{100 * min(zs):.2f}-{100 * max(zs):.2f} cm")
+            figures[f"{shape}_s{s}_ndp_train_seed_mean_vs_oracle"] = mean / oracle
         for run in RUNS:
             figures[f"{shape}_{SHORT[run]}_z_cm"] = 100 * zm[run]
         figures |= {f"{shape}_{k}": v for k, v in ratios.items()}

@@ -6,7 +6,9 @@ flown), then NDP-NMPC once more with the SITL's own mean field as its prediction
 :mod:`ndp_cli.pipeline.oracle`). Only then, to score, it reads the hidden truth: the learned field against
 the scenario's mean field at the plan's states (:func:`plan_fidelity`), and the force each predicting
 controller gave its NMPC against the downwash the SITL applied in the same flight (:func:`prediction_timing`).
-Nothing the chain learns or flies with reads the truth; the oracle is the scoring device.
+Nothing the chain learns or flies with reads the truth; the oracle is the scoring device. With
+``train_seeds`` the flown γ is trained again from each seed on the chain's labels and flown as NDP-NMPC
+(:func:`_seed_run`): the spread of the training draw beside the chain's one network.
 """
 
 from __future__ import annotations
@@ -39,6 +41,9 @@ class AirOptions:
     oracle: bool = True
     config: Path = PIPELINES / "demo.toml"  # the [demo] table the chain's other choices come from
     plan: Path | None = None  # None: the [demo] table's
+    # Training seeds besides the chain's own: γ trained again from each on the chain's labels (the same options)
+    # and NDP-NMPC flown with it, to set the chain's one draw beside the spread of the training alone
+    train_seeds: tuple[int, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +57,9 @@ class AirResult:
     timing: dict[str, dict[str, float]]  # run -> prediction_timing()
     diagnosis: str | None
     stage_wall_s: dict[str, float]
+    # training seed -> NDP-NMPC flown with the network trained from it on the same labels: "z_m" (mean over rounds),
+    # "z_rounds_m", "timing" (prediction_timing()) and "fidelity" (plan_fidelity())
+    train_seeds: dict[int, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     def ratio(self, run: str, baseline: str) -> float:
         return self.z_m[run] / self.z_m[baseline]
@@ -162,8 +170,42 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
     index = [v.name for v in plan.vehicles].index(lower)
     timing = {k: prediction_timing(runs[k], tapes[k], lower, index, field.vehicle.weight_n)
               for k in PREDICTING if k in runs and k in tapes}
+    spread = {k: _seed_run(k, options, demo_opts, plan, field, lower, index, say) for k in options.train_seeds}
     return AirResult(out, air_of(options.scenario), lower, z, z_rounds, fidelity, timing,
-                     (demo.diagnosis or {}).get("verdict"), dict(demo.stage_wall_s))
+                     (demo.diagnosis or {}).get("verdict"), dict(demo.stage_wall_s), spread)
+
+
+def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str, index: int,
+              say: Callable[[str, str], None]) -> dict[str, Any]:
+    """The flown γ trained from ``seed`` on the chain's labels with the chain's training options, and NDP-NMPC
+    flown with it (the chain's rounds and flight seed): its z RMSE, prediction timing and plan-state fidelity."""
+    from ndp_cli.errors import NdpError
+    from ndp_cli.fly.options import FlyOptions
+    from ndp_cli.fly.stage import fly
+    from ndp_cli.learn.schedules import FAST
+    from ndp_cli.learn.sweep import TrainOptions, bundle_name, run_sweep
+    from ndp_cli.model.bundle import load_bundle
+
+    out = Path(options.out)
+    gamma = options.gammas[0]
+    say(f"train seed {seed}", "start")
+    run_sweep(out / "chain" / "labels", out / f"train_seed{seed}",
+              TrainOptions(gammas=(gamma,), schedule=FAST.replace(focus_weight=demo_opts.train_focus_weight),
+                           coverage_plan=str(demo_opts.plan), seed=seed), overwrite=True)
+    model = out / f"train_seed{seed}" / bundle_name(gamma)
+    tape = _TruthTape()
+    res = fly(demo_opts.plan, out / f"fly_ndp-nmpc_seed{seed}",
+              FlyOptions(controller="ndp-nmpc", model=model, rounds=options.rounds, seed=options.seed,
+                         scenario=options.scenario),
+              session_hook=tape.session_hook, on_step=tape.on_step, overwrite=True)
+    if not res.ok:
+        raise NdpError(f"NDP-NMPC with training seed {seed}: {res.status}: {'; '.join(res.failure)}", path=res.out)
+    over = res.summary["vehicles"][lower]
+    say(f"train seed {seed}", "done")
+    return {"z_m": float(over["over_rounds"]["all.z_m"]["mean"]),
+            "z_rounds_m": [float(r["all.z_m"]) for r in over["per_round"]],
+            "timing": prediction_timing(res.out, tape, lower, index, field.vehicle.weight_n),
+            "fidelity": plan_fidelity(load_bundle(model).predict, plan, field)}
 
 
 # ----------------------------------------------------------------------------- scores (they read the truth)
