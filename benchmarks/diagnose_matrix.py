@@ -48,9 +48,12 @@ from ndp_cli.model.vehicle import load_vehicle  # noqa: E402
 
 
 def _at_bound(named: dict, margin: float = 1e-3) -> bool:
+    """A named parameter at a bound of its range; a low bound the diagnosis marks as the form's limit case
+    (``"limit"``, e.g. a wake core at its point-source limit) is not a misfit."""
     for p in named["parameters"].values():
         lo, hi = p["range"]
-        if p["value"] <= lo + margin * (hi - lo) or p["value"] >= hi - margin * (hi - lo):
+        low = p["value"] <= lo + margin * (hi - lo) and "limit" not in p
+        if low or p["value"] >= hi - margin * (hi - lo):
             return True
     return False
 
