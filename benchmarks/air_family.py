@@ -4,6 +4,7 @@ Usage::
 
     nice -n 10 .venv/bin/python benchmarks/air_family.py [--shapes formula trailing ...] [--seeds 1 2 3]
         [--rounds 3] [--campaign-s 300] [--out runs/air_family] [--field-bundle DIR] [--reuse] [--train-seeds 1 2]
+        [--inputs paper|air]
 
 For every shape (``pipelines/air/<shape>.toml``; ``formula`` is the built-in air; ``bundle`` a model
 bundle's network as the field: ``--field-bundle DIR``, else the network the chain learned here in the
@@ -23,7 +24,8 @@ ratio, the plan-state RMSE, and how far the force ndp-nmpc gave its NMPC runs ah
 applied (> 0: early), with their ratio in the zone. ``--reuse`` keeps a shape and seed already in
 ``--out``. ``--train-seeds``: γ trained again from each of these seeds on the chain's labels (the chain's options)
 and NDP-NMPC flown with each, beside the chain's own network (seed 0): the spread of the training alone against
-the gaps the targets measure. Ends with one ``air_family key=value ...`` line.
+the gaps the targets measure. ``--inputs air``: the network (the chain's and every training seed's) also takes
+the lower vehicle's own velocity (:data:`ndp_cli.tables.INPUT_SETS`). Ends with one ``air_family key=value ...`` line.
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="keep a shape and seed already scored in --out")
     ap.add_argument("--train-seeds", nargs="*", type=int, default=[],
                     help="training seeds besides the chain's (0) to fly NDP-NMPC with, on the same labels")
+    ap.add_argument("--inputs", choices=("paper", "air"), default="paper",
+                    help="the network's inputs: the paper's relative state, or with the ego's own velocity ('air')")
     args = ap.parse_args()
 
     from ndp_cli.pipeline.air import AirOptions, lockstep_plan, run_air_chain
@@ -85,7 +89,7 @@ def main() -> None:
         for seed in args.seeds:
             folder = args.out / shape / f"seed{seed}"
             record = folder / "result.json"
-            if args.reuse and record.is_file():
+            if args.reuse and record.is_file() and json.loads(record.read_text()).get("inputs", "paper") == args.inputs:
                 results[shape][seed] = json.loads(record.read_text())
                 print(f"{shape} seed {seed}: kept from {record}", flush=True)
                 continue
@@ -99,10 +103,11 @@ def main() -> None:
             t0 = time.perf_counter()
             res = run_air_chain(AirOptions(out=folder, scenario=_scenario(shape, args.out, field_bundle), seed=seed,
                                            rounds=args.rounds, campaign_s=args.campaign_s, plan=plan,
-                                           train_seeds=tuple(args.train_seeds)),
+                                           train_seeds=tuple(args.train_seeds), inputs=args.inputs),
                                 progress=lambda stage, msg, s=shape, k=seed: print(f"  [{s} {k}] {stage}: {msg}",
                                                                                   flush=True))
-            doc = res.to_dict() | {"wall_s": time.perf_counter() - t0, "field_bundle": str(field_bundle or "")}
+            doc = res.to_dict() | {"wall_s": time.perf_counter() - t0, "field_bundle": str(field_bundle or ""),
+                                   "inputs": args.inputs}
             record.write_text(json.dumps(doc, indent=1))
             results[shape][seed] = doc
             print(f"{shape} seed {seed}: done in {doc['wall_s']:.0f} s", flush=True)
@@ -113,8 +118,8 @@ def main() -> None:
         seeds = sorted(per_seed)
         print("")
         air = per_seed[seeds[0]]["air"]["name"]
-        print(f"## {shape}: {air}" + (f", field {per_seed[seeds[0]].get('field_bundle')}" if shape == "bundle"
-                                      else ""))
+        field = f", field {per_seed[seeds[0]].get('field_bundle')}" if shape == "bundle" else ""
+        print(f"## {shape}: {air}, inputs {args.inputs}{field}")
         print(f"{'run':18} " + " ".join(f"{'seed ' + str(s):>9}" for s in seeds) + f" {'mean cm':>9} {'vs nmpc':>8}")
         z = {run: [per_seed[s]["z_m"].get(run, math.nan) for s in seeds] for run in RUNS}
         zm = {run: _mean(v) for run, v in z.items()}

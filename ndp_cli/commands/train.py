@@ -124,6 +124,11 @@ def register(app: typer.Typer) -> None:
             "none", "--input-scaling", help="'data': train on each feature less the training rows' mean over its "
             "std (folded into the exported first layer, which still takes m, m/s); 'none': on the raw features."
         ),
+        inputs: str = typer.Option(
+            "paper", "--inputs", help="The network's inputs: 'paper', neighbour - ego position and velocity (6); "
+            "'air', those and the ego's own velocity (9, world ENU; the label table's vx_mps, vy_mps, vz_mps), so "
+            "the neighbour's velocity relative to still air is an input too."
+        ),
         keep: str = typer.Option(
             "best", "--keep", help="'best': keep the weights of the lowest validation loss (blocks of the train "
             "rows); 'last': the schedule's last weights (the validation loss is still reported)."
@@ -172,7 +177,7 @@ def register(app: typer.Typer) -> None:
             seeds=tuple(seed) if len(seed) > 1 else (), workers=workers, device=device,
             executor=executor, ray_address=ray_address, coverage_plan=str(plan) if plan is not None else None,
             neighbours=neighbours, deterministic=deterministic, gate_height_m=gate_height, gate_radius_m=gate_radius,
-            weighting=weighting, envelope=envelope, input_scaling=input_scaling,
+            weighting=weighting, envelope=envelope, input_scaling=input_scaling, inputs=inputs,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:

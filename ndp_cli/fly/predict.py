@@ -2,7 +2,8 @@
 
 At node k (time ``t + k dt_pred``) the input of the network is
 ``[p_other,k - p_ego,k, v_other,k - v_ego,k]`` (world ENU) from each neighbour's
-shared predicted states and the ego's own predicted states; the output is the
+shared predicted states and the ego's own predicted states, and for a bundle of the ``air`` inputs
+(:data:`ndp_cli.tables.INPUT_SETS`) the ego's own predicted velocity ``v_ego,k`` after them; the output is the
 force on the ego (N, world ENU). A neighbour counts at a node only where its
 horizontal distance is within the gating radius (the authors' gating, 1 m);
 with ``above_only`` (default) also only where it is higher than the ego by
@@ -21,7 +22,7 @@ import numpy as np
 
 from ndp_cli.errors import ArtifactError
 from ndp_cli.fly.bus_records import SharedPlan
-from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.tables import LABEL_TARGETS
 
 
 class DownwashPredictor:
@@ -31,11 +32,11 @@ class DownwashPredictor:
 
         self.bundle = load_bundle(bundle_path)
         meta = self.bundle.meta
-        inputs = [d.get("name") for d in meta.get("inputs", [])] or list(LABEL_FEATURES)
         outputs = [d.get("name") for d in meta.get("outputs", [])] or list(LABEL_TARGETS)
-        if list(inputs) != list(LABEL_FEATURES) or list(outputs) != list(LABEL_TARGETS):
-            raise ArtifactError(f"inputs {inputs} and outputs {outputs}; expected {list(LABEL_FEATURES)} -> "
-                                f"{list(LABEL_TARGETS)}", path=bundle_path, field="inputs")
+        if list(outputs) != list(LABEL_TARGETS):
+            raise ArtifactError(f"outputs {outputs}; expected {list(LABEL_TARGETS)}", path=bundle_path,
+                                field="outputs")
+        self.own_velocity = self.bundle.input_set == "air"  # the ego's velocity is an input too
         self.gating_radius_m = float(gating_radius_m)
         self.above_only = bool(above_only)
         self.min_height_m = float(min_height_m)
@@ -44,7 +45,8 @@ class DownwashPredictor:
 
     def features(self, t_nodes_s: np.ndarray, own: np.ndarray | SharedPlan,
                  neighbours: list[SharedPlan]) -> tuple[np.ndarray, np.ndarray]:
-        """``(features (K, n, 6), gate (K, n))`` of ``K`` neighbours at the ``n`` nodes, in one batch.
+        """``(features (K, n, n_in), gate (K, n))`` of ``K`` neighbours at the ``n`` nodes, in one batch (the
+        network's inputs: the relative state, and the ego's velocity for the ``air`` inputs).
 
         ``own``: the ego's states at the nodes (n, 10), or its own shared plan (interpolated in the same batch).
         Each plan's states are linearly interpolated at the nodes and held before its first and after its
@@ -53,9 +55,13 @@ class DownwashPredictor:
         if isinstance(own, SharedPlan):
             x = self._states_at(t_nodes_s, [own, *neighbours])
             d = x[1:] - x[0]
+            own_v = x[0, :, 3:6]
         else:
             d = self._states_at(t_nodes_s, neighbours)
+            own_v = np.asarray(own, dtype=float)[:, 3:6]
             d -= np.asarray(own, dtype=float)[:, 0:6]
+        if self.own_velocity:
+            d = np.concatenate([d, np.broadcast_to(own_v, d.shape[:-1] + (3,))], axis=-1)
         gate = np.hypot(d[..., 0], d[..., 1]) <= self.gating_radius_m
         if self.above_only:
             gate &= d[..., 2] > self.min_height_m
@@ -111,6 +117,8 @@ class DownwashPredictor:
         if len(neighbours) == 1:  # one neighbour: the plans exactly as SharedPlan.at interpolates them
             own_states = own.at(t_nodes_s) if isinstance(own, SharedPlan) else np.asarray(own, dtype=float)
             d = (neighbours[0].at(t_nodes_s)[:, 0:6] - own_states[:, 0:6])[None]
+            if self.own_velocity:
+                d = np.concatenate([d, own_states[None, :, 3:6]], axis=-1)
             gate = np.hypot(d[..., 0], d[..., 1]) <= self.gating_radius_m
             if self.above_only:
                 gate &= d[..., 2] > self.min_height_m

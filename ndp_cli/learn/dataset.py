@@ -6,7 +6,8 @@ and ``manifest.json``, or the parquet file itself. Columns are
 :data:`ndp_cli.tables.LABEL_OPTIONAL` (flight index, the ego's state); the
 ``split`` column says which rows are ``train`` and which ``test``. Features:
 neighbour - ego position (m) and velocity (m/s), world ENU. Targets: disturbance
-force on the ego (N), world ENU. Rows without a neighbour (``neighbor`` empty: a
+force on the ego (N), world ENU. With ``inputs="air"`` the features also hold the ego's own velocity
+(m/s, world ENU; the label table's optional ``vx_mps, vy_mps, vz_mps``). Rows without a neighbour (``neighbor`` empty: a
 vehicle that flew alone in a flight of the dataset) carry no features and are
 left out; a table of single-vehicle labels (no pair features at all) is refused.
 
@@ -27,6 +28,7 @@ import pandas as pd
 from ndp_cli.artifacts import MANIFEST_NAME, read_manifest, sha256_file
 from ndp_cli.errors import InputDataError
 from ndp_cli.tables import (
+    INPUT_SETS,
     LABEL_COLUMNS,
     LABEL_FEATURES,
     LABEL_OPTIONAL,
@@ -41,6 +43,7 @@ MIN_TEST_ROWS = 20
 SPLIT_VALUES = ("train", "test")
 
 FEATURE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
+INPUT_UNITS = {"paper": FEATURE_UNITS, "air": FEATURE_UNITS + ("m/s",) * 3}  # per input set (tables.INPUT_SETS)
 SIGMA_COLUMN = "fd_sigma_n"
 TARGET_UNITS = ("N", "N", "N")
 
@@ -51,7 +54,7 @@ class LabelData:
 
     path: Path  # the parquet file read (the first, when several were)
     sha256: str  # hash of that file's bytes (several files: of their hashes, in order)
-    x_train: np.ndarray  # (n_train, 6) features
+    x_train: np.ndarray  # (n_train, 6) features (9 with the "air" inputs)
     y_train: np.ndarray  # (n_train, 3) force, N
     x_test: np.ndarray
     y_test: np.ndarray
@@ -137,23 +140,28 @@ def resolve_label_tables(paths: str | Path | Sequence[str | Path]) -> list[Path]
 def load_labels(
     path: str | Path | Sequence[str | Path], *, min_train_rows: int = MIN_TRAIN_ROWS,
     min_test_rows: int = MIN_TEST_ROWS, groups: bool = False,
-    test_paths: str | Path | Sequence[str | Path] | None = None,
+    test_paths: str | Path | Sequence[str | Path] | None = None, inputs: str = "paper",
 ) -> LabelData:
     """Read and check one or more label tables (their rows together); raise :class:`InputDataError` naming
     the file and field on bad input. ``groups``: number the rows' ego samples too (see the module).
     ``test_paths``: other label tables that are the test set, whole (leave flights out); every row of
-    ``path``'s tables is then a train row, whatever its split."""
+    ``path``'s tables is then a train row, whatever its split. ``inputs``: the input set
+    (:data:`ndp_cli.tables.INPUT_SETS`) the features hold."""
     import hashlib
 
+    if inputs not in INPUT_SETS:
+        raise InputDataError(f"expected one of {list(INPUT_SETS)}, got {inputs!r}", field="inputs")
+    features = INPUT_SETS[inputs]
+
     table_paths = resolve_label_tables(path)
-    tables = [_read_checked(p) for p in table_paths]
+    tables = [_read_checked(p, features) for p in table_paths]
     if test_paths is not None:
         held_out = resolve_label_tables(test_paths)
         both = set(map(str, table_paths)) & set(map(str, held_out))
         if both:
             raise InputDataError("a label table is both trained on and held out for testing", path=sorted(both)[0],
                                  field="split")
-        tables = [t.assign(split="train") for t in tables] + [_read_checked(p).assign(split="test")
+        tables = [t.assign(split="train") for t in tables] + [_read_checked(p, features).assign(split="test")
                                                                  for p in held_out]
         table_paths = table_paths + held_out
     if groups:
@@ -172,7 +180,7 @@ def load_labels(
         raise InputDataError(
             f"{int(is_test.sum())} test rows; need at least {min_test_rows}", path=where, field="split"
         )
-    x = table[list(LABEL_FEATURES)].to_numpy(dtype=np.float64)
+    x = table[list(features)].to_numpy(dtype=np.float64)
     y = table[list(LABEL_TARGETS)].to_numpy(dtype=np.float64)
     hashes = [sha256_file(p) for p in table_paths]
     digest = hashes[0] if len(hashes) == 1 else hashlib.sha256("".join(hashes).encode()).hexdigest()
@@ -222,8 +230,9 @@ def _renumber(group: np.ndarray) -> np.ndarray:
     return rank[inverse]
 
 
-def _read_checked(table_path: Path) -> pd.DataFrame:
-    """One label table's rows with a neighbour, checked (columns, finite values, split names)."""
+def _read_checked(table_path: Path, features: tuple[str, ...] = LABEL_FEATURES) -> pd.DataFrame:
+    """One label table's rows with a neighbour, checked (columns, finite values of ``features`` and the targets,
+    split names)."""
     try:
         table = pd.read_parquet(table_path)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for unreadable files
@@ -251,6 +260,11 @@ def _read_checked(table_path: Path) -> pd.DataFrame:
             path=table_path,
             field=extra[0],
         )
+    absent = [c for c in features if c not in columns]
+    if absent:
+        raise InputDataError(f"missing column(s) {', '.join(absent)}; the 'air' inputs need the ego's velocity "
+                             f"({', '.join(features[len(LABEL_FEATURES):])}) in the label table", path=table_path,
+                             field=absent[0])
     paired = table["neighbor"].astype(str).to_numpy() != ""
     if not paired.any():
         raise InputDataError(
@@ -260,7 +274,7 @@ def _read_checked(table_path: Path) -> pd.DataFrame:
             field="neighbor",
         )
     table = table[paired].reset_index(drop=True)
-    for name in LABEL_FEATURES + LABEL_TARGETS:
+    for name in tuple(dict.fromkeys(features + LABEL_TARGETS)):
         values = pd.to_numeric(table[name], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():

@@ -24,6 +24,9 @@ from pathlib import Path
 import numpy as np
 
 N_POSITION_FEATURES = 3  # the first three features are relative positions (m); the rest velocities (m/s)
+N_RELATIVE_FEATURES = 6  # beyond them (the "air" inputs' own velocity) the grid has OWN_POINTS_PER_AXIS points
+OWN_POINTS_PER_AXIS = 3  # 5^6 3^3 = 421875 points for the air inputs (evaluated in chunks)
+CHUNK_ROWS = 65536
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,8 +114,9 @@ def support_grid(
     is_pos = np.arange(x_train.shape[1]) < N_POSITION_FEATURES
     reach = np.where(is_pos, options.reach_arms * arm, options.reach_fraction * span)
     box_lo, box_hi = lo - pad, hi + pad
-    axes = [np.linspace(l - p - r, h + p + r, options.points_per_axis)
-            for l, h, p, r in zip(lo, hi, pad, reach, strict=True)]
+    axes = [np.linspace(l - p - r, h + p + r,
+                        options.points_per_axis if k < N_RELATIVE_FEATURES else OWN_POINTS_PER_AXIS)
+            for k, (l, h, p, r) in enumerate(zip(lo, hi, pad, reach, strict=True))]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, x_train.shape[1])
     outside = np.any((grid < box_lo) | (grid > box_hi), axis=1)
     return grid[outside], box_lo, box_hi
@@ -126,7 +130,8 @@ def check_support(
 ) -> SupportReport:
     arm, weight = _scale(options)
     grid, box_lo, box_hi = support_grid(x_train, dataclasses.replace(options, arm_length_m=arm, weight_n=weight))
-    force = np.linalg.norm(predict(grid), axis=1)
+    force = np.concatenate([np.linalg.norm(predict(grid[i:i + CHUNK_ROWS]), axis=1)
+                            for i in range(0, len(grid), CHUNK_ROWS)]) if len(grid) else np.zeros(0)
     k = int(np.argmax(force))
     train_max = float(np.max(np.linalg.norm(np.asarray(y_train_n, dtype=float), axis=1)))
     limit = options.limit_ratio * max(train_max, options.min_force_fraction * weight)

@@ -36,7 +36,7 @@ from ndp_cli.artifacts import (
 )
 from ndp_cli.errors import NdpError
 from ndp_cli.learn.dataset import (
-    FEATURE_UNITS,
+    INPUT_UNITS,
     TARGET_UNITS,
     LabelData,
     gated_rows,
@@ -46,7 +46,7 @@ from ndp_cli.learn.dataset import (
 from ndp_cli.learn.figures import DEFAULT_HEIGHTS_M
 from ndp_cli.learn.schedules import FAST, Schedule
 from ndp_cli.learn.support import SupportOptions
-from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS
 
 STAGE = "train"
 WEIGHTINGS = ("none", "uncertainty")
@@ -98,6 +98,9 @@ class TrainOptions:
     # "data": the network trains on each feature less the training rows' mean over their std, folded into the
     # exported first layer (ndp_cli.learn.network); "none": on the raw features
     input_scaling: str = "none"
+    # The network's inputs (ndp_cli.tables.INPUT_SETS): "paper", neighbour - ego position and velocity; "air",
+    # those and the ego's own velocity (world ENU), so the neighbour's velocity relative to still air is seen
+    inputs: str = "paper"
 
     def __post_init__(self) -> None:
         from ndp_cli.learn.trainer import NEIGHBOURS
@@ -106,6 +109,8 @@ class TrainOptions:
             raise NdpError(f"expected one of {list(NEIGHBOURS)}, got {self.neighbours!r}", field="neighbours")
         if self.weighting not in WEIGHTINGS:
             raise NdpError(f"expected one of {list(WEIGHTINGS)}, got {self.weighting!r}", field="weighting")
+        if self.inputs not in INPUT_SETS:
+            raise NdpError(f"expected one of {list(INPUT_SETS)}, got {self.inputs!r}", field="inputs")
         if self.input_scaling not in INPUT_SCALINGS:
             raise NdpError(f"expected one of {list(INPUT_SCALINGS)}, got {self.input_scaling!r}",
                            field="input_scaling")
@@ -185,7 +190,7 @@ def plan_workers(n_gammas: int, workers: int | None, device: str) -> tuple[int, 
     return n, 1
 
 
-def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any]) -> dict[str, Any]:
+def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any], inputs: str = "paper") -> dict[str, Any]:
     return {
         "stage": "train",
         "tool": "ndp",
@@ -200,9 +205,11 @@ def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any]) -> dict[str,
         else {"rule": "trained on (x - mean) / std per input, folded into the first layer: the exported network "
                       "maps raw inputs (m, m/s) to raw force (N)",
               "mean": list(result.input_scaling[0]), "std": list(result.input_scaling[1])},
-        "inputs": [{"name": n, "unit": u} for n, u in zip(LABEL_FEATURES, FEATURE_UNITS, strict=True)],
+        "inputs": [{"name": n, "unit": u} for n, u in zip(INPUT_SETS[inputs], INPUT_UNITS[inputs], strict=True)],
         "outputs": [{"name": n, "unit": u} for n, u in zip(LABEL_TARGETS, TARGET_UNITS, strict=True)],
-        "frames": "inputs neighbour - ego, world ENU; outputs disturbance force on the ego, world ENU",
+        "frames": "inputs neighbour - ego, world ENU" + (" (vx_mps, vy_mps, vz_mps: the ego's own velocity)"
+                                                        if inputs == "air" else "")
+                  + "; outputs disturbance force on the ego, world ENU",
         "labels": {"path": str(data.path), "sha256": data.sha256},
         "seed": result.seed,
         "schedule": dataclasses.asdict(result.schedule),
@@ -229,7 +236,7 @@ def train_gamma(
         numerics.enable_deterministic()
         numerics.configure_torch()
     t0 = time.perf_counter()
-    spec = NetworkSpec(n_in=len(LABEL_FEATURES), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
+    spec = NetworkSpec(n_in=len(INPUT_SETS[options.inputs]), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
     gate_train = gated_rows(data.x_train, options.gate_height_m, options.gate_radius_m)
     gate_test = gated_rows(data.x_test, options.gate_height_m, options.gate_radius_m)
     if not gate_train.any():
@@ -304,7 +311,7 @@ def train_gamma(
         row["neighbours"] = "sum"
         row["split"]["ego_samples"] = {"train": int(data.group_train.max()) + 1 if len(data.group_train) else 0,
                                        "test": int(data.group_test.max()) + 1 if len(data.group_test) else 0}
-    meta = _bundle_meta(data, result, row)
+    meta = _bundle_meta(data, result, row, options.inputs)
     if envelope is not None:
         meta["envelope"] = envelope.to_dict()
     if options.gate_height_m is not None or options.gate_radius_m is not None:
@@ -402,7 +409,8 @@ def _sweep(
         list(test_labels) if isinstance(test_labels, (list, tuple)) else [test_labels])
     given = given + held_out
     check_output_dir(out, given, stage=STAGE, overwrite=overwrite)
-    data = load_labels(labels, groups=options.neighbours == "sum", test_paths=held_out or None)
+    data = load_labels(labels, groups=options.neighbours == "sum", test_paths=held_out or None,
+                       inputs=options.inputs)
     n_train_tables = len(data.paths) - (len(resolve_label_tables(held_out)) if held_out else 0)
     coverage = None if options.coverage_plan is None else label_coverage(data, options.coverage_plan)
     inputs = [*given, *data.paths]
@@ -428,7 +436,8 @@ def _sweep(
                           "coverage_plan") and not (k == "neighbours" and v == "pairs")
              and not (k == "deterministic" and not v)
              and not (k in ("gate_height_m", "gate_radius_m") and v is None) and not (k == "envelope" and v)
-             and not (k == "weighting" and v == "none") and not (k == "input_scaling" and v == "none")}
+             and not (k == "weighting" and v == "none") and not (k == "input_scaling" and v == "none")
+             and not (k == "inputs" and v == "paper")}
     replace_complete = _complete_run(out)
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
         tasks = {}
@@ -468,8 +477,11 @@ def _sweep(
         from ndp_cli.model.bundle import load_bundle
 
         first_seed = [r for r in ordered if r.get("seed", seeds[0]) == seeds[0]]
-        predictors = [(r["gamma"], load_bundle(staging / r["bundle"]).predict) for r in first_seed]
-        write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train, options.heights_m, y_train=data.y_train)
+        bundles = [(r["gamma"], load_bundle(staging / r["bundle"])) for r in first_seed]
+        # the maps are of the relative state; with the air inputs, of an ego at rest
+        predictors = [(g, lambda x, b=b: b.predict(b.features(x, np.zeros(3)))) for g, b in bundles]
+        write_fz_figure(staging / FIGURE_PNG, predictors, data.x_train[:, :len(LABEL_FEATURES)], options.heights_m,
+                        y_train=data.y_train)
         metrics = _metrics(data, options, seeds, n_proc, threads, time.perf_counter() - t0, ordered, failures,
                            recommendation)
         if coverage is not None:
@@ -491,7 +503,7 @@ def label_coverage(data: LabelData, plan_path: str | Path):
     from ndp_cli.plan.states import plan_relative_states
 
     plan = load_plan(plan_path)
-    return coverage(plan_relative_states(plan).features, data.x_train,
+    return coverage(plan_relative_states(plan).features, data.x_train[:, :len(LABEL_FEATURES)],
                     gating_radius_m=plan.gating.horizontal_radius_m)
 
 
@@ -514,7 +526,8 @@ def _metrics(data: LabelData, options: TrainOptions, seeds: tuple[int, ...], n_p
             ),
         },
         "schedule": dataclasses.asdict(options.schedule),
-        "network": {"sizes": [len(LABEL_FEATURES), *options.hidden, len(LABEL_TARGETS)], "activation": "relu"},
+        "network": {"sizes": [len(INPUT_SETS[options.inputs]), *options.hidden, len(LABEL_TARGETS)],
+                    "activation": "relu"},
         "seeds": list(seeds),
         "device": options.device,
         "executor": options.executor,

@@ -22,7 +22,7 @@ def train_bundle(out_dir: Path, labels: str, gamma: float, seed: int = 0, option
 
     opts = sweep.options_from_dict(options) if options else sweep.TrainOptions()
     opts = dataclasses.replace(opts, seed=int(seed))
-    data = load_labels(labels, groups=opts.neighbours == "sum", test_paths=test_labels)
+    data = load_labels(labels, groups=opts.neighbours == "sum", test_paths=test_labels, inputs=opts.inputs)
     return sweep.train_gamma(data, float(gamma), opts, Path(out_dir), threads)
 
 

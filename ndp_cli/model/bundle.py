@@ -4,7 +4,10 @@ Layout: ``model.npz`` (``W0, b0, W1, b1, …``; W out×in, float64, layer order)
 ``meta.json`` (layer sizes, activation, γ, input/output names and units, the
 label data's hash, metrics) and ``model.pt`` (the torch state dict). The network
 maps raw inputs (neighbour - ego position m and velocity m/s, world ENU) to the
-raw disturbance force on the ego (N, world ENU): ReLU between layers, linear output.
+raw disturbance force on the ego (N, world ENU): ReLU between layers, linear output. The inputs are one of
+:data:`ndp_cli.tables.INPUT_SETS`, as the meta's ``inputs`` name them: the paper's six, or ``air``, those and the
+ego's own velocity (m/s, world ENU); a bundle that names none is the paper's. :meth:`Bundle.features` builds a
+bundle's inputs from the relative state and the ego's velocity.
 A bundle that states an ``envelope`` (:mod:`ndp_cli.model.envelope`: its training support, a fade
 beyond it and a bound on |F|) answers within it, in :meth:`Bundle.predict` and :meth:`Bundle.casadi`
 alike; :meth:`Bundle.predict_raw` is the bare network. Loading needs neither torch nor a GPU.
@@ -23,7 +26,7 @@ import numpy as np
 from ndp_cli.artifacts import atomic_path, json_text
 from ndp_cli.errors import ArtifactError
 from ndp_cli.model.envelope import Envelope, envelope_from_meta
-from ndp_cli.tables import LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS
 
 BUNDLE_SCHEMA_VERSION = 1
 MODEL_NPZ = "model.npz"
@@ -36,7 +39,8 @@ GAMMA_TOLERANCE = 1e-3
 # alike). No force a vehicle can reject is larger either: one weight sideways needs a 45 deg tilt, downwards
 # twice the hover thrust. A network predicting more than this anywhere it will be asked is refused before arming.
 MAX_FORCE_WEIGHT_FRACTION = 1.0
-SUPPORT_GRID_POINTS = 4  # per feature over the training support's box: 4^6 = 4096 points
+SUPPORT_GRID_POINTS = 4  # per relative feature over the training support's box: 4^6 = 4096 points
+SUPPORT_GRID_POINTS_OWN = 3  # per own-velocity feature ("air" inputs): 4^6 3^3 = 110592 points
 
 
 def mlp_forward(weights: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
@@ -70,15 +74,41 @@ class Bundle:
     def sizes(self) -> list[int]:
         return [self.weights[0][0].shape[1]] + [w.shape[0] for w, _ in self.weights]
 
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return input_names(self.meta)
+
+    @property
+    def input_set(self) -> str:
+        """The key of :data:`ndp_cli.tables.INPUT_SETS` whose columns are the inputs."""
+        return next(k for k, v in INPUT_SETS.items() if v == self.input_names)
+
+    def features(self, relative: np.ndarray, own_velocity_mps: np.ndarray | None = None) -> np.ndarray:
+        """The network's inputs (..., n_in) from the relative state ``relative`` (..., 6: neighbour - ego position m
+        and velocity m/s, world ENU) and, for the ``air`` inputs, the ego's velocity (..., 3; m/s, world ENU)."""
+        rel = np.asarray(relative, dtype=np.float64)
+        if rel.shape[-1] != len(LABEL_FEATURES):
+            raise ValueError(f"expected relative states (..., {len(LABEL_FEATURES)}), got shape {rel.shape}")
+        n_own = self.sizes[0] - len(LABEL_FEATURES)
+        if n_own == 0:
+            return rel
+        if own_velocity_mps is None:
+            raise ValueError(f"the bundle's inputs {list(self.input_names)} need the ego's velocity")
+        own = np.broadcast_to(np.asarray(own_velocity_mps, dtype=np.float64), rel.shape[:-1] + (n_own,))
+        return np.concatenate([rel, own], axis=-1)
+
     def predict(self, x: np.ndarray) -> np.ndarray:
-        """Force (N) for features ``x`` of shape (..., 6), within the bundle's envelope; e.g. a (21, 6) horizon
-        gives (21, 3)."""
+        """Force (N) for inputs ``x`` of shape (..., n_in) (:attr:`input_names`), within the bundle's envelope;
+        e.g. a (21, 6) horizon gives (21, 3)."""
         h = x if (type(x) is np.ndarray and x.dtype == np.float64) else np.asarray(x, dtype=np.float64)
+        if h.shape[-1] != self.sizes[0]:
+            raise ValueError(f"{self.path}: expected inputs (..., {self.sizes[0]}) ({', '.join(self.input_names)}), "
+                             f"got shape {h.shape}")
         f = self.predict_raw(h)
         return f if self.envelope is None else self.envelope.apply(h, f)
 
     def predict_raw(self, x: np.ndarray) -> np.ndarray:
-        """The bare network's force (N) for features ``x`` (..., 6), with no envelope."""
+        """The bare network's force (N) for inputs ``x`` (..., n_in), with no envelope."""
         h = x if (type(x) is np.ndarray and x.dtype == np.float64) else np.asarray(x, dtype=np.float64)
         for wt, b in self._hidden:
             h = h @ wt
@@ -87,10 +117,12 @@ class Bundle:
         return h @ self._wt[-1] + self._b[-1]
 
     def casadi(self, x: Any) -> Any:
-        """CasADi expression of the force for ``x`` of shape (6, n) (SX, MX or DM), within the bundle's
-        envelope as :meth:`predict`: a (3, n) expression."""
+        """CasADi expression of the force for ``x`` of shape (n_in, n) (SX, MX or DM; the ``air`` inputs' own
+        velocity is the NMPC's state), within the bundle's envelope as :meth:`predict`: a (3, n) expression."""
         import casadi as ca
 
+        if x.shape[0] != self.sizes[0]:
+            raise ValueError(f"{self.path}: expected inputs ({self.sizes[0]}, n), got {x.shape}")
         n_cols = x.shape[1]
         h = x
         for i, (w, b) in enumerate(self.weights):
@@ -100,7 +132,7 @@ class Bundle:
         return h if self.envelope is None else self.envelope.casadi(x, h)
 
     def casadi_function(self, name: str = "ndp_force", n_points: int = 1, symbolic: str = "SX") -> Any:
-        """A ``casadi.Function`` from features (6, n_points) to force (3, n_points).
+        """A ``casadi.Function`` from inputs (n_in, n_points) to force (3, n_points).
 
         ``symbolic="SX"`` expands every multiply (fast to evaluate, large for many
         points: map a one-point function instead); ``"MX"`` keeps matrix products.
@@ -142,7 +174,8 @@ def load_bundle(path: str | Path) -> Bundle:
 
     Refused, with an error naming the file and field: a missing or unreadable file, an unknown schema
     version or activation, arrays other than ``W0, b0, …``, shapes that do not chain, a network other
-    than 6 features to 3 force components, a non-finite weight or bias, a γ that is not a finite number
+    than one of :data:`~ndp_cli.tables.INPUT_SETS` (the meta's ``inputs``; none: the paper's 6) to 3 force
+    components, a non-finite weight or bias, a γ that is not a finite number
     >= 0 or that the weights do not satisfy (σ(W) <= γ in every layer when γ > 0), and ``sizes``,
     ``inputs`` or ``outputs`` in the meta that disagree with the weights.
     """
@@ -191,12 +224,17 @@ def load_bundle(path: str | Path) -> Bundle:
                                     "(a diverged or damaged training run)", path=npz_path, field=name)
     if "sizes" in meta and (not isinstance(meta["sizes"], list) or list(meta["sizes"]) != sizes):
         raise ArtifactError(f"sizes {meta['sizes']} but the weights give {sizes}", path=meta_path, field="sizes")
-    if sizes[0] != len(LABEL_FEATURES) or sizes[-1] != len(LABEL_TARGETS):
+    names = input_names(meta)
+    if "inputs" in meta and names not in INPUT_SETS.values():
+        sets = "; ".join(f"{k}: {list(v)}" for k, v in INPUT_SETS.items())
+        raise ArtifactError(f"inputs {list(names)}; expected one of the input sets ({sets})", path=meta_path,
+                            field="inputs")
+    if sizes[0] != len(names) or sizes[-1] != len(LABEL_TARGETS):
         last = len(weights) - 1
         raise ArtifactError(
-            f"the network maps {sizes[0]} inputs to {sizes[-1]} outputs; expected {len(LABEL_FEATURES)} features "
-            f"({', '.join(LABEL_FEATURES)}) to {len(LABEL_TARGETS)} force components ({', '.join(LABEL_TARGETS)})",
-            path=npz_path, field="W0" if sizes[0] != len(LABEL_FEATURES) else f"W{last}")
+            f"the network maps {sizes[0]} inputs to {sizes[-1]} outputs; expected {len(names)} features "
+            f"({', '.join(names)}) to {len(LABEL_TARGETS)} force components ({', '.join(LABEL_TARGETS)})",
+            path=npz_path, field="W0" if sizes[0] != len(names) else f"W{last}")
     if gamma > 0:
         # Trained on scaled inputs, γ bounds the first layer in those units: W0 diag(std) (the folded scaling)
         std = _input_std(meta, sizes[0], meta_path)
@@ -226,6 +264,15 @@ def load_bundle(path: str | Path) -> Bundle:
             raise ArtifactError(f"{len(cols)} column(s) but the network has {width} {key}", path=meta_path,
                                 field=key)
     return Bundle(path, weights, meta, envelope)
+
+
+def input_names(meta: dict[str, Any]) -> tuple[str, ...]:
+    """The input columns a bundle's meta names (a malformed entry: None, refused by :func:`load_bundle`); none
+    named: the paper's six."""
+    cols = meta.get("inputs")
+    if not isinstance(cols, list) or not cols:
+        return LABEL_FEATURES
+    return tuple(c.get("name") if isinstance(c, dict) else None for c in cols)
 
 
 def load_field_bundle(path: str | Path) -> Bundle:
@@ -269,7 +316,7 @@ class ForceCheck:
     """The largest force a bundle predicts where it will be asked, against the vehicle's weight."""
 
     max_force_n: float
-    at_features: tuple[float, ...]  # where (neighbour - ego position m, velocity m/s, world ENU)
+    at_features: tuple[float, ...]  # where (the bundle's inputs: neighbour - ego position m, velocity m/s, …)
     where: str  # its training support, the box of the plan's relative states, or the plan's relative states
     limit_n: float
     n_points: int
@@ -289,7 +336,7 @@ def support_box(bundle: Bundle) -> tuple[np.ndarray, np.ndarray] | None:
     record = record.get("out_of_support") if isinstance(record, dict) else None
     if not isinstance(record, dict) or "box_lo" not in record:
         return None
-    width = len(LABEL_FEATURES)
+    width = bundle.sizes[0]
     box = []
     for key in ("box_lo", "box_hi"):
         value = record.get(key)
@@ -307,20 +354,23 @@ def support_box(bundle: Bundle) -> tuple[np.ndarray, np.ndarray] | None:
 
 def check_forces(bundle: Bundle, weight_n: float, plan_features: np.ndarray | None = None,
                  fraction: float = MAX_FORCE_WEIGHT_FRACTION) -> ForceCheck:
-    """The bundle's largest |F| over a grid of its training support's box and at ``plan_features`` (n, 6).
+    """The bundle's largest |F| over a grid of its training support's box and at ``plan_features`` (n, n_in).
 
     Without a recorded support the box is the one the plan's features span. Refused, an
     :class:`~ndp_cli.errors.ArtifactError` naming the bundle's ``model.npz``: a force that is not finite, or
     one above ``fraction`` of ``weight_n`` (the vehicle's weight).
     """
-    plan = np.zeros((0, len(LABEL_FEATURES))) if plan_features is None else np.asarray(plan_features, float)
-    plan = plan.reshape(-1, len(LABEL_FEATURES))
+    width = bundle.sizes[0]
+    plan = np.zeros((0, width)) if plan_features is None else np.asarray(plan_features, float)
+    if plan.ndim != 2 or plan.shape[1] != width:
+        raise ValueError(f"expected the plan's inputs (n, {width}) for {bundle.path}, got shape {plan.shape}")
     recorded = support_box(bundle)
     box = recorded if recorded is not None or not len(plan) else (plan.min(axis=0), plan.max(axis=0))
     parts, names = [], []
     if box is not None:
-        axes = [np.linspace(lo, hi, SUPPORT_GRID_POINTS) for lo, hi in zip(*box, strict=True)]
-        parts.append(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(LABEL_FEATURES)))
+        axes = [np.linspace(lo, hi, SUPPORT_GRID_POINTS if k < len(LABEL_FEATURES) else SUPPORT_GRID_POINTS_OWN)
+                for k, (lo, hi) in enumerate(zip(*box, strict=True))]
+        parts.append(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, width))
         names.append("its training support" if recorded is not None else "the box of the plan's relative states")
     if len(plan):
         parts.append(plan)

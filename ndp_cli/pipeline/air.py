@@ -44,6 +44,7 @@ class AirOptions:
     # Training seeds besides the chain's own: γ trained again from each on the chain's labels (the same options)
     # and NDP-NMPC flown with it, to set the chain's one draw beside the spread of the training alone
     train_seeds: tuple[int, ...] = ()
+    inputs: str = "paper"  # the network's input set (ndp_cli.tables.INPUT_SETS), the chain's and the seeds' alike
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +134,8 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
     demo_opts = load_demo_options(options.config, out=out / "chain", scenario=options.scenario, seed=options.seed,
                                   rounds=options.rounds, campaign_s=options.campaign_s, gammas=options.gammas,
                                   fly_gamma=options.gammas[0], controllers=options.controllers,
-                                  augmented_controllers=(), fly_workers=1, plan=options.plan)
+                                  augmented_controllers=(), fly_workers=1, plan=options.plan,
+                                  train_inputs=options.inputs)
     tapes: dict[str, _TruthTape] = {}
 
     def observe(folder: str) -> dict[str, Any]:
@@ -166,7 +168,7 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
     z_rounds = {k: [float(r["all.z_m"]) for r in s["vehicles"][lower]["per_round"]] for k, s in summaries.items()}
     from ndp_cli.model.bundle import load_bundle
 
-    fidelity = plan_fidelity(load_bundle(model).predict, plan, field)
+    fidelity = plan_fidelity(load_bundle(model), plan, field)
     index = [v.name for v in plan.vehicles].index(lower)
     timing = {k: prediction_timing(runs[k], tapes[k], lower, index, field.vehicle.weight_n)
               for k in PREDICTING if k in runs and k in tapes}
@@ -191,7 +193,7 @@ def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str
     say(f"train seed {seed}", "start")
     run_sweep(out / "chain" / "labels", out / f"train_seed{seed}",
               TrainOptions(gammas=(gamma,), schedule=FAST.replace(focus_weight=demo_opts.train_focus_weight),
-                           coverage_plan=str(demo_opts.plan), seed=seed), overwrite=True)
+                           coverage_plan=str(demo_opts.plan), seed=seed, inputs=options.inputs), overwrite=True)
     model = out / f"train_seed{seed}" / bundle_name(gamma)
     tape = _TruthTape()
     res = fly(demo_opts.plan, out / f"fly_ndp-nmpc_seed{seed}",
@@ -205,7 +207,7 @@ def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str
     return {"z_m": float(over["over_rounds"]["all.z_m"]["mean"]),
             "z_rounds_m": [float(r["all.z_m"]) for r in over["per_round"]],
             "timing": prediction_timing(res.out, tape, lower, index, field.vehicle.weight_n),
-            "fidelity": plan_fidelity(load_bundle(model).predict, plan, field)}
+            "fidelity": plan_fidelity(load_bundle(model), plan, field)}
 
 
 # ----------------------------------------------------------------------------- scores (they read the truth)
@@ -214,21 +216,23 @@ def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str
 def plan_states(plan) -> dict[str, np.ndarray]:
     """The plan's gated (lower, upper) states at every control period of its pattern, from its reference paths:
     times, both vehicles' positions, velocities and attitudes (thrust along ``a + g``), the upper's thrust ratio,
-    and the network's features ``[dp, dv]`` (upper - lower)."""
+    the network's features ``[dp, dv]`` (upper - lower) and the lower vehicle's velocity ``own_velocity_mps``."""
     from ndp_cli.plan.path import FlightPath
     from ndp_cli.plan.states import plan_relative_states
 
     states = plan_relative_states(plan)
     paths = {v.name: FlightPath(plan, v) for v in plan.vehicles}
-    rows: dict[str, list] = {k: [] for k in ("t", "ego", "neighbour")}
+    rows: dict[str, list] = {k: [] for k in ("t", "ego", "neighbour", "own_v")}
     for k, (ego, nb) in enumerate(states.pairs):
         sel = np.flatnonzero(states.pair == k)
         rows["t"].append(states.t_s[sel])
         rows["ego"] += [ego] * len(sel)
         rows["neighbour"] += [nb] * len(sel)
+        rows["own_v"].append(paths[ego].derivative(states.t_s[sel], 1))
     t = np.concatenate(rows["t"]) if rows["t"] else np.zeros(0)
+    own_v = np.concatenate(rows["own_v"]) if rows["own_v"] else np.zeros((0, 3))
     return {"t_s": t, "features": states.features, "ego": np.asarray(rows["ego"]),
-            "neighbour": np.asarray(rows["neighbour"]), "paths": paths}
+            "neighbour": np.asarray(rows["neighbour"]), "paths": paths, "own_velocity_mps": own_v}
 
 
 def _path_source(path, t_s: np.ndarray):
@@ -240,9 +244,9 @@ def _path_source(path, t_s: np.ndarray):
     return Source(path.derivative(t_s, 0), path.derivative(t_s, 1), acc / s[:, None], s / GRAVITY_MPS2)
 
 
-def plan_truth(plan, field) -> tuple[np.ndarray, np.ndarray]:
-    """``(features (n, 6), true mean force (n, 3))`` at the plan's gated states (:func:`plan_states`), the upper
-    vehicle's past from its own path."""
+def plan_truth(plan, field) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(features (n, 6), true mean force (n, 3), the lower vehicle's velocity (n, 3))`` at the plan's gated
+    states (:func:`plan_states`), the upper vehicle's past from its own path."""
     from ndp_cli.sim.air.base import minimal_rotation
 
     st = plan_states(plan)
@@ -255,17 +259,18 @@ def plan_truth(plan, field) -> tuple[np.ndarray, np.ndarray]:
             up_path = st["paths"][nb]
             truth[sel] = field.force(low.p_W_m, low.v_W_mps, minimal_rotation(low.thrust_axis_W),
                                      _path_source(up_path, t), lambda d, t=t, p=up_path: _path_source(p, t - d))
-    return st["features"], truth
+    return st["features"], truth, st["own_velocity_mps"]
 
 
-def plan_fidelity(predict: Callable[[np.ndarray], np.ndarray], plan, field) -> dict[str, float]:
-    """A learned field against the scenario's mean field at the plan's gated states: the RMSE of the force vector
+def plan_fidelity(bundle, plan, field) -> dict[str, float]:
+    """A learned field (a :class:`~ndp_cli.model.bundle.Bundle`, its inputs built by :meth:`Bundle.features`)
+    against the scenario's mean field at the plan's gated states: the RMSE of the force vector
     and of F_z (N), the peak ratio (the strongest predicted push over the strongest true one, F_z) and the
     ratio of the mean F_z over the states (1: as strong as the truth)."""
-    x, truth = plan_truth(plan, field)
+    x, truth, own_v = plan_truth(plan, field)
     if len(x) == 0:
         return {"states": 0}
-    pred = np.asarray(predict(x), dtype=float)
+    pred = np.asarray(bundle.predict(bundle.features(x, own_v)), dtype=float)
     err = pred - truth
     return {"states": int(len(x)), "rmse_n": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
             "rmse_z_n": float(np.sqrt(np.mean(err[:, 2] ** 2))),

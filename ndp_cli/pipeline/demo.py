@@ -28,6 +28,7 @@ from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.tomlio import read_toml
 from ndp_cli.pipeline.folder import kept_until_done
+from ndp_cli.tables import INPUT_SETS
 
 PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 DEFAULT_PLAN = PIPELINES / "paper_experiment.toml"
@@ -56,6 +57,9 @@ class DemoOptions:
     # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
     # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
     train_focus_weight: float = 10.0
+    # The network's inputs (ndp_cli.tables.INPUT_SETS): "paper" (neighbour - ego position and velocity) or "air"
+    # (and the ego's own velocity, world ENU)
+    train_inputs: str = "paper"
     controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
     # The flights that need no model beside the campaign, diagnosis and training on a background process pool,
@@ -75,6 +79,9 @@ class DemoOptions:
                                  field="fly_gamma")
         if self.campaign_s < 30:
             raise InputDataError(f"expected a campaign of at least 30 s, got {self.campaign_s}", field="campaign_s")
+        if self.train_inputs not in INPUT_SETS:
+            raise InputDataError(f"expected one of {list(INPUT_SETS)}, got {self.train_inputs!r}",
+                                 field="train_inputs")
         if self.campaign_style not in ("cover", "paper"):
             raise InputDataError(f"expected 'cover' or 'paper', got {self.campaign_style!r}", field="campaign_style")
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -163,7 +170,8 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         report_title=f"ndp demo: {names}" + (f" in {air['name']}" if options.scenario is not None else ""),
         campaign_style=options.campaign_style, scenario=options.scenario, diagnose=options.diagnose,
         label_zero_phase=options.label_zero_phase, label_tau_s=options.label_tau_s, gammas=tuple(options.gammas),
-        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight, rounds=options.rounds,
+        fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight,
+        train_inputs=options.train_inputs, rounds=options.rounds,
         fly_workers=options.fly_workers, augmented_controllers=options.augmented_controllers,
         overlap=options.overlap),
         progress, campaign_progress, observe)
@@ -196,7 +204,7 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         "plan": str(options.plan), "report": str(chain.report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
         "fly_workers": options.fly_workers, "diagnosis": diagnosis_doc, "air": air,
-    })
+    } | ({} if options.train_inputs == "paper" else {"train_inputs": options.train_inputs}))
     return DemoResult(out, comparison, chain.report.html, walls, summaries, coverage, comparisons, diagnosis_doc)
 
 

@@ -219,7 +219,8 @@ def fig6_maps(bundles: dict[str, Path], path: Path, title: str = "") -> Path | N
     labels = sorted(bundles, key=order)
     from ndp_cli.model.bundle import load_bundle
 
-    maps = [load_bundle(bundles[g]).predict(feats)[:, 2].reshape(gx.shape) for g in labels]
+    loaded = [load_bundle(bundles[g]) for g in labels]  # the air inputs' maps: of an ego at rest
+    maps = [b.predict(b.features(feats, np.zeros(3)))[:, 2].reshape(gx.shape) for b in loaded]
     lim = max(float(np.max(np.abs(z))) for z in maps) or 1.0
     fig = _figure(3.2 * len(maps) + 0.8, 3.3)
     axes = np.atleast_1d(fig.subplots(1, len(maps), sharey=True))
