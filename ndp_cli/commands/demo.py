@@ -26,6 +26,9 @@ def register(app: typer.Typer) -> None:
         scenario: Path = typer.Option(None, "--scenario", help="SITL scenario TOML that every stage flies in, "
                                       "campaign and flights (default: the [demo] table's, else the built-in air; "
                                       "pipelines/air/ holds a family of downwash fields)."),
+        inputs: str = typer.Option(None, "--inputs", help="The network's inputs: 'paper' (neighbour - ego position "
+                                   "and velocity) or 'air' (and the ego's own velocity; default: the [demo] "
+                                   "table's train_inputs, else paper)."),
         deterministic: bool = deterministic_option(),
     ) -> None:
         """Run the whole chain on the built-in defaults and print the RMSE table and the report path."""
@@ -35,7 +38,7 @@ def register(app: typer.Typer) -> None:
 
         cfg = config or (PIPELINES / "demo.toml")
         overrides = {"out": out, "campaign_s": campaign_s, "rounds": rounds, "seed": seed, "plan": plan,
-                     "scenario": scenario}
+                     "scenario": scenario, "train_inputs": inputs}
         options = (load_demo_options(cfg, **overrides) if cfg.is_file()
                    else DemoOptions(**{k: v for k, v in overrides.items() if v is not None}))
         t0 = time.perf_counter()

@@ -68,7 +68,7 @@ def test_the_casadi_form_matches_predict_and_its_finite_differences(air_bundle):
     f = b.casadi(sym)
     fun = ca.Function("f", [sym], [f, ca.jacobian(f, sym)])
     eps = 1e-6
-    checked = 0
+    checked, own_slope = 0, 0.0
     for row in x:
         value, jac = (np.asarray(v) for v in fun(row))
         assert np.allclose(value.ravel(), b.predict(row[None])[0], atol=1e-9)
@@ -77,8 +77,9 @@ def test_the_casadi_form_matches_predict_and_its_finite_differences(air_bundle):
         # a ReLU kink between the two probes: the slopes differ there, skip that point
         if np.max(np.abs(fd - jac)) < 1e-4:
             checked += 1
-        assert np.abs(jac[:, 6:]).max() >= 0.0
+        own_slope = max(own_slope, float(np.abs(jac[:, 6:]).max()))
     assert checked >= 30
+    assert own_slope > 1e-3  # the own velocity's columns of the Jacobian are not empty
     # the own velocity moves the force (the labels' field grows with the ego's speed)
     rel = np.array([0.0, 0.0, 0.6, 0.0, 0.0, 0.0])
     slow, fast = (b.predict(b.features(rel, v)[None])[0, 2] for v in ([0.0, 0.0, 0.0], [1.4, 0.0, 0.0]))
@@ -90,7 +91,7 @@ def test_an_old_bundle_without_stated_inputs_loads_as_the_paper_form(tmp_path):
     b = load_bundle(write_bundle(tmp_path / "old", w, {"sizes": [6, 4, 3], "activation": "relu", "gamma": 0.0}))
     assert b.input_set == "paper" and b.input_names == LABEL_FEATURES
     rel = np.ones((5, 6))
-    assert b.features(rel) is not None and np.array_equal(b.features(rel), rel)
+    assert np.array_equal(b.features(rel), rel)
     assert np.allclose(b.predict(rel), b.predict_raw(rel))
     # nine input weights with no stated inputs: not a paper bundle
     w9 = [(np.full((4, 9), 0.1), np.zeros(4)), (np.full((3, 4), 0.2), np.zeros(3))]
@@ -172,3 +173,21 @@ def test_the_air_input_set_is_the_paper_set_and_the_ego_velocity():
 
 def test_the_bundle_meta_names_the_ego_velocity_in_its_frames(air_bundle):
     assert "own velocity" in json.dumps(air_bundle.meta["frames"])
+
+
+def test_ndp_train_takes_the_input_set_and_refuses_an_unknown_one(air_labels, tmp_path):
+    from typer.testing import CliRunner
+
+    from ndp_cli.cli import app
+    from ndp_cli.pipeline.demo import DemoOptions
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["train", str(air_labels), "--out", str(tmp_path / "t"), "--gamma", "4", "--steps",
+                              "50", "--hidden", "8,8", "--inputs", "air", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert load_bundle(tmp_path / "t" / "gamma_4").input_set == "air"
+    res = runner.invoke(app, ["train", str(air_labels), "--out", str(tmp_path / "u"), "--inputs", "wind"])
+    assert res.exit_code != 0 and "inputs" in res.output and "wind" in res.output
+    assert not (tmp_path / "u").exists()
+    with pytest.raises(InputDataError, match="field 'train_inputs'"):
+        DemoOptions(train_inputs="wind")
