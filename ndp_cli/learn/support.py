@@ -23,8 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ndp_cli.tables import LABEL_FEATURES
+
 N_POSITION_FEATURES = 3  # the first three features are relative positions (m); the rest velocities (m/s)
-N_RELATIVE_FEATURES = 6  # beyond them (the "air" inputs' own velocity) the grid has OWN_POINTS_PER_AXIS points
+# Beyond the relative features (the "air" inputs' own velocity) the grid has OWN_POINTS_PER_AXIS points per axis
+N_RELATIVE_FEATURES = len(LABEL_FEATURES)
 OWN_POINTS_PER_AXIS = 3  # 5^6 3^3 = 421875 points for the air inputs (evaluated in chunks)
 CHUNK_ROWS = 65536
 
