@@ -78,6 +78,7 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
     ``campaign_progress(simulated_s, total_s)`` during the campaign, ``observe(folder)`` the ``session_hook``
     and ``on_step`` of :func:`ndp_cli.fly.stage.fly` for each run flown one after another."""
     from ndp_cli.campaign.collect import CampaignOptions, run_campaign
+    from ndp_cli.fly.controller import NETWORK_CONTROLLERS
     from ndp_cli.fly.options import FlyOptions
     from ndp_cli.fly.session import free_port_base
     from ndp_cli.fly.stage import fly as fly_stage
@@ -100,12 +101,15 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
     model = out / "train" / bundle_name(options.fly_gamma)
 
     def fly_options(controller: str, vehicle_file: Path | None, ignore: tuple[str, ...]) -> FlyOptions:
-        return FlyOptions(controller=controller, model=model if "ndp" in controller else None,
+        return FlyOptions(controller=controller, model=model if controller in NETWORK_CONTROLLERS else None,
                           rounds=options.rounds, seed=options.seed, vehicle_file=vehicle_file,
                           ignore_effects=ignore, scenario=options.scenario)
 
     def folder_of(controller: str, vehicle_file: Path | None) -> str:
         return f"fly_{controller}" + ("_augmented" if vehicle_file is not None else "")
+
+    def stage_of(controller: str, augmented_run: bool) -> str:
+        return f"fly {controller}" + (" augmented" if augmented_run else "")
 
     def on_round_of(controller: str):
         def on_round(r: int, rm: dict) -> None:
@@ -139,16 +143,14 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
     def start(pool, controller: str, vehicle_file: Path | None = None, ignore: tuple[str, ...] = ()) -> None:
         from ndp_cli.fly.parallel import start_rounds
 
-        stage = f"fly {controller}" + (" augmented" if vehicle_file is not None else "")
-        timed.begin(stage)
+        timed.begin(stage_of(controller, vehicle_file is not None))
         pending[(controller, vehicle_file is not None)] = start_rounds(
             pool, options.plan, out / folder_of(controller, vehicle_file), fly_options(controller, vehicle_file,
                                                                                        ignore))
 
     def finish(controller: str, augmented_run: bool):
         run = pending.pop((controller, augmented_run))
-        stage = f"fly {controller}" + (" augmented" if augmented_run else "")
-        return timed.end(stage, checked(controller, run.finish(on_round_of(controller))))
+        return timed.end(stage_of(controller, augmented_run), checked(controller, run.finish(on_round_of(controller))))
 
     def abandon_pending() -> None:
         for run in pending.values():
@@ -162,14 +164,14 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
             from ndp_cli.execution import TaskPool
 
             cores = os.cpu_count() or 1
-            free = [c for c in options.controllers if "ndp" not in c] + [
-                c for c in options.augmented_controllers if "ndp" not in c]
+            free = [c for c in options.controllers if c not in NETWORK_CONTROLLERS]
+            free_augmented = [c for c in options.augmented_controllers if c not in NETWORK_CONTROLLERS]
             # at the machine's priority: a lower one would leave them for last on a busy machine, where they join
             # the chain's tail
-            background = pools.enter_context(TaskPool(min(max(1, cores - 1), max(1, len(free) * options.rounds))))
-            for c in options.controllers:
-                if "ndp" not in c:
-                    start(background, c)
+            background = pools.enter_context(TaskPool(
+                min(max(1, cores - 1), max(1, len(free + free_augmented) * options.rounds))))
+            for c in free:
+                start(background, c)
         campaign = timed("campaign", lambda: run_campaign(out / "campaign", campaign_opts, scenario,
                                                           port_bases=(free_port_base(n), free_port_base(n)),
                                                           progress=campaign_progress))
@@ -191,9 +193,8 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
             ignore = tuple(sorted(unusable_effects(aug_vehicle)))  # the downwash: the network's part
             fly_augmented = bool(set(aug_vehicle.effects) - set(ignore))
         if overlap and fly_augmented:
-            for c in options.augmented_controllers:
-                if "ndp" not in c:
-                    start(background, c, augmented, ignore)
+            for c in free_augmented:
+                start(background, c, augmented, ignore)
         timed("label", lambda: label(out / "flight", out / "labels", options=LabelOptions(
             plots=False, zero_phase=options.label_zero_phase, tau_s=options.label_tau_s), model_file=augmented))
         loss = {} if options.neighbours is None else {"neighbours": options.neighbours}
@@ -209,23 +210,21 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
         if overlap:
             from ndp_cli.execution import TaskPool
 
-            runs = [c for c in options.controllers if "ndp" in c] + [
-                c for c in options.augmented_controllers if "ndp" in c and fly_augmented]
-            if runs:
-                foreground = pools.enter_context(TaskPool(
-                    min(max(options.fly_workers, os.cpu_count() or 1), len(runs) * options.rounds)))
-                for c in options.controllers:
-                    if "ndp" in c:
-                        start(foreground, c)
-                if fly_augmented:
-                    for c in options.augmented_controllers:
-                        if "ndp" in c:
-                            start(foreground, c, augmented, ignore)
+            networks = [c for c in options.controllers if c in NETWORK_CONTROLLERS]
+            networks_augmented = ([c for c in options.augmented_controllers if c in NETWORK_CONTROLLERS]
+                                  if fly_augmented else [])
+            if networks or networks_augmented:
+                foreground = pools.enter_context(TaskPool(min(max(options.fly_workers, os.cpu_count() or 1),
+                                                              len(networks + networks_augmented) * options.rounds)))
+                for c in networks:
+                    start(foreground, c)
+                for c in networks_augmented:
+                    start(foreground, c, augmented, ignore)
             flown = {c: finish(c, False) for c in options.controllers}
             after = {c: finish(c, True) for c in options.augmented_controllers} if fly_augmented else None
         else:
-            flown = {c: timed(f"fly {c}", lambda c=c: fly(c)) for c in options.controllers}
-            after = ({c: timed(f"fly {c} augmented", lambda c=c: fly(c, augmented, ignore))
+            flown = {c: timed(stage_of(c, False), lambda c=c: fly(c)) for c in options.controllers}
+            after = ({c: timed(stage_of(c, True), lambda c=c: fly(c, augmented, ignore))
                       for c in options.augmented_controllers} if fly_augmented else None)
     coverage = sweep.coverage.to_dict() if sweep.coverage is not None else None
     result = ChainResult(out, flown, after, diagnosis, ignore, coverage, None, timed.walls)
