@@ -51,6 +51,10 @@ from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS
 STAGE = "train"
 WEIGHTINGS = ("none", "uncertainty")
 INPUT_SCALINGS = ("none", "data")
+# At these values (the training as it is without them) options stay out of the inputs hash: adding an option
+# leaves the hash of a run that does not use it as it was
+HASH_QUIET_DEFAULTS = {"neighbours": "pairs", "deterministic": False, "gate_height_m": None, "gate_radius_m": None,
+                       "envelope": True, "weighting": "none", "input_scaling": "none", "inputs": "paper"}
 METRICS_JSON = "metrics.json"
 FIGURE_PNG = "fz_maps.png"
 SWEEP_SCHEMA_VERSION = 1
@@ -433,11 +437,7 @@ def _sweep(
     # numeric environment, which the bundles record beside their results.
     plain = {k: v for k, v in options_to_dict(options).items()
              if k not in ("workers", "executor", "ray_address", "retries", "seeds", "gammas", "seed",
-                          "coverage_plan") and not (k == "neighbours" and v == "pairs")
-             and not (k == "deterministic" and not v)
-             and not (k in ("gate_height_m", "gate_radius_m") and v is None) and not (k == "envelope" and v)
-             and not (k == "weighting" and v == "none") and not (k == "input_scaling" and v == "none")
-             and not (k == "inputs" and v == "paper")}
+                          "coverage_plan") and not (k in HASH_QUIET_DEFAULTS and v == HASH_QUIET_DEFAULTS[k])}
     replace_complete = _complete_run(out)
     with atomic_dir(out, inputs, stage=STAGE, overwrite=overwrite) as staging:
         tasks = {}
