@@ -167,9 +167,14 @@ class SitlServer:
         except BaseException as exc:  # noqa: BLE001 - reported to the owner thread
             self.error = exc
 
+    def begin(self) -> None:
+        """Send every stream once (the clients' first state) and start the idle-repeat clock."""
+        self._send_all(force=True)
+        self._last_out = time.monotonic()
+
     def run(self) -> None:
         """Serve until :meth:`stop` (blocking)."""
-        self._send_all(force=True)
+        self.begin()
         if self.lockstep:
             self._run_lockstep()
         else:
@@ -191,7 +196,6 @@ class SitlServer:
                 e.send_due(tel.t_s, tel)
 
     def _run_lockstep(self) -> None:
-        self._last_out = time.monotonic()
         while not self._stop.is_set():
             if not self._lockstep_once():
                 self._wait(min(0.05, IDLE_REPEAT_S))
@@ -320,8 +324,7 @@ class SitlInline:
         """Build the world and its endpoints (the clients' ports are bound before: the first state reaches them)."""
         world = World(self.scenario, record_truth=self.truth_path is not None)
         self.server = SitlServer(world, lockstep=True, ports=self.ports)
-        self.server._send_all(force=True)
-        self.server._last_out = time.monotonic()
+        self.server.begin()
         return self
 
     def serve(self) -> None:
