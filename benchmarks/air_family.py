@@ -89,8 +89,9 @@ def main() -> None:
         for seed in args.seeds:
             folder = args.out / shape / f"seed{seed}"
             record = folder / "result.json"
-            if args.reuse and record.is_file() and json.loads(record.read_text()).get("inputs", "paper") == args.inputs:
-                results[shape][seed] = json.loads(record.read_text())
+            kept = json.loads(record.read_text()) if args.reuse and record.is_file() else None
+            if kept is not None and kept.get("inputs", "paper") == args.inputs:
+                results[shape][seed] = kept
                 print(f"{shape} seed {seed}: kept from {record}", flush=True)
                 continue
             if shape == "bundle" and field_bundle is None:
