@@ -3,9 +3,9 @@
 A message whose strings and sequences have the same lengths in every sample of
 a topic (frame ids, the four ESC items) has every primitive field at the same
 byte offset. :func:`message_layout` walks one serialized sample with the type's
-field definitions and returns those offsets; :func:`decode_fixed` then reads a
-field of many messages at once with numpy, and :func:`encode_fixed` writes
-them into copies of a template message. Messages that do not match the layout
+field definitions and returns those offsets; :func:`decode_at` then reads the fields of many
+messages at once with numpy, straight from the buffer that holds them, and
+:func:`encode_fixed` writes them into copies of a template message. Messages that do not match the layout
 (other lengths) are left to the full deserializer.
 
 Serialization rules: ROS2 CDR (4-byte encapsulation header, little-endian,
@@ -51,15 +51,9 @@ class Layout:
     fields: dict[str, tuple[int, str]]  # dotted path -> (offset, numpy dtype)
     length_prefixes: tuple[tuple[int, int], ...]  # (offset, value) of every string/sequence length
 
-    def matches(self, rows: np.ndarray) -> np.ndarray:
-        """Which rows of an ``(n, size)`` uint8 array share this layout's string and sequence lengths."""
-        ok = np.ones(rows.shape[0], dtype=bool)
-        for offset, value in self.length_prefixes:
-            ok &= rows[:, offset : offset + 4].copy().view("<u4")[:, 0] == value
-        return ok
-
     def matches_at(self, buf: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        """:meth:`matches` for the messages of this size at ``starts`` in the uint8 buffer ``buf``."""
+        """Which messages of this size at ``starts`` in the uint8 buffer ``buf`` share this layout's string and
+        sequence lengths."""
         ok = np.ones(len(starts), dtype=bool)
         for offset, value in self.length_prefixes:
             ok &= gather(buf, starts, offset, "<u4") == value
@@ -150,23 +144,6 @@ def message_layout(fielddefs: dict, msgtype: str, sample: bytes, cdr: bool) -> L
     return Layout(len(sample), walker.fields, tuple(walker.prefixes))
 
 
-def rows_of(messages: list[bytes], size: int) -> np.ndarray:
-    """Stack messages of one length into an ``(n, size)`` uint8 array."""
-    return np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(len(messages), size)
-
-
-def decode_fixed(rows: np.ndarray, layout: Layout, name: str) -> np.ndarray:
-    """Field ``name`` of every row, as float64 ``(n,)``."""
-    offset, dtype = layout.fields[name]
-    size = np.dtype(dtype).itemsize
-    return np.ascontiguousarray(rows[:, offset : offset + size]).view(dtype)[:, 0].astype(np.float64)
-
-
-def decode_many(rows: np.ndarray, layout: Layout, names: list[str]) -> np.ndarray:
-    """Fields ``names`` of every row as float64 ``(n, len(names))``."""
-    return np.stack([decode_fixed(rows, layout, n) for n in names], axis=1) if names else np.empty((len(rows), 0))
-
-
 def gather(buf: np.ndarray, starts: np.ndarray, offset: int, dtype: str) -> np.ndarray:
     """The ``dtype`` value at ``offset`` of every message starting at ``starts`` in the uint8 buffer ``buf``.
 
@@ -190,7 +167,8 @@ def gather(buf: np.ndarray, starts: np.ndarray, offset: int, dtype: str) -> np.n
 
 
 def decode_at(buf: np.ndarray, starts: np.ndarray, layout: Layout, names: list[str]) -> np.ndarray:
-    """:func:`decode_many` for the messages of ``layout``'s size at ``starts`` in the uint8 buffer ``buf``.
+    """Fields ``names`` (float64 ``(n, len(names))``) of the messages of ``layout``'s size at ``starts`` in the uint8
+    buffer ``buf``.
 
     The messages are taken in groups of one start modulo 8, where every field lies at one byte shift of its
     item size: each field of a group is then one indexed read of one view of ``buf``."""

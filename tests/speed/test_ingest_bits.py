@@ -8,7 +8,7 @@ import pytest
 
 from ndp_cli.logs import mcap_chunks, rosbag_reader
 from ndp_cli.logs.ingest import ingest
-from ndp_cli.logs.layout import decode_at, decode_many, message_layout, rows_of
+from ndp_cli.logs.layout import Layout, decode_at, message_layout
 from ndp_cli.logs.mavros_writer import write_mavros_log
 from ndp_cli.logs.streams import (
     AttitudeSetpointStream,
@@ -20,6 +20,28 @@ from ndp_cli.logs.streams import (
     VehicleStreams,
 )
 from ndp_cli.logs.typestore import mavros_typestore
+
+# The plain reference: messages of one length stacked as (n, size) rows, each field read as a column of them.
+
+
+def rows_of(messages: list[bytes], size: int) -> np.ndarray:
+    return np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(len(messages), size)
+
+
+def rows_match(layout: Layout, rows: np.ndarray) -> np.ndarray:
+    ok = np.ones(rows.shape[0], dtype=bool)
+    for offset, value in layout.length_prefixes:
+        ok &= rows[:, offset : offset + 4].copy().view("<u4")[:, 0] == value
+    return ok
+
+
+def decode_many(rows: np.ndarray, layout: Layout, names: list[str]) -> np.ndarray:
+    def column(name: str) -> np.ndarray:
+        offset, dtype = layout.fields[name]
+        size = np.dtype(dtype).itemsize
+        return np.ascontiguousarray(rows[:, offset : offset + size]).view(dtype)[:, 0].astype(np.float64)
+
+    return np.stack([column(n) for n in names], axis=1) if names else np.empty((len(rows), 0))
 
 
 def _streams(seed: int = 0, n: int = 400) -> list[VehicleStreams]:
@@ -194,7 +216,7 @@ def test_gathered_decode_equals_row_decode(ros):
         batch = RawMessages.of([b"\x07" * 3] + raws)  # an offset that is not aligned
         starts = batch.starts[1:]
         got = layout.matches_at(batch.buf, starts)
-        want = layout.matches(rows_of(raws, len(raws[0])))
+        want = rows_match(layout, rows_of(raws, len(raws[0])))
         np.testing.assert_array_equal(got, want)
         assert got.all()
         a = decode_at(batch.buf, starts, layout, names)
@@ -221,7 +243,7 @@ def _rows_decode(store, msgtype, stream, raws, cdr):
     layout = message_layout(store.fielddefs, msgtype, msgs[int(np.argmax(lengths == common))], cdr)
     idx = np.flatnonzero(lengths == common)
     rows = rows_of([msgs[i] for i in idx], common)
-    ok = layout.matches(rows)
+    ok = rows_match(layout, rows)
     out[idx[ok]] = decode_many(rows[ok], layout, names)
     slow = [i for i in range(len(msgs)) if i not in set(idx[ok])]
     deser = store.deserialize_cdr if cdr else store.deserialize_ros1
