@@ -401,9 +401,9 @@ def _at_bound(effect: Effect, margin: float, vehicle=None) -> list[str]:
     bound that stands for a limit case of the form (:attr:`Parameter.limit_low`) is not one."""
     out = []
     for p, v in zip(effect.parameters, effect.theta, strict=True):
-        low, high = p.range_for(vehicle)
-        span = high - low
-        if (v <= low + margin * span and not p.limit_low) or v >= high - margin * span:
+        near_low, near_high = p.near_bounds(v, margin, vehicle)
+        if (near_low and not p.limit_low) or near_high:
+            low, high = p.range_for(vehicle)
             out.append(f"{p.name} = {v:.4g} {p.unit} at its bound [{low:.4g}, {high:.4g}]")
     return out
 

@@ -416,8 +416,7 @@ def diagnose(
                 "range": [float(x) for x in p.range_for(model)],
                 "description": p.description,
             }
-            low, high = p.range_for(model)
-            if p.limit_low and v <= low + opts.select.bound_margin * (high - low):
+            if p.limit_low and p.near_bounds(v, opts.select.bound_margin, model)[0]:
                 params[p.name]["limit"] = p.limit_low  # at its low bound: the form's limit case
         alternatives = {s.name: s.values for s in rnd.scores if s.name in rnd.ambiguous_with}
         named.append(

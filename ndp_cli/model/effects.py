@@ -88,6 +88,13 @@ class Parameter:
         scale = float(getattr(vehicle, self.per))
         return max(self.low, self.per_range[0] * scale), min(self.high, self.per_range[1] * scale)
 
+    def near_bounds(self, value: float, margin: float, vehicle: Vehicle | None) -> tuple[bool, bool]:
+        """Whether ``value`` is within ``margin`` (a fraction of the range for ``vehicle``) of its low and of its
+        high bound."""
+        low, high = self.range_for(vehicle)
+        span = high - low
+        return value <= low + margin * span, value >= high - margin * span
+
     def relative_text(self, vehicle: Vehicle) -> str:
         """How the vehicle narrows the range, for a message ("" when it does not)."""
         if not self.per or self.per_range is None:
