@@ -67,6 +67,7 @@ import numpy as np
 
 from ndp_cli.artifacts import write_text_atomic
 from ndp_cli.model.tomlio import dumps_toml, read_toml
+from ndp_cli.plan.bounds import reference_bounds_problem
 from ndp_cli.plan.experiment import (
     CONTROL_RATE_RANGE_HZ,
     FRAME_MODES,
@@ -285,6 +286,9 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
         raise PlanError(f"a flight of {plan.flight_s:.6g} s from take-off to landing; expected at most "
                         f"{MAX_FLIGHT_S:g} s (a battery's flight time)", path=p,
                         field="leg_durations_s" if durations is not None else "leg_s")
+    field, problem = reference_bounds_problem(plan)
+    if problem:
+        raise PlanError(problem, path=p, field=field)
     problem = separation_problem(plan)
     if problem:
         raise PlanError(problem, path=p, field="safety.min_path_separation_m")

@@ -87,3 +87,48 @@ def test_leg_durations_and_stops_at_waypoints(tmp_path):
             load_plan(write_plan(tmp_path, SHORT_PLAN.replace("leg_s = 2.5", bad)))
     with pytest.raises(PlanError, match="field 'stop_at_waypoints'"):
         load_plan(write_plan(tmp_path, SHORT_PLAN.replace("leg_s = 2.5", "stop_at_waypoints = 1")))
+
+
+SWINGING = """
+name = "swing"
+rounds = 1
+takeoff_s = 3.0
+settle_s = 2.0
+leg_s = 2.5
+leg_durations_s = [2.5, 2.5, 2.5, 1.0, 1.0]
+descent_s = 3.0
+
+[[vehicles]]
+name = "uav0"
+start_m = [0.0, 0.0, 0.0]
+waypoints_m = [[0.0, 0.0, 1.0], [1.5, 0.0, 1.7], [-1.5, 0.8, 0.6], [1.2, 0.0, 1.6], [0.0, 0.0, 1.0], [0.0, 0.0, 1.5]]
+"""
+
+
+def test_a_reference_that_swings_below_the_floor_is_refused_and_one_that_stops_at_each_waypoint_is_not(tmp_path):
+    """Fast legs beside slow ones: every waypoint lies in the room, yet the one smooth path through them dips
+    under the floor. Checked on its own at 2 kHz against the waypoints' floor; at rest at each waypoint it loads."""
+    path = write_plan(tmp_path, SWINGING)
+    with pytest.raises(PlanError) as exc:
+        load_plan(path)
+    msg = str(exc.value)
+    assert str(path) in msg and "field 'vehicles[0].waypoints_m'" in msg and "below the floor" in msg
+    assert "stop_at_waypoints" in msg
+    t_bad = float(msg.split("at t = ")[1].split(" s")[0])
+    stopping = load_plan(write_plan(tmp_path, SWINGING.replace("descent_s", "stop_at_waypoints = true\ndescent_s"),
+                                    "stop.toml"))
+    smooth = stopping.replace(stop_at_waypoints=False)
+    t = np.arange(stopping.takeoff_s, stopping.pattern_window_s[1], 5e-4)
+    z_smooth = FlightPath(smooth, smooth.vehicles[0]).derivative(t, 0)[:, 2]
+    assert z_smooth.min() < 0.1  # the refused path does go below the margin, and where the message says
+    assert abs(float(t[np.argmin(z_smooth)]) - t_bad) < 1.0
+    z_stop = FlightPath(stopping, stopping.vehicles[0]).derivative(t, 0)[:, 2]
+    assert z_stop.min() == pytest.approx(0.6, abs=1e-9)  # rest to rest: never below the lowest waypoint
+
+
+def test_a_reference_that_swings_out_of_the_fence_is_refused(tmp_path):
+    text = SHORT_PLAN.replace("leg_s = 2.5", "leg_s = 2.5\nleg_durations_s = [0.6, 4.0]").replace(
+        "[[-0.8, 0.0, 1.0], [0.8, 0.0, 1.0], [-0.8, 0.0, 1.0]]",
+        "[[-0.8, 0.0, 1.0], [0.8, 0.0, 1.0], [-3.3, 0.0, 1.0]]")
+    with pytest.raises(PlanError, match=r"field 'vehicles\[0\].waypoints_m'.*outside the fence"):
+        load_plan(write_plan(tmp_path, text))

@@ -95,12 +95,13 @@ def test_one_vehicle_flies_px4_from_where_it_stands_and_records_at_px4s_rates(px
     assert np.median(np.diff(vs.setpoint.t_s)) == pytest.approx(0.02, abs=0.003)  # every 50 Hz command
     assert vs.servo is not None and np.median(np.diff(vs.servo.t_s)) == pytest.approx(0.01, abs=0.003)
     assert vs.thrust is not None and "rc/out" in vs.thrust.source
-    up = np.interp(vs.thrust.t_s, vs.odometry.t_s, vs.odometry.position_W_m[:, 2]) > 0.5  # in the air
-    hover = np.median(vs.thrust.thrust_n.sum(axis=1)[up])
-    assert hover == pytest.approx(vehicle.weight_n, rel=0.15)  # SIH's 4 x 5 N x command holds 1 kg
     # PX4's ULog of the same flight: on the same clock, the same positions less the frame's origin
     (ulog,) = inst.ulogs()
     truth = ground_truth(ulog)
+    # in the air by SIH's truth: EKF2's height climbs by decimetres while the rotors still push on the ground
+    up = np.interp(vs.thrust.t_s, truth["t_s"], truth["position_W_m"][:, 2]) > 0.5
+    hover = np.median(vs.thrust.thrust_n.sum(axis=1)[up])
+    assert hover == pytest.approx(vehicle.weight_n, rel=0.15)  # SIH's 4 x 5 N x command holds 1 kg
     t = vs.odometry.t_s
     inside = (t > truth["t_s"][0] + 1) & (t < truth["t_s"][-1] - 1)
     assert inside.sum() > 1000
