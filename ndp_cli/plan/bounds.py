@@ -30,10 +30,13 @@ def reference_bounds_problem(plan: FlightPlan) -> tuple[str, str]:
     for i, (vehicle, p) in enumerate(zip(plan.vehicles, positions, strict=True)):
         tol = 1e-9
         low = np.where(airborne, floor_m, min(vehicle.start_m[2], plan.landing_height_m, floor_m))
-        out = np.any(p[:, :2] < lo[:2] - tol, axis=1) | np.any(p > hi + tol, axis=1) | (p[:, 2] < low - tol)
+        finite = np.all(np.isfinite(p), axis=1)
+        out = (~finite | np.any(p[:, :2] < lo[:2] - tol, axis=1) | np.any(p > hi + tol, axis=1)
+               | (p[:, 2] < low - tol))
         if np.any(out):
             k = int(np.argmax(out))
-            where = ("below the floor's margin" if p[k, 2] < low[k] - tol else "outside the fence")
+            where = ("not finite" if not finite[k] else
+                     "below the floor's margin" if p[k, 2] < low[k] - tol else "outside the fence")
             point = "[" + ", ".join(f"{c:.2f}" for c in p[k]) + "]"
             how = ("" if plan.stop_at_waypoints else
                    "; the smooth path through the waypoints swings past them between legs of unequal duration: "

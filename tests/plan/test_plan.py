@@ -132,3 +132,20 @@ def test_a_reference_that_swings_out_of_the_fence_is_refused(tmp_path):
         "[[-0.8, 0.0, 1.0], [0.8, 0.0, 1.0], [-3.3, 0.0, 1.0]]")
     with pytest.raises(PlanError, match=r"field 'vehicles\[0\].waypoints_m'.*outside the fence"):
         load_plan(write_plan(tmp_path, text))
+
+
+def test_a_reference_that_is_not_finite_is_refused(tmp_path, monkeypatch):
+    """Whatever the path's arithmetic gives, a point that is not a number is never taken as inside the fence."""
+    import ndp_cli.plan.separation as separation
+
+    real = separation.planned_positions
+
+    def broken(plan, rate_hz=None):
+        t, p = real(plan, rate_hz)
+        p = p.copy()
+        p[1, len(t) // 2, 2] = np.nan
+        return t, p
+
+    monkeypatch.setattr(separation, "planned_positions", broken)
+    with pytest.raises(PlanError, match=r"field 'vehicles\[1\].waypoints_m'.*not finite"):
+        load_plan(write_plan(tmp_path, SHORT_PLAN))
