@@ -51,7 +51,8 @@ waypoint, hover, the pattern through its waypoints (one leg of ``leg_s``, or of
 its ``leg_durations_s`` entry, per segment; smooth through the waypoints, or at
 rest at each with ``stop_at_waypoints``), hover, descend above its last
 waypoint, land. The tracking metrics
-cover the pattern (:attr:`FlightPlan.pattern_window_s`).
+cover the pattern (:attr:`FlightPlan.pattern_window_s`). That reference path, not only its
+waypoints, stays inside the fence and ``margin_m`` above the floor while airborne (:mod:`ndp_cli.plan.bounds`).
 """
 
 from __future__ import annotations
