@@ -17,26 +17,29 @@ import numpy as np
 
 from ndp_cli.plan.experiment import FlightPlan
 
+TOLERANCE_M = 1e-9  # a path at rest on a waypoint at the fence's edge stays inside it
 
-def reference_bounds_problem(plan: FlightPlan) -> tuple[str, str]:
-    """``(field, message)`` for the first vehicle whose reference leaves the fence (``("", "")`` when none does)."""
+
+def reference_bounds_problem(plan: FlightPlan, planned: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[str, str]:
+    """``(field, message)`` for the first vehicle whose reference leaves the fence (``("", "")`` when none does).
+
+    ``planned``: :func:`~ndp_cli.plan.separation.planned_positions` of ``plan``, when the caller has it."""
     from ndp_cli.plan.separation import planned_positions
 
-    t, positions = planned_positions(plan)
-    lo, hi = plan.room.fence_min_m.copy(), plan.room.fence_max_m
+    t, positions = planned if planned is not None else planned_positions(plan)
+    lo, hi = plan.room.fence_min_m, plan.room.fence_max_m
     t_airborne0, t_end = plan.takeoff_s, plan.pattern_window_s[1] + plan.settle_s
     airborne = (t >= t_airborne0) & (t <= t_end)
     floor_m = plan.room.min_m[2] + plan.room.margin_m
     for i, (vehicle, p) in enumerate(zip(plan.vehicles, positions, strict=True)):
-        tol = 1e-9
         low = np.where(airborne, floor_m, min(vehicle.start_m[2], plan.landing_height_m, floor_m))
         finite = np.all(np.isfinite(p), axis=1)
-        out = (~finite | np.any(p[:, :2] < lo[:2] - tol, axis=1) | np.any(p > hi + tol, axis=1)
-               | (p[:, 2] < low - tol))
+        out = (~finite | np.any(p[:, :2] < lo[:2] - TOLERANCE_M, axis=1) | np.any(p > hi + TOLERANCE_M, axis=1)
+               | (p[:, 2] < low - TOLERANCE_M))
         if np.any(out):
             k = int(np.argmax(out))
             where = ("not finite" if not finite[k] else
-                     "below the floor's margin" if p[k, 2] < low[k] - tol else "outside the fence")
+                     "below the floor's margin" if p[k, 2] < low[k] - TOLERANCE_M else "outside the fence")
             point = "[" + ", ".join(f"{c:.2f}" for c in p[k]) + "]"
             how = ("" if plan.stop_at_waypoints else
                    "; the smooth path through the waypoints swings past them between legs of unequal duration: "

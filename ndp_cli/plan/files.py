@@ -68,6 +68,7 @@ import numpy as np
 
 from ndp_cli.artifacts import write_text_atomic
 from ndp_cli.model.tomlio import dumps_toml, read_toml
+from ndp_cli.plan import separation
 from ndp_cli.plan.bounds import reference_bounds_problem
 from ndp_cli.plan.experiment import (
     CONTROL_RATE_RANGE_HZ,
@@ -82,7 +83,6 @@ from ndp_cli.plan.experiment import (
     SafetyLimits,
     VehiclePlan,
 )
-from ndp_cli.plan.separation import separation_problem
 
 _TOP = {
     "name", "rounds", "control_rate_hz", "takeoff_s", "settle_s", "leg_s", "landing_height_m", "descent_s",
@@ -287,10 +287,11 @@ def plan_from_dict(data: Mapping[str, Any], path: str | Path = "<plan>") -> Flig
         raise PlanError(f"a flight of {plan.flight_s:.6g} s from take-off to landing; expected at most "
                         f"{MAX_FLIGHT_S:g} s (a battery's flight time)", path=p,
                         field="leg_durations_s" if durations is not None else "leg_s")
-    field, problem = reference_bounds_problem(plan)
+    planned = separation.planned_positions(plan)  # every vehicle's reference, for both checks
+    field, problem = reference_bounds_problem(plan, planned)
     if problem:
         raise PlanError(problem, path=p, field=field)
-    problem = separation_problem(plan)
+    problem = separation.separation_problem(plan, planned)
     if problem:
         raise PlanError(problem, path=p, field="safety.min_path_separation_m")
     return plan

@@ -36,9 +36,11 @@ def planned_positions(plan: FlightPlan, rate_hz: float | None = None) -> tuple[n
     return t, np.stack([FlightPath(plan, v).derivative(t, 0) for v in plan.vehicles])
 
 
-def closest_approaches(plan: FlightPlan, rate_hz: float | None = None) -> list[ClosestApproach]:
-    """The closest planned approach of every pair of the plan's vehicles, closest first."""
-    t, p = planned_positions(plan, rate_hz)
+def closest_approaches(plan: FlightPlan, rate_hz: float | None = None,
+                       planned: tuple[np.ndarray, np.ndarray] | None = None) -> list[ClosestApproach]:
+    """The closest planned approach of every pair of the plan's vehicles, closest first (``planned``: the
+    plan's :func:`planned_positions` at ``rate_hz``, when the caller has them)."""
+    t, p = planned if planned is not None else planned_positions(plan, rate_hz)
     out = []
     for j in range(len(plan.vehicles)):
         for i in range(j):
@@ -48,11 +50,12 @@ def closest_approaches(plan: FlightPlan, rate_hz: float | None = None) -> list[C
     return sorted(out, key=lambda c: c.distance_m)
 
 
-def separation_problem(plan: FlightPlan) -> str:
-    """What is wrong with the plan's planned separation ("" when every pair keeps its distance)."""
+def separation_problem(plan: FlightPlan, planned: tuple[np.ndarray, np.ndarray] | None = None) -> str:
+    """What is wrong with the plan's planned separation ("" when every pair keeps its distance; ``planned``: the
+    plan's :func:`planned_positions`, when the caller has them)."""
     if len(plan.vehicles) < 2:
         return ""
-    worst = closest_approaches(plan)[0]
+    worst = closest_approaches(plan, planned=planned)[0]
     limit = plan.safety.min_path_separation_m
     if worst.distance_m < limit:
         return (f"expected planned paths at least safety.min_path_separation_m = {limit:g} m apart, got "
