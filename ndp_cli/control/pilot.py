@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from ndp_cli.model.frames import GRAVITY_MPS2, quat_to_rotmat
+from ndp_cli.model.frames import GRAVITY_MPS2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,65 +78,100 @@ def lissajous(center, amplitude_m=(1.0, 0.8, 0.3), period_s=(7.0, 5.0, 9.0), sta
 
 
 class PositionPilot:
+    """The cascade above for one vehicle. Its arithmetic is on floats, axis by axis, in the order of the
+    array formulas it replaces (the same numbers to the last bit: ``tests/speed/test_pilot_bits.py``); the
+    3 x 3 product of the attitude error stays numpy's."""
+
     def __init__(self, options: PilotOptions = PilotOptions()):
         self.o = options
-        self.integral = np.zeros(3)
-        self.disturbance_mps2 = np.zeros(3)  # the observer's d̂ (world ENU)
-        self._v_hat: np.ndarray | None = None
-        self._a_cmd = np.zeros(3)
+        self._integral = [0.0, 0.0, 0.0]
+        self._disturbance = [0.0, 0.0, 0.0]  # the observer's d̂ (world ENU)
+        self._v_hat: list[float] | None = None
+        self._a_cmd = [0.0, 0.0, 0.0]
+        self._kp, self._kd, self._ki = (tuple(float(k) for k in g) for g in (options.kp, options.kd, options.ki))
+        self._gain = tuple(float(k) for k in options.attitude_gain_radps_per_rad)
+        self._bandwidth = tuple(float(k) for k in options.observer_bandwidth_radps)
+        self._a_max_h = GRAVITY_MPS2 * math.tan(math.radians(options.max_tilt_deg))
+
+    @property
+    def integral(self) -> np.ndarray:
+        """The position loop's integral (m/s^2, world ENU)."""
+        return np.array(self._integral)
+
+    @property
+    def disturbance_mps2(self) -> np.ndarray:
+        """The observer's disturbance estimate d̂ (m/s^2, world ENU)."""
+        return np.array(self._disturbance)
 
     def reset(self) -> None:
-        self.integral[:] = 0.0
-        self.disturbance_mps2[:] = 0.0
+        self._integral = [0.0, 0.0, 0.0]
+        self._disturbance = [0.0, 0.0, 0.0]
         self._v_hat = None
 
-    def _observe(self, velocity_W_mps: np.ndarray, dt_s: float) -> None:
-        w = np.asarray(self.o.observer_bandwidth_radps, dtype=float)
-        v = np.asarray(velocity_W_mps, dtype=float)
-        if self._v_hat is None or not np.all(np.isfinite(v)):
-            self._v_hat = v.copy() if np.all(np.isfinite(v)) else None
+    def _observe(self, velocity_W_mps, dt_s: float) -> None:
+        v = [float(c) for c in velocity_W_mps]
+        finite = all(math.isfinite(c) for c in v)
+        if self._v_hat is None or not finite:
+            self._v_hat = v if finite else None
             return
-        err = v - self._v_hat
-        self._v_hat = self._v_hat + dt_s * (self._a_cmd + self.disturbance_mps2 + 2.0 * w * err)
         lim = self.o.observer_limit_mps2
-        self.disturbance_mps2 = np.clip(self.disturbance_mps2 + dt_s * w * w * err, -lim, lim)
+        v_hat, d, a_cmd = self._v_hat, self._disturbance, self._a_cmd
+        new_v_hat, new_d = [0.0] * 3, [0.0] * 3
+        for k, w in enumerate(self._bandwidth):
+            err = v[k] - v_hat[k]
+            new_v_hat[k] = v_hat[k] + dt_s * ((a_cmd[k] + d[k]) + 2.0 * w * err)
+            new_d[k] = min(max(d[k] + dt_s * w * w * err, -lim), lim)
+        self._v_hat, self._disturbance = new_v_hat, new_d
 
     def command(self, state, ref: Reference, dt_s: float) -> tuple[np.ndarray, float]:
         """Body rates (FLU, rad/s) and normalized thrust for the vehicle state (ENU/FLU)."""
         o = self.o
         if getattr(state, "on_ground", False):  # resting on the floor: nothing to observe (the floor holds it)
-            self.disturbance_mps2[:] = 0.0
+            self._disturbance = [0.0, 0.0, 0.0]
             self._v_hat = None
         else:
             self._observe(state.velocity_W_mps, dt_s)
-        e_p = ref.position_W_m - state.position_W_m
-        e_v = ref.velocity_W_mps - state.velocity_W_mps
-        self.integral = np.clip(self.integral + np.asarray(o.ki) * e_p * dt_s, -o.integral_limit_mps2,
-                                o.integral_limit_mps2)
-        a = ref.acceleration_W_mps2 + np.asarray(o.kp) * e_p + np.asarray(o.kd) * e_v + self.integral
-        a = a - self.disturbance_mps2
-        a_max_h = GRAVITY_MPS2 * math.tan(math.radians(o.max_tilt_deg))
+        p_ref, v_ref, a_ref = (np.asarray(x, dtype=float).tolist() for x in (
+            ref.position_W_m, ref.velocity_W_mps, ref.acceleration_W_mps2))
+        p, v = np.asarray(state.position_W_m, dtype=float).tolist(), np.asarray(state.velocity_W_mps, float).tolist()
+        lim_i = o.integral_limit_mps2
+        a = [0.0] * 3
+        for k in range(3):
+            e_p = p_ref[k] - p[k]
+            e_v = v_ref[k] - v[k]
+            integral = min(max(self._integral[k] + self._ki[k] * e_p * dt_s, -lim_i), lim_i)
+            self._integral[k] = integral
+            a[k] = (((a_ref[k] + self._kp[k] * e_p) + self._kd[k] * e_v) + integral) - self._disturbance[k]
         h = float(np.hypot(a[0], a[1]))
-        if h > a_max_h:
-            a[:2] *= a_max_h / h
+        if h > self._a_max_h:
+            scale = self._a_max_h / h
+            a[0] *= scale
+            a[1] *= scale
         a[2] = max(a[2], -0.6 * GRAVITY_MPS2)
-        self._a_cmd = a.copy()  # the acceleration commanded (the observer's model input)
-        f = a + np.array([0.0, 0.0, GRAVITY_MPS2])
-        z_b = f / math.sqrt(float(f @ f))
-        x_c = np.array([math.cos(ref.yaw_rad), math.sin(ref.yaw_rad), 0.0])
-        y_b = _cross(z_b, x_c)
-        y_b /= math.sqrt(float(y_b @ y_b))
-        R_des = np.column_stack([_cross(y_b, z_b), y_b, z_b])
-        R = quat_to_rotmat(state.q_WB)
+        self._a_cmd = list(a)  # the acceleration commanded (the observer's model input)
+        f0, f1, f2 = a[0] + 0.0, a[1] + 0.0, a[2] + GRAVITY_MPS2
+        norm = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        z0, z1, z2 = f0 / norm, f1 / norm, f2 / norm
+        x0, x1, x2 = math.cos(ref.yaw_rad), math.sin(ref.yaw_rad), 0.0
+        y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+        norm = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        y0, y1, y2 = y0 / norm, y1 / norm, y2 / norm
+        c0, c1, c2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0
+        R_des = np.array([[c0, y0, z0], [c1, y1, z1], [c2, y2, z2]])
+        w, x, y, z = np.asarray(state.q_WB, dtype=float).tolist()
+        R_rows = [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]  # frames.quat_to_rotmat's formula
         # attitude error on SO(3): e = 1/2 vee(R_des^T R - R^T R_des), body frame; rates = -K e
-        E = R_des.T @ R
-        e = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-        if float(np.trace(E)) < -0.5:  # far from the target: saturate towards it
-            e = e / max(float(np.linalg.norm(e)), 1e-9)
-        rates = np.clip(-np.asarray(o.attitude_gain_radps_per_rad) * e, -o.max_rate_radps, o.max_rate_radps)
-        thrust = o.hover_throttle_guess * float(f @ R[:, 2]) / GRAVITY_MPS2
-        return rates, float(np.clip(thrust, o.min_throttle, o.max_throttle))
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+        E_arr = R_des.T @ np.array(R_rows)
+        E = E_arr.tolist()
+        e = [0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1])]
+        if float(np.trace(E_arr)) < -0.5:  # far from the target: saturate towards it
+            n_e = max(float(np.linalg.norm(np.array(e))), 1e-9)
+            e = [c / n_e for c in e]
+        m = o.max_rate_radps
+        rates = np.array([min(max(-g * c, -m), m) for g, c in zip(self._gain, e, strict=True)])
+        thrust = o.hover_throttle_guess * (f0 * R_rows[0][2] + f1 * R_rows[1][2] + f2 * R_rows[2][2]) / GRAVITY_MPS2
+        return rates, float(min(max(thrust, o.min_throttle), o.max_throttle))
