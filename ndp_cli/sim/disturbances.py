@@ -40,12 +40,8 @@ COMPONENTS = ("downwash", "rotor_drag", "ground_effect", "wind")
 MAX_WAKE_AGE_S = 2.0  # the longest a wake may take to reach a vehicle below (the history kept)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
+_YZX = [1, 2, 0]  # a cross product's components as two products of permuted vectors:
+_ZXY = [2, 0, 1]  # (a x b) = a[YZX] b[ZXY] - a[ZXY] b[YZX], each component the same products in the same order
 
 
 @dataclasses.dataclass
@@ -104,20 +100,21 @@ class DisturbanceField:
         self._shape_noise = (_LowPassNoise(np.random.default_rng([seed, 8]), (n, n), dw.turbulence_bandwidth_hz, dt_s)
                              if self.shape.sample is not None else None)
         self._hist_len = int(np.ceil(MAX_WAKE_AGE_S / dt_s)) + 2
-        self._hist_p = np.zeros((self._hist_len, n, 3))
-        self._hist_v = np.zeros((self._hist_len, n, 3))
-        self._hist_axis = np.zeros((self._hist_len, n, 3))
-        self._hist_s = np.zeros((self._hist_len, n))
+        # each frame's sources side by side: position (0:3), velocity (3:6), thrust axis (6:9), thrust ratio (9)
+        self._hist = np.zeros((self._hist_len, n, 10))
         self._hist_count = 0
         self._hist_head = -1
         self._rotor_B = vehicle.rotor_positions_m  # (4, 3)
+        self._rotor_B_yzx = np.ascontiguousarray(self._rotor_B[:, _YZX])[None]
+        self._rotor_B_zxy = np.ascontiguousarray(self._rotor_B[:, _ZXY])[None]
 
     def _push_history(self, p: np.ndarray, v: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray) -> None:
-        self._hist_head = (self._hist_head + 1) % self._hist_len
-        self._hist_p[self._hist_head] = p
-        self._hist_v[self._hist_head] = v
-        self._hist_axis[self._hist_head] = R[:, :, 2]
-        self._hist_s[self._hist_head] = thrust_ratio
+        self._hist_head = h = (self._hist_head + 1) % self._hist_len
+        row = self._hist[h]
+        row[:, 0:3] = p
+        row[:, 3:6] = v
+        row[:, 6:9] = R[:, :, 2]
+        row[:, 9] = thrust_ratio
         self._hist_count = min(self._hist_count + 1, self._hist_len)
 
     def _downwash(self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray,
@@ -152,9 +149,11 @@ class DisturbanceField:
         mod_z = 1.0 + dw.turbulence_fraction * t[:, 2]
         buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * np.abs(f_mean[:, 2])
         f_rot_B = (f_rot * mod_z[:, None, None]) @ R[j]  # rows: R^T f
-        tau = _cross(self._rotor_B[None], f_rot_B)
+        tau = self._rotor_B_yzx * f_rot_B[..., _ZXY] - self._rotor_B_zxy * f_rot_B[..., _YZX]  # rotor_B x f_rot_B
         tau_sum = tau[:, 0] + tau[:, 1] + tau[:, 2] + tau[:, 3]
-        inc = np.column_stack([f_mean[:, 0] + buffet * t[:, 0], f_mean[:, 1] + buffet * t[:, 1], f_mean[:, 2] * mod_z])
+        inc = np.empty((len(j), 3))
+        inc[:, 0:2] = f_mean[:, 0:2] + buffet[:, None] * t[:, 0:2]
+        inc[:, 2] = f_mean[:, 2] * mod_z
         np.add.at(force_out, j, inc)  # in pair order, as the forces of several sources add up on one vehicle
         np.add.at(torque_out, j, tau_sum)
 
@@ -166,12 +165,10 @@ class DisturbanceField:
         w = d - k0
         i0 = (self._hist_head - k0) % self._hist_len
         i1 = (self._hist_head - k1) % self._hist_len
-        p = (1 - w)[:, None] * self._hist_p[i0, i] + w[:, None] * self._hist_p[i1, i]
-        v = (1 - w)[:, None] * self._hist_v[i0, i] + w[:, None] * self._hist_v[i1, i]
-        axis = (1 - w)[:, None] * self._hist_axis[i0, i] + w[:, None] * self._hist_axis[i1, i]
-        axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-9)
-        s = (1 - w) * self._hist_s[i0, i] + w * self._hist_s[i1, i]
-        return Source(p, v, axis, s)
+        past = (1 - w)[:, None] * self._hist[i0, i] + w[:, None] * self._hist[i1, i]
+        axis = past[:, 6:9]
+        axis /= np.maximum(np.sqrt(np.add.reduce(axis * axis, axis=-1, keepdims=True)), 1e-9)  # linalg.norm's sum
+        return Source(past[:, 0:3], past[:, 3:6], axis, past[:, 9])
 
     def evaluate(
         self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R_WB: np.ndarray, rotor_speed_krpm: np.ndarray,
@@ -184,7 +181,7 @@ class DisturbanceField:
         """
         o, veh, n = self.options, self.vehicle, self.n
         R = R_WB if R_WB.shape[-1] == 3 else quat_to_rotmat(R_WB)
-        thrust_n = veh.k_t_n_per_krpm2 * np.sum(rotor_speed_krpm**2, axis=-1)
+        thrust_n = veh.k_t_n_per_krpm2 * np.add.reduce(rotor_speed_krpm**2, axis=-1)
         thrust_ratio = thrust_n / veh.weight_n
         self._push_history(p_W_m, v_W_mps, R, thrust_ratio)
         zeros = np.zeros((n, 3))
@@ -211,7 +208,8 @@ class DisturbanceField:
                 o.rotor_drag.vertical_n_per_mps)
         elif o.rotor_drag.enabled:
             rd = o.rotor_drag
-            speed_ratio = np.mean(rotor_speed_krpm, axis=-1) / veh.hover_rotor_speed_krpm
+            mean_krpm = np.add.reduce(rotor_speed_krpm, axis=-1) / rotor_speed_krpm.shape[-1]  # np.mean's arithmetic
+            speed_ratio = mean_krpm / veh.hover_rotor_speed_krpm
             v_B = np.einsum("jba,jb->ja", R, v_rel)
             coeff = np.array([rd.horizontal_n_per_mps, rd.horizontal_n_per_mps, rd.vertical_n_per_mps])
             f_B = -coeff[None, :] * v_B * speed_ratio[:, None]

@@ -55,7 +55,7 @@ def mean_force(rel_W_m: np.ndarray, thrust_ratio: np.ndarray, lower_weight_n: fl
     rel = np.asarray(rel_W_m, dtype=float)
     dz = np.maximum(-rel[..., 2], 0.0)
     r_vec = rel[..., :2]
-    r = np.sqrt(np.sum(r_vec * r_vec, axis=-1))
+    r = np.sqrt(np.add.reduce(r_vec * r_vec, axis=-1))  # np.sum's reduction, without its wrapper
     peak = peak_n(dz, thrust_ratio, lower_weight_n, opts)
     sigma = sigma_m(dz, opts)
     radial = np.exp(-0.5 * (r / sigma) ** 2) * radial_cutoff(r, opts)
