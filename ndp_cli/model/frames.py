@@ -50,21 +50,55 @@ def _stack(parts: list[Any]) -> Any:
     return np.stack(np.broadcast_arrays(*parts), axis=-1)
 
 
+# Batches (numpy): the Hamilton product's 16 products q1[a] q2[b] with their signs, four per component, summed
+# left to right as the formula below writes them (a - b is a + (-b) in IEEE arithmetic: the same bits)
+_MUL_A = np.array([0, 1, 2, 3] * 4)
+_MUL_B = np.array([0, 1, 2, 3, 1, 0, 3, 2, 2, 3, 0, 1, 3, 2, 1, 0])
+_MUL_SIGN = np.array([1, -1, -1, -1, 1, 1, 1, -1, 1, -1, 1, 1, 1, 1, -1, 1], dtype=float)
+# ... and R(q)'s nine entries, row by row, as 2 (a b + sign c d), the diagonal's 1 - 2 (a a + c c)
+_ROT_A, _ROT_B = np.array([2, 1, 1, 1, 1, 2, 1, 2, 1]), np.array([2, 2, 3, 2, 1, 3, 3, 3, 1])
+_ROT_C, _ROT_D = np.array([3, 0, 0, 0, 3, 0, 0, 0, 2]), np.array([3, 3, 2, 3, 3, 1, 2, 1, 2])
+_ROT_SIGN = np.array([1, -1, 1, 1, 1, -1, -1, 1, 1], dtype=float)
+_ROT_DIAGONAL = [0, 4, 8]
+
+
+def _hamilton(w1, x1, y1, z1, w2, x2, y2, z2) -> list:
+    return [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ]
+
+
+def _rotmat_rows(w, x, y, z) -> list:
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+# One quaternion (numpy): its parts as Python floats, whose arithmetic is numpy's float64 arithmetic, bit for bit.
 def quat_multiply(q1: Any, q2: Any) -> Any:
     """Hamilton product ``q1 * q2``."""
-    w1, x1, y1, z1 = _parts(q1, 4)
-    w2, x2, y2, z2 = _parts(q2, 4)
-    return _stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
+    if not (_is_casadi(q1) or _is_casadi(q2)):
+        a1, a2 = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
+        if a1.ndim > 1 or a2.ndim > 1:
+            t = (a1[..., _MUL_A] * a2[..., _MUL_B]) * _MUL_SIGN
+            t = t.reshape(t.shape[:-1] + (4, 4))
+            return ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]
+        if a1.shape == (4,) and a2.shape == (4,):
+            return np.array(_hamilton(*a1.tolist(), *a2.tolist()))
+    return _stack(_hamilton(*_parts(q1, 4), *_parts(q2, 4)))
 
 
 def quat_conjugate(q: Any) -> Any:
+    if not _is_casadi(q):
+        a = np.asarray(q, dtype=float)
+        if a.shape == (4,):
+            w, x, y, z = a.tolist()
+            return np.array([w, -x, -y, -z])
     w, x, y, z = _parts(q, 4)
     return _stack([w, -x, -y, -z])
 
@@ -80,12 +114,15 @@ def quat_normalize(q: Any) -> Any:
 
 def quat_to_rotmat(q: Any) -> Any:
     """Rotation matrix ``R(q)`` (body to world) of a unit quaternion, the paper's formula."""
-    w, x, y, z = _parts(q, 4)
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
+    if not _is_casadi(q):
+        a = np.asarray(q, dtype=float)
+        if a.ndim > 1:
+            m = 2 * (a[..., _ROT_A] * a[..., _ROT_B] + (a[..., _ROT_C] * a[..., _ROT_D]) * _ROT_SIGN)
+            m[..., _ROT_DIAGONAL] = 1 - m[..., _ROT_DIAGONAL]
+            return m.reshape(a.shape[:-1] + (3, 3))
+        if a.shape == (4,):
+            return np.array(_rotmat_rows(*a.tolist()))
+    rows = _rotmat_rows(*_parts(q, 4))
     if _is_casadi(q):
         import casadi as ca
 

@@ -55,6 +55,36 @@ def test_single_and_batched_paths_match_the_broadcasting_formulas(shape):
         assert _bits(frames.flu_to_frd(v.tolist())) == _bits(plain_flu_to_frd(v.tolist()))
 
 
+def test_batches_with_signed_zeros_and_infinities_match_the_formulas():
+    rng = np.random.default_rng(3)
+    q1, q2 = rng.normal(size=(40, 4)), rng.normal(size=(40, 4))
+    q1[::3, 1], q2[::4, 2], q1[::5, 0], q2[::7, 3] = -0.0, -0.0, 0.0, -0.0
+    q1[1:3] = 0.0
+    q2[5] = -0.0
+    q1[7, 2] = np.inf
+    with np.errstate(invalid="ignore"):
+        for a, b in ((q1, q2), (q2, q1), (q1[:, None], q2[None, :5])):
+            assert _bits(frames.quat_multiply(a, b)) == _bits(plain_multiply(a, b))
+        assert _bits(frames.quat_to_rotmat(q1)) == _bits(plain_rotmat(q1))
+        assert _bits(frames.quat_to_rotmat(q2[None])) == _bits(plain_rotmat(q2[None]))
+
+
+def test_one_quaternion_on_floats_matches_the_formulas_with_zeros_nan_and_infinity():
+    rng = np.random.default_rng(4)
+    specials = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-320, -1e300]
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(400):
+            q1, q2 = rng.normal(size=4), rng.normal(size=4)
+            if k % 2:
+                q1[rng.integers(4)] = specials[k % len(specials)]
+                q2[rng.integers(4)] = specials[(k // 2) % len(specials)]
+            assert _bits(frames.quat_multiply(q1, q2)) == _bits(plain_multiply(q1, q2))
+            assert _bits(frames.quat_to_rotmat(q1)) == _bits(plain_rotmat(q1))
+            w, x, y, z = (np.asarray(q1)[..., i] for i in range(4))
+            assert _bits(frames.quat_conjugate(q1)) == _bits(_stacked([w, -x, -y, -z]))
+            assert _bits(frames.quat_conjugate(q1.tolist())) == _bits(_stacked([w, -x, -y, -z]))
+
+
 def test_a_single_quaternion_against_a_batch_broadcasts():
     rng = np.random.default_rng(2)
     q, Q = rng.normal(size=4), rng.normal(size=(3, 4))
