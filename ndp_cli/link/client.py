@@ -52,6 +52,7 @@ from ndp_cli.link.convert import (
     frd_to_flu,
     ned_to_enu,
 )
+from ndp_cli.link.datagrams import parse_datagram
 from ndp_cli.link.dialect import DIALECT_NAME, MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
 from ndp_cli.link.events import event_severity, unpack_arguments
 from ndp_cli.link.guard import DEFAULT_MAX_BODY_RATE_RADPS, Screened, SetpointGuard
@@ -155,7 +156,9 @@ class Px4Client:
                 if not data:
                     return count
                 try:
-                    msgs = self.conn.mav.parse_buffer(data) or []
+                    msgs = parse_datagram(self.conn.mav, data)
+                    if msgs is None:
+                        msgs = self.conn.mav.parse_buffer(data) or []
                 except mavlink.MAVError:
                     self.counters["ignored"] += 1
                     continue

@@ -24,6 +24,7 @@ import numpy as np
 
 from ndp_cli.link import px4
 from ndp_cli.link.convert import attitude_q_from_wire, enu_to_ned, flu_to_frd, frd_to_flu
+from ndp_cli.link.datagrams import parse_datagram
 from ndp_cli.link.dialect import MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink
 
 DEFAULT_RATE_HZ = {
@@ -131,7 +132,9 @@ class VehicleEndpoint:
                 return count
             count += 1
             try:
-                msgs = self._parser.parse_buffer(data) or []
+                msgs = parse_datagram(self._parser, data)
+                if msgs is None:
+                    msgs = self._parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - a hostile packet must never stop the world
                 msgs = None
             if msgs is None or self._parser.buf_len() > 0:

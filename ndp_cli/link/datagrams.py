@@ -1,0 +1,91 @@
+"""Whole MAVLink 2 packets of one UDP datagram, decoded in one pass.
+
+pymavlink's ``MAVLink.parse_buffer`` walks a datagram byte by byte through its stream parser. A UDP
+datagram from PX4 or the SITL holds whole packets, so :func:`parse_datagram` reads each packet's header,
+checks its CRC and unpacks its payload with the message class's own ``struct``, and builds the message as
+``MAVLink.decode`` does: the same class, fields, header, ``_msgbuf``, ``_payload``, ``_crc`` and counters
+(``tests/link/test_datagrams.py`` holds the two together). Anything it does not take whole (a torn or
+signed packet, a bad CRC, an unknown message, MAVLink 1, bytes already waiting in the parser, a parser
+with a callback or a signing key) it leaves to ``parse_buffer``, which then parses the datagram as before.
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+
+HEADER_LEN = 10  # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+MAGIC_V2 = 0xFD
+_HEADER = struct.Struct("<BBBBBBBHB")
+_plans: dict[type, tuple] = {}
+
+
+def _plan(msgtype) -> tuple:
+    """How ``decode`` turns the class's unpacked tuple into constructor arguments: (size, crc_extra,
+    None for a message without arrays else [(start, length, is_array)], the order map)."""
+    plan = _plans.get(msgtype)
+    if plan is None:
+        lengths, orders = msgtype.lengths, msgtype.orders
+        if sum(lengths) == len(lengths):
+            layout = None
+        else:
+            layout = [(sum(lengths[:o]), lengths[o]) for o in orders]
+        plan = _plans[msgtype] = (msgtype.unpacker.size, msgtype.crc_extra, layout, list(orders))
+    return plan
+
+
+def parse_datagram(mav, data: bytes) -> list | None:
+    """The datagram's messages as ``mav.parse_buffer(data)`` gives them, or None where it must parse them."""
+    if not data or mav.buf_len() or mav.callback is not None or mav.signing.secret_key is not None:
+        return None
+    module = sys.modules[type(mav).__module__]
+    mavlink_map, crc16, header_cls = module.mavlink_map, module.mcrf4xx, module.MAVLink_header
+    if crc16 is None:  # no fastcrc: pymavlink's own CRC would be the slow part anyway
+        return None
+    n = len(data)
+    at = 0
+    found = []
+    while at < n:
+        if n - at < HEADER_LEN + 2 or data[at] != MAGIC_V2:
+            return None
+        magic, mlen, incompat, compat, seq, src_system, src_component, id_low, id_high = _HEADER.unpack_from(data, at)
+        end = at + HEADER_LEN + mlen + 2
+        msg_id = id_low | (id_high << 16)
+        msgtype = mavlink_map.get(msg_id)
+        if incompat != 0 or end > n or msgtype is None:
+            return None
+        size, crc_extra, layout, orders = _plan(msgtype)
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if crc16(bytes(data[at + 1 : end - 2]) + bytes((crc_extra,)), 0xFFFF) != crc:
+            return None
+        payload = bytes(data[at + HEADER_LEN : end - 2])
+        if len(payload) < size:
+            payload += bytes(size - len(payload))  # MAVLink 2 drops a payload's trailing zeros
+        t = msgtype.unpacker.unpack(payload[:size])
+        if layout is None:
+            fields = [t[o] for o in orders]
+        else:
+            fields = [t[start] if length == 1 or isinstance(t[start], bytes) else list(t[start : start + length])
+                      for start, length in layout]
+        fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
+        found.append((msgtype, fields, bytearray(data[at:end]), crc,
+                      (msg_id, incompat, compat, mlen, seq, src_system, src_component)))
+        at = end
+    messages = []
+    for msgtype, fields, msgbuf, crc, header in found:
+        try:
+            m = msgtype(*fields)
+        except Exception:  # noqa: BLE001 - parse_buffer reports it (a bad-data message or MAVError)
+            return None
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]
+        m._crc = crc
+        m._header = header_cls(*header)
+        messages.append(m)
+    mav.total_bytes_received += n
+    mav.total_packets_received += len(messages)
+    if messages:
+        mav.expected_length = HEADER_LEN + 2
+        mav.have_prefix_error = False
+    return messages
