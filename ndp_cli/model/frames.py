@@ -85,9 +85,10 @@ def quat_multiply(q1: Any, q2: Any) -> Any:
     if not (_is_casadi(q1) or _is_casadi(q2)):
         a1, a2 = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
         if a1.ndim > 1 or a2.ndim > 1:
-            t = (a1[..., _MUL_A] * a2[..., _MUL_B]) * _MUL_SIGN
+            t = np.ascontiguousarray((a1[..., _MUL_A] * a2[..., _MUL_B]) * _MUL_SIGN)
             t = t.reshape(t.shape[:-1] + (4, 4))
-            return ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]
+            # C order, as np.stack gives it: a later einsum or matmul sums in an order that follows the strides
+            return np.ascontiguousarray(((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3])
         if a1.shape == (4,) and a2.shape == (4,):
             return np.array(_hamilton(*a1.tolist(), *a2.tolist()))
     return _stack(_hamilton(*_parts(q1, 4), *_parts(q2, 4)))
@@ -119,7 +120,7 @@ def quat_to_rotmat(q: Any) -> Any:
         if a.ndim > 1:
             m = 2 * (a[..., _ROT_A] * a[..., _ROT_B] + (a[..., _ROT_C] * a[..., _ROT_D]) * _ROT_SIGN)
             m[..., _ROT_DIAGONAL] = 1 - m[..., _ROT_DIAGONAL]
-            return m.reshape(a.shape[:-1] + (3, 3))
+            return np.ascontiguousarray(m).reshape(a.shape[:-1] + (3, 3))  # C order (see quat_multiply)
         if a.shape == (4,):
             return np.array(_rotmat_rows(*a.tolist()))
     rows = _rotmat_rows(*_parts(q, 4))

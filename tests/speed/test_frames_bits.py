@@ -40,6 +40,12 @@ def _bits(a):
     return a.dtype.str, a.shape, a.tobytes()
 
 
+def _laid(a):
+    """The bits and the memory layout: a later einsum or matmul sums in an order that follows the strides."""
+    a = np.asarray(a)
+    return _bits(a) + (a.strides,)
+
+
 @pytest.mark.parametrize("shape", [(), (5,), (2, 3)])
 def test_single_and_batched_paths_match_the_broadcasting_formulas(shape):
     rng = np.random.default_rng(1)
@@ -47,9 +53,9 @@ def test_single_and_batched_paths_match_the_broadcasting_formulas(shape):
         q1, q2 = rng.normal(size=shape + (4,)), rng.normal(size=shape + (4,))
         v = rng.normal(size=shape + (3,))
         v.flat[0], v.flat[-1] = -0.0, np.nan
-        assert _bits(frames.quat_multiply(q1, q2)) == _bits(plain_multiply(q1, q2))
-        assert _bits(frames.quat_multiply(q1.tolist(), q2)) == _bits(plain_multiply(q1.tolist(), q2))
-        assert _bits(frames.quat_to_rotmat(q1)) == _bits(plain_rotmat(q1))
+        assert _laid(frames.quat_multiply(q1, q2)) == _laid(plain_multiply(q1, q2))
+        assert _laid(frames.quat_multiply(q1.tolist(), q2)) == _laid(plain_multiply(q1.tolist(), q2))
+        assert _laid(frames.quat_to_rotmat(q1)) == _laid(plain_rotmat(q1))
         assert _bits(frames.enu_to_ned(v)) == _bits(plain_enu_to_ned(v))
         assert _bits(frames.flu_to_frd(v)) == _bits(plain_flu_to_frd(v))
         assert _bits(frames.flu_to_frd(v.tolist())) == _bits(plain_flu_to_frd(v.tolist()))
@@ -64,9 +70,12 @@ def test_batches_with_signed_zeros_and_infinities_match_the_formulas():
     q1[7, 2] = np.inf
     with np.errstate(invalid="ignore"):
         for a, b in ((q1, q2), (q2, q1), (q1[:, None], q2[None, :5])):
-            assert _bits(frames.quat_multiply(a, b)) == _bits(plain_multiply(a, b))
-        assert _bits(frames.quat_to_rotmat(q1)) == _bits(plain_rotmat(q1))
-        assert _bits(frames.quat_to_rotmat(q2[None])) == _bits(plain_rotmat(q2[None]))
+            assert _laid(frames.quat_multiply(a, b)) == _laid(plain_multiply(a, b))
+        assert _laid(frames.quat_to_rotmat(q1)) == _laid(plain_rotmat(q1))
+        assert _laid(frames.quat_to_rotmat(q2[None])) == _laid(plain_rotmat(q2[None]))
+        assert _laid(frames.quat_to_rotmat(np.asfortranarray(q1))) == _laid(plain_rotmat(np.asfortranarray(q1)))
+        v = rng.normal(size=(40, 3))
+        assert _laid(frames.quat_rotate(q1, v)) == _laid(np.einsum("...ij,...j->...i", plain_rotmat(q1), v))
 
 
 def test_one_quaternion_on_floats_matches_the_formulas_with_zeros_nan_and_infinity():
@@ -78,18 +87,18 @@ def test_one_quaternion_on_floats_matches_the_formulas_with_zeros_nan_and_infini
             if k % 2:
                 q1[rng.integers(4)] = specials[k % len(specials)]
                 q2[rng.integers(4)] = specials[(k // 2) % len(specials)]
-            assert _bits(frames.quat_multiply(q1, q2)) == _bits(plain_multiply(q1, q2))
-            assert _bits(frames.quat_to_rotmat(q1)) == _bits(plain_rotmat(q1))
+            assert _laid(frames.quat_multiply(q1, q2)) == _laid(plain_multiply(q1, q2))
+            assert _laid(frames.quat_to_rotmat(q1)) == _laid(plain_rotmat(q1))
             w, x, y, z = (np.asarray(q1)[..., i] for i in range(4))
-            assert _bits(frames.quat_conjugate(q1)) == _bits(_stacked([w, -x, -y, -z]))
-            assert _bits(frames.quat_conjugate(q1.tolist())) == _bits(_stacked([w, -x, -y, -z]))
+            assert _laid(frames.quat_conjugate(q1)) == _laid(_stacked([w, -x, -y, -z]))
+            assert _laid(frames.quat_conjugate(q1.tolist())) == _laid(_stacked([w, -x, -y, -z]))
 
 
 def test_a_single_quaternion_against_a_batch_broadcasts():
     rng = np.random.default_rng(2)
     q, Q = rng.normal(size=4), rng.normal(size=(3, 4))
-    assert _bits(frames.quat_multiply(q, Q)) == _bits(plain_multiply(q, Q))
-    assert _bits(frames.quat_multiply(Q, q)) == _bits(plain_multiply(Q, q))
+    assert _laid(frames.quat_multiply(q, Q)) == _laid(plain_multiply(q, Q))
+    assert _laid(frames.quat_multiply(Q, q)) == _laid(plain_multiply(Q, q))
 
 
 def test_the_conversions_do_not_write_into_their_input():
