@@ -40,6 +40,13 @@ Where the time goes (per frame of 10 ms, medians; load 7-10 on the 2 shared core
   SITL process's 3.7x in the same run (load 3.3-3.8), 0.100 CPU s per simulated s against 0.142 for the
   two processes together; what is left is Python on both sides of the wire (the pilots, pymavlink's
   packing and parsing, the world's field and sensors).
+- Since (2 vehicles with a position pilot each, the telemetry the UDP server builds each frame; load 0.8-1.4):
+  368 us a frame against 493 us before: the pilots 62 us (130: their arithmetic on floats, 42 -> 14 us a
+  command on a quiet core), the field 148 us (171: the sources' history in one array, the rotor torque's cross
+  product as two permuted products), the sensors 30 us, the telemetry's frame conversions 102 us (136: the
+  frames module's batched quaternion products and rotation matrices). The field is the largest share now. Over
+  UDP a client's MAVLink parsing was a fifth of the frame: a datagram's whole packets are now decoded in one pass
+  (``ndp_cli.link.datagrams``), not byte by byte.
 - A whole ``ndp fly`` round, 5 vehicles (cProfile, 38.6 s simulated): the flight paths' flat outputs
   for the 21-node references were 39 % of the time (12 piecewise-polynomial evaluations per vehicle and
   step, now one segment search per phase), the world's frames 9 %, the NMPC steps 4 %, the log writer 3 %.
