@@ -125,25 +125,11 @@ class DisturbanceField:
         Every (source i, vehicle j) pair in range at once: the pairs in j-major, i-minor order, each one's
         force added to vehicle j in that order.
         """
-        dw = self.options.downwash
-        reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
-        dz_all = p_W_m[None, :, 2] - p_W_m[:, None, 2]  # [j, i]: height of i above j
-        dxy_all = p_W_m[:, None, :2] - p_W_m[None, :, :2]  # [j, i]: j - i horizontally
-        near = (dz_all > 0.0) & (dz_all <= dw.max_vertical_m + 0.5) & (
-            dxy_all[..., 0] * dxy_all[..., 0] + dxy_all[..., 1] * dxy_all[..., 1] <= (reach_h + 0.5) ** 2)
-        np.fill_diagonal(near, False)
-        j, i = np.nonzero(near)  # row-major: j-major, i-minor
-        if len(j) == 0:
+        found = self._pair_forces(p_W_m, v_W_mps, R, thrust_ratio, shape_noise)
+        if found is None:
             return
-        rotors_W = p_W_m[j][:, None, :] + self._rotor_B @ R[j].transpose(0, 2, 1)  # (P, 4, 3)
-        pairs = Pairs(rotors_W, p_W_m[j], v_W_mps[j], Source(p_W_m[i], v_W_mps[i], R[i][:, :, 2], thrust_ratio[i]),
-                      lambda delay_s: self._delayed_sources(i, delay_s / self.dt_s))
-        if shape_noise is not None:
-            f_rot = self.shape.sample(pairs, self._air, shape_noise[j, i])
-        else:
-            f_rot = self.shape.rotor_forces(pairs, self._air)
-        if self.downwash_scale != 1.0:
-            f_rot = self.downwash_scale * f_rot
+        j, i, f_rot = found
+        dw = self.options.downwash
         f_mean = f_rot[:, 0] + f_rot[:, 1] + f_rot[:, 2] + f_rot[:, 3]  # (P, 3), the rotors in order
         t = turb[j, i]  # (P, 3)
         mod_z = 1.0 + dw.turbulence_fraction * t[:, 2]
@@ -156,6 +142,31 @@ class DisturbanceField:
         inc[:, 2] = f_mean[:, 2] * mod_z
         np.add.at(force_out, j, inc)  # in pair order, as the forces of several sources add up on one vehicle
         np.add.at(torque_out, j, tau_sum)
+
+    def _pair_forces(self, p_W_m: np.ndarray, v_W_mps: np.ndarray, R: np.ndarray, thrust_ratio: np.ndarray,
+                     shape_noise: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The pairs in range, lower j and upper i (row-major: j-major, i-minor), and the shape's mean force on
+        each rotor of each lower vehicle (P, 4, 3), scaled; None when no pair is in range."""
+        dw = self.options.downwash
+        reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
+        dz_all = p_W_m[None, :, 2] - p_W_m[:, None, 2]  # [j, i]: height of i above j
+        dxy_all = p_W_m[:, None, :2] - p_W_m[None, :, :2]  # [j, i]: j - i horizontally
+        near = (dz_all > 0.0) & (dz_all <= dw.max_vertical_m + 0.5) & (
+            dxy_all[..., 0] * dxy_all[..., 0] + dxy_all[..., 1] * dxy_all[..., 1] <= (reach_h + 0.5) ** 2)
+        np.fill_diagonal(near, False)
+        j, i = np.nonzero(near)
+        if len(j) == 0:
+            return None
+        rotors_W = p_W_m[j][:, None, :] + self._rotor_B @ R[j].transpose(0, 2, 1)  # (P, 4, 3)
+        pairs = Pairs(rotors_W, p_W_m[j], v_W_mps[j], Source(p_W_m[i], v_W_mps[i], R[i][:, :, 2], thrust_ratio[i]),
+                      lambda delay_s: self._delayed_sources(i, delay_s / self.dt_s))
+        if shape_noise is not None:
+            f_rot = self.shape.sample(pairs, self._air, shape_noise[j, i])
+        else:
+            f_rot = self.shape.rotor_forces(pairs, self._air)
+        if self.downwash_scale != 1.0:
+            f_rot = self.downwash_scale * f_rot
+        return j, i, f_rot
 
     def _delayed_sources(self, i: np.ndarray, delay_frames: np.ndarray) -> Source:
         """Vehicles ``i`` as they were ``delay_frames`` ago (linear interpolation; the thrust axis renormalised)."""

@@ -1,4 +1,6 @@
-"""The SITL disturbance field's one-array history and permuted cross product give the plain formulas' bits."""
+"""The SITL disturbance field's one-array history and permuted cross product give the plain formulas' bits.
+
+The pairs in range and the shapes' forces (``_pair_forces``) are the field's own on both sides."""
 
 import dataclasses
 from pathlib import Path
@@ -6,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ndp_cli.sim.air import Pairs, Source
+from ndp_cli.sim.air import Source
 from ndp_cli.sim.disturbances import DisturbanceField
 from ndp_cli.sim.scenario import Scenario, load_scenario
 from ndp_cli.sim.world import World
@@ -51,35 +53,19 @@ class PlainField(DisturbanceField):
         return Source(p, v, axis, s)
 
     def _downwash(self, p_W_m, v_W_mps, R, thrust_ratio, turb, shape_noise, force_out, torque_out):
-        dw = self.options.downwash
-        reach_h = dw.max_horizontal_m + 2.0 * self.vehicle.arm_length_m
-        dz_all = p_W_m[None, :, 2] - p_W_m[:, None, 2]
-        dxy_all = p_W_m[:, None, :2] - p_W_m[None, :, :2]
-        near = (dz_all > 0.0) & (dz_all <= dw.max_vertical_m + 0.5) & (
-            dxy_all[..., 0] * dxy_all[..., 0] + dxy_all[..., 1] * dxy_all[..., 1] <= (reach_h + 0.5) ** 2)
-        np.fill_diagonal(near, False)
-        j, i = np.nonzero(near)
-        if len(j) == 0:
+        found = self._pair_forces(p_W_m, v_W_mps, R, thrust_ratio, shape_noise)
+        if found is None:
             return
-        rotors_W = p_W_m[j][:, None, :] + self._rotor_B @ R[j].transpose(0, 2, 1)
-        pairs = Pairs(rotors_W, p_W_m[j], v_W_mps[j], Source(p_W_m[i], v_W_mps[i], R[i][:, :, 2], thrust_ratio[i]),
-                      lambda delay_s: self._delayed_sources(i, delay_s / self.dt_s))
-        if shape_noise is not None:
-            f_rot = self.shape.sample(pairs, self._air, shape_noise[j, i])
-        else:
-            f_rot = self.shape.rotor_forces(pairs, self._air)
-        if self.downwash_scale != 1.0:
-            f_rot = self.downwash_scale * f_rot
+        j, i, f_rot = found
+        dw = self.options.downwash
         f_mean = f_rot[:, 0] + f_rot[:, 1] + f_rot[:, 2] + f_rot[:, 3]
         t = turb[j, i]
         mod_z = 1.0 + dw.turbulence_fraction * t[:, 2]
         buffet = dw.turbulence_fraction * 3.0 * dw.lateral_fraction * np.abs(f_mean[:, 2])
-        f_rot_B = (f_rot * mod_z[:, None, None]) @ R[j]
-        tau = _cross(self._rotor_B[None], f_rot_B)
-        tau_sum = tau[:, 0] + tau[:, 1] + tau[:, 2] + tau[:, 3]
-        inc = np.column_stack([f_mean[:, 0] + buffet * t[:, 0], f_mean[:, 1] + buffet * t[:, 1], f_mean[:, 2] * mod_z])
-        np.add.at(force_out, j, inc)
-        np.add.at(torque_out, j, tau_sum)
+        tau = _cross(self._rotor_B[None], (f_rot * mod_z[:, None, None]) @ R[j])
+        np.add.at(force_out, j, np.column_stack([f_mean[:, 0] + buffet * t[:, 0], f_mean[:, 1] + buffet * t[:, 1],
+                                                  f_mean[:, 2] * mod_z]))
+        np.add.at(torque_out, j, tau[:, 0] + tau[:, 1] + tau[:, 2] + tau[:, 3])
 
 
 def _scenario(shape, n):
