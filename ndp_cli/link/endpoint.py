@@ -23,7 +23,7 @@ from typing import Protocol
 import numpy as np
 
 from ndp_cli.link import px4
-from ndp_cli.link.convert import attitude_q_from_wire, enu_to_ned, flu_to_frd, frd_to_flu
+from ndp_cli.link.convert import attitude_q_from_wire, enu_to_ned, frd_to_flu
 from ndp_cli.link.datagrams import parse_datagram
 from ndp_cli.link.dialect import MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink
 
@@ -61,12 +61,18 @@ class WireState:
         self.specific_force_frd_mps2 = specific_force_frd_mps2
 
 
+# The five vectors side by side, (n, 15), to NED / FRD at once: ENU -> NED swaps x and y and negates z
+# (frames.enu_to_ned), FLU -> FRD negates y and z (frames.flu_to_frd)
+_WIRE_ORDER = [1, 0, 2, 4, 3, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
+_WIRE_NEGATED = [2, 5, 7, 8, 10, 11, 13, 14]
+
+
 def wire_states(position_W_m, velocity_W_mps, velocity_B_mps, omega_B_radps, specific_force_B_mps2) -> list[WireState]:
     """ENU/FLU arrays of shape (n, 3) -> a :class:`WireState` per vehicle (the MAVROS conversions)."""
-    cols = [enu_to_ned(position_W_m), enu_to_ned(velocity_W_mps), flu_to_frd(velocity_B_mps),
-            flu_to_frd(omega_B_radps), flu_to_frd(specific_force_B_mps2)]
-    rows = [c.tolist() for c in cols]
-    return [WireState(*(r[i] for r in rows)) for i in range(len(rows[0]))]
+    x = np.concatenate([position_W_m, velocity_W_mps, velocity_B_mps, omega_B_radps, specific_force_B_mps2],
+                       axis=1, dtype=float)[:, _WIRE_ORDER]
+    x[:, _WIRE_NEGATED] = np.negative(x[:, _WIRE_NEGATED])
+    return [WireState(r[0:3], r[3:6], r[6:9], r[9:12], r[12:15]) for r in x.tolist()]
 
 
 class VehicleLink(Protocol):

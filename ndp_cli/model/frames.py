@@ -100,6 +100,10 @@ def quat_conjugate(q: Any) -> Any:
         if a.shape == (4,):
             w, x, y, z = a.tolist()
             return np.array([w, -x, -y, -z])
+        if a.ndim > 1:
+            out = a.copy()  # C order
+            np.negative(out[..., 1:], out=out[..., 1:])
+            return out
     w, x, y, z = _parts(q, 4)
     return _stack([w, -x, -y, -z])
 

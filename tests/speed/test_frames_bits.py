@@ -76,6 +76,10 @@ def test_batches_with_signed_zeros_and_infinities_match_the_formulas():
         assert _laid(frames.quat_to_rotmat(np.asfortranarray(q1))) == _laid(plain_rotmat(np.asfortranarray(q1)))
         v = rng.normal(size=(40, 3))
         assert _laid(frames.quat_rotate(q1, v)) == _laid(np.einsum("...ij,...j->...i", plain_rotmat(q1), v))
+        for q in (q1, np.asfortranarray(q1), q1[:, None]):
+            w, x, y, z = (np.asarray(q)[..., i] for i in range(4))
+            assert _laid(frames.quat_conjugate(q)) == _laid(_stacked([w, -x, -y, -z]))
+        assert q1[0, 1] == 0.0 and str(q1[0, 1]) == "-0.0"  # the input is not written into
 
 
 def test_one_quaternion_on_floats_matches_the_formulas_with_zeros_nan_and_infinity():
