@@ -65,7 +65,8 @@ class SetpointGuard:
         self.name = name
         self.hover_throttle: float | None = None  # set by the controller: the throttle that holds the weight
         self.last_thrust = 0.0
-        self.last_yaw_rad = 0.0
+        self._yaw_rad = 0.0
+        self._heading_q: np.ndarray | None = None  # the latest attitude, its heading not yet taken out
         self.refused = 0
         self.last_reason = ""
         self.max_speed_mps = MAX_SPEED_MPS
@@ -177,12 +178,25 @@ class SetpointGuard:
                     self.name or "vehicle", reason, self.refused)
         return dataclasses.replace(self.safe_hold(), refused=reason)
 
+    @property
+    def last_yaw_rad(self) -> float:
+        """The heading (rad, ENU) of the last finite attitude or position target, for a level hold."""
+        if self._heading_q is not None:  # taken out only when a hold needs it: the same yaw, not every setpoint
+            q, self._heading_q = self._heading_q, None
+            yaw = float(quat_to_euler(q / np.linalg.norm(q))[2])
+            if math.isfinite(yaw):
+                self._yaw_rad = yaw
+        return self._yaw_rad
+
+    @last_yaw_rad.setter
+    def last_yaw_rad(self, yaw_rad: float) -> None:
+        self._heading_q = None
+        self._yaw_rad = yaw_rad
+
     def _remember_heading(self, q_WB) -> None:
         if q_WB is None:
             return
         q = np.asarray(q_WB, dtype=float).reshape(-1)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 0.5:
+        if q.shape != (4,) or not all(math.isfinite(c) for c in q.tolist()) or float(np.linalg.norm(q)) < 0.5:
             return
-        yaw = float(quat_to_euler(q / np.linalg.norm(q))[2])
-        if math.isfinite(yaw):
-            self.last_yaw_rad = yaw
+        self._heading_q = q.copy()

@@ -134,3 +134,31 @@ def test_tests_run_the_sitl_strict():
     import os
 
     assert os.environ.get("NDP_SITL_STRICT") == "1"
+
+
+def test_the_held_heading_is_the_last_finite_attitudes_yaw_taken_out_when_needed():
+    """The heading is read from the latest good attitude only when a hold needs it: the yaw an update every
+    setpoint gave, bit for bit, through NaN and tiny attitudes, position targets and a caller's reused array."""
+    rng = np.random.default_rng(11)
+    g, eager_yaw = SetpointGuard(name="t"), 0.0
+    q_now = np.zeros(4)
+    for k in range(400):
+        q_now[:] = rng.normal(size=4)  # the same array, written over: the guard keeps its own copy
+        if k % 9 == 0:
+            q_now[2] = np.nan
+        if k % 13 == 0:
+            q_now *= 1e-3
+        if k % 17 == 5:
+            yaw = float(rng.uniform(-3, 3))
+            g.screen_position([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], yaw)
+            eager_yaw = yaw
+            continue
+        q = q_now.copy()
+        if np.all(np.isfinite(q)) and float(np.linalg.norm(q)) >= 0.5:
+            eager_yaw = float(quat_to_euler(q / np.linalg.norm(q))[2])
+        g.screen([0.0, 0.0, 0.0], 0.4, q_now)
+        if k % 5 == 0:  # a hold now and then reads it
+            assert np.float64(g.last_yaw_rad).tobytes() == np.float64(eager_yaw).tobytes(), k
+            hold = g.safe_hold()
+            assert hold.q_WB.tolist() == [math.cos(0.5 * eager_yaw), 0.0, 0.0, math.sin(0.5 * eager_yaw)]
+    assert np.float64(g.last_yaw_rad).tobytes() == np.float64(eager_yaw).tobytes()
