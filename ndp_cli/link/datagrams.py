@@ -18,11 +18,13 @@ HEADER_LEN = 10  # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, 
 MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")
 _plans: dict[type, tuple] = {}
+_dialects: dict[type, tuple] = {}
 
 
 def _plan(msgtype) -> tuple:
-    """How ``decode`` turns the class's unpacked tuple into constructor arguments: (size, crc_extra,
-    None for a message without arrays else [(start, length, is_array)], the order map)."""
+    """How ``decode`` turns the class's unpacked tuple into constructor arguments: (size, the CRC extra byte,
+    None for a message without arrays else [(start, length)] in the order map, the order map, whether a field
+    is a string)."""
     plan = _plans.get(msgtype)
     if plan is None:
         lengths, orders = msgtype.lengths, msgtype.orders
@@ -30,16 +32,25 @@ def _plan(msgtype) -> tuple:
             layout = None
         else:
             layout = [(sum(lengths[:o]), lengths[o]) for o in orders]
-        plan = _plans[msgtype] = (msgtype.unpacker.size, msgtype.crc_extra, layout, list(orders))
+        strings = any(c in msgtype.unpacker.format for c in "sc")  # char arrays and single chars: bytes
+        plan = _plans[msgtype] = (msgtype.unpacker.size, bytes((msgtype.crc_extra,)), layout, list(orders), strings)
     return plan
+
+
+def _dialect(mav) -> tuple:
+    """The parser's generated module's message map, CRC function and header class."""
+    found = _dialects.get(type(mav))
+    if found is None:
+        module = sys.modules[type(mav).__module__]
+        found = _dialects[type(mav)] = (module.mavlink_map, module.mcrf4xx, module.MAVLink_header)
+    return found
 
 
 def parse_datagram(mav, data: bytes) -> list | None:
     """The datagram's messages as ``mav.parse_buffer(data)`` gives them, or None where it must parse them."""
     if not data or mav.buf_len() or mav.callback is not None or mav.signing.secret_key is not None:
         return None
-    module = sys.modules[type(mav).__module__]
-    mavlink_map, crc16, header_cls = module.mavlink_map, module.mcrf4xx, module.MAVLink_header
+    mavlink_map, crc16, header_cls = _dialect(mav)
     if crc16 is None:  # no fastcrc: pymavlink's own CRC would be the slow part anyway
         return None
     n = len(data)
@@ -54,9 +65,9 @@ def parse_datagram(mav, data: bytes) -> list | None:
         msgtype = mavlink_map.get(msg_id)
         if incompat != 0 or end > n or msgtype is None:
             return None
-        size, crc_extra, layout, orders = _plan(msgtype)
+        size, crc_extra, layout, orders, strings = _plan(msgtype)
         crc = data[end - 2] | (data[end - 1] << 8)
-        if crc16(bytes(data[at + 1 : end - 2]) + bytes((crc_extra,)), 0xFFFF) != crc:
+        if crc16(crc_extra, crc16(bytes(data[at + 1 : end - 2]), 0xFFFF)) != crc:
             return None
         payload = bytes(data[at + HEADER_LEN : end - 2])
         if len(payload) < size:
@@ -67,7 +78,8 @@ def parse_datagram(mav, data: bytes) -> list | None:
         else:
             fields = [t[start] if length == 1 or isinstance(t[start], bytes) else list(t[start : start + length])
                       for start, length in layout]
-        fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
+        if strings:
+            fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
         found.append((msgtype, fields, bytearray(data[at:end]), crc,
                       (msg_id, incompat, compat, mlen, seq, src_system, src_component)))
         at = end
