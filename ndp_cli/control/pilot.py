@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from ndp_cli.model.frames import GRAVITY_MPS2
+from ndp_cli.model.frames import GRAVITY_MPS2, quat_to_rotmat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,14 +158,10 @@ class PositionPilot:
         y0, y1, y2 = y0 / norm, y1 / norm, y2 / norm
         c0, c1, c2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0
         R_des = np.array([[c0, y0, z0], [c1, y1, z1], [c2, y2, z2]])
-        w, x, y, z = np.asarray(state.q_WB, dtype=float).tolist()
-        R_rows = [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]  # frames.quat_to_rotmat's formula
+        R = quat_to_rotmat(state.q_WB)
+        R_rows = R.tolist()
         # attitude error on SO(3): e = 1/2 vee(R_des^T R - R^T R_des), body frame; rates = -K e
-        E_arr = R_des.T @ np.array(R_rows)
+        E_arr = R_des.T @ R
         E = E_arr.tolist()
         e = [0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1])]
         if float(np.trace(E_arr)) < -0.5:  # far from the target: saturate towards it
