@@ -55,7 +55,7 @@ def parse_datagram(mav, data: bytes) -> list | None:
         return None
     n = len(data)
     at = 0
-    found = []
+    messages = []  # nothing is written into the parser until every packet is taken
     while at < n:
         if n - at < HEADER_LEN + 2 or data[at] != MAGIC_V2:
             return None
@@ -80,21 +80,17 @@ def parse_datagram(mav, data: bytes) -> list | None:
                       for start, length in layout]
         if strings:
             fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
-        found.append((msgtype, fields, bytearray(data[at:end]), crc,
-                      (msg_id, incompat, compat, mlen, seq, src_system, src_component)))
-        at = end
-    messages = []
-    for msgtype, fields, msgbuf, crc, header in found:
         try:
             m = msgtype(*fields)
         except Exception:  # noqa: BLE001 - parse_buffer reports it (a bad-data message or MAVError)
             return None
         m._signed = False
-        m._msgbuf = msgbuf
-        m._payload = msgbuf[6:-2]
+        m._msgbuf = bytearray(data[at:end])
+        m._payload = m._msgbuf[6:-2]
         m._crc = crc
-        m._header = header_cls(*header)
+        m._header = header_cls(msg_id, incompat, compat, mlen, seq, src_system, src_component)
         messages.append(m)
+        at = end
     mav.total_bytes_received += n
     mav.total_packets_received += len(messages)
     if messages:
