@@ -62,7 +62,11 @@ class AdaptationOptions:
     lateral_gain_min: float = 0.0
     lateral_gain_max: float = 2.0
     gain_std: float = 0.25  # prior std of each gain (prior 1)
-    gain_random_walk_per_sqrt_s: float = 0.05  # while a neighbour is in range
+    # While a neighbour is in range. The downwash's error changes within one pass under a neighbour (about a
+    # second): a narrow core or a wake that trails is under-predicted at one offset and over at the next, so the
+    # gains must follow it within the pass, not settle on a mean over many. At this rate a gain's variance is
+    # back at its prior after a few samples (the cap below): it tracks as fast as the measurement's noise allows.
+    gain_random_walk_per_sqrt_s: float = 1.0
     offset_max_fraction: float = 0.3  # |b| <= this fraction of the weight
     offset_std_n: float = 1.0  # prior std (prior 0)
     offset_random_walk_n_per_sqrt_s: float = 0.05

@@ -43,11 +43,17 @@ def _fly(adapter, net, v, truth, noise_n=0.0, seed=0):
     return states
 
 
+def _lowpassed(x):
+    """`x` (n, 3) through the measurement's low-pass."""
+    lp = TustinLowpass(4 * T, T)
+    return np.array([lp.update(row).copy() for row in x])
+
 def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
     t, net, v = _passes(60.0)
     gain, offset, drag = np.array([0.8, 1.0, 1.3]), np.array([0.0, 0.1, 0.45]), np.array([-0.4, 0.0, -0.15])
     truth = net * gain + offset + drag * v
-    adapter = CoefficientAdapter(WEIGHT_N, T)
+    # a slow random walk, so the gains settle on constants (the default tracks changes within a pass instead)
+    adapter = CoefficientAdapter(WEIGHT_N, T, AdaptationOptions(gain_random_walk_per_sqrt_s=0.05))
     _fly(adapter, net, v, truth, noise_n=0.3)
     assert adapter.gain[2] == pytest.approx(1.3, abs=0.02)
     assert adapter.offset_n[2] == pytest.approx(0.45, abs=0.05)
@@ -56,6 +62,35 @@ def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
     # the corrected sequence is g f_net + b + d v
     seq = adapter.force(net[:5], v[:5])
     np.testing.assert_allclose(seq, net[:5] * adapter.gain + adapter.offset_n + v[:5] * adapter.drag_nspm)
+
+
+
+def test_the_default_gain_follows_a_downwash_whose_error_changes_within_one_pass():
+    """A narrow core or a trailing wake: the network under-predicts the leading half of every pass (0.7x) and
+    over-predicts the trailing half (1.4x; no gain is right on average). The default follows that within each
+    pass; the slow random walk (settling on constants) cannot, and ends no better than no correction."""
+    t, net, v = _passes(60.0)
+    phase = (t % 6.0) - 3.0
+    true_gain = np.where(phase < 0.0, 0.7, 1.4)
+    truth = net * true_gain[:, None]
+    lp_truth = TustinLowpass(4 * T, T)
+    lp_truth = np.array([lp_truth.update(f).copy() for f in truth])  # what the (delayed) measurement can follow
+    in_pass = np.abs(net[:, 2]) > 0.5
+
+    def error_n(options):
+        adapter, lp_meas, lp_net, lp_v = CoefficientAdapter(WEIGHT_N, T, options), *(TustinLowpass(4 * T, T)
+                                                                                          for _ in range(3))
+        rng, given = np.random.default_rng(1), []
+        for k in range(len(net)):
+            y = lp_meas.update(truth[k]).copy() + rng.normal(0, 0.3, 3)
+            adapter.update(y, lp_net.update(net[k]).copy(), lp_v.update(v[k]).copy(), bool(np.any(net[k] != 0)))
+            given.append(adapter.force(lp_net.value[None, :].copy(), v[k][None, :])[0])
+        return float(np.sqrt(np.mean((np.array(given)[in_pass, 2] - lp_truth[in_pass, 2]) ** 2)))
+
+    # measured: 0.21 N against 0.70 N (slow) and 0.78 N (no correction)
+    plain = float(np.sqrt(np.mean((_lowpassed(net)[in_pass, 2] - lp_truth[in_pass, 2]) ** 2)))
+    fast, slow = error_n(AdaptationOptions()), error_n(AdaptationOptions(gain_random_walk_per_sqrt_s=0.05))
+    assert fast <= 0.5 * slow and fast <= 0.5 * plain, (fast, slow, plain)
 
 
 def test_the_gain_converges_within_a_few_passes_without_noise():
