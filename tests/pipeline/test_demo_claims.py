@@ -58,12 +58,14 @@ def test_default_demo_beats_the_paper_with_a_field_that_matches_the_air(tmp_path
     def mean(controller, vehicle=lower, key="all.z_m"):
         return s[controller]["vehicles"][vehicle]["over_rounds"][key]["mean"]
 
-    # measured: adaptive 90.1-91.2 %, 0.32-0.35 of nmpc-observer's z RMSE; the upper vehicle 0.115-0.116 of nmpc's
-    assert result.comparisons["ndp-nmpc-adaptive vs nmpc"]["reduction_pct"] >= 85.0, result.comparisons
+    # the floor in the default air, 90 %: measured 91.5-92.3 % over seeds 1-3 (own kernels) and 91.95 %
+    # deterministic, 0.27-0.30 of nmpc-observer's z RMSE; the upper vehicle 0.115-0.116 of nmpc's
+    assert result.comparisons["ndp-nmpc-adaptive vs nmpc"]["reduction_pct"] >= 90.0, result.comparisons
     assert mean("ndp-nmpc-adaptive") <= 0.5 * mean("nmpc-observer"), result.comparisons
     assert min(mean(k, upper, "all.xyz_m") for k in ("nmpc-observer", "ndp-nmpc-adaptive")) <= 0.5 * mean(
         "nmpc", upper, "all.xyz_m")  # the upper vehicle's unmodelled rotor drag
     for controller in ("nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive"):  # measured 0.84-0.93, 0.16-0.22, 0.16-0.36
+        # (the adaptive controller 0.20 at seed 1 with its gains following each pass)
         assert mean(controller, key="jump.jump_m") <= mean("nmpc", key="jump.jump_m"), controller
     assert s["ndp-nmpc-adaptive"]["adaptation_fallbacks"] == {lower: 0, upper: 0}
     # the discrepancy loop in flight: diagnose names the rotor drag of the campaign's flights, the labels are the
