@@ -28,7 +28,8 @@ def test_adaptive_prediction_beats_the_reactive_observer_and_holds_under_a_stron
     upper = next(v for v in s["nmpc"]["vehicles"] if v != lower)
     c = result.comparisons
     # Measured over seeds 1-3 with the machine's own (AVX512) kernels and seed 1 with the default ones (as a
-    # machine without AVX2): 90.5, 90.5, 88.5 and 89.4 %; z RMSE 0.34, 0.34, 0.41 and 0.38 of nmpc-observer's
+    # machine without AVX2): 90.5, 90.5, 88.5 and 89.4 %; z RMSE 0.34, 0.34, 0.41 and 0.38 of nmpc-observer's;
+    # with the gains following each pass (the default now), seed 1: 91.1 %, 0.32
     assert c["ndp-nmpc-adaptive vs nmpc"]["reduction_pct"] >= 85.0, c
     assert _mean(s["ndp-nmpc-adaptive"], lower) <= 0.5 * _mean(s["nmpc-observer"], lower), c  # beats reaction
     # the upper vehicle, disturbed only by the rotors' drag that no model holds: halved by the online estimates
@@ -56,5 +57,6 @@ def test_adaptive_prediction_beats_the_reactive_observer_and_holds_under_a_stron
     adaptive = compare(strong["nmpc"], strong["ndp-nmpc-adaptive"])["reduction_pct"]
     plain = compare(strong["nmpc"], strong["ndp-nmpc"])["reduction_pct"]
     # measured (seeds 1-3, native kernels; seed 1, default kernels): adaptive 89.5, 89.0, 87.9, 88.6 %, plain
-    # 82.0, 70.6, 77.7, 78.8 %: the adaptation 7.6 to 18.4 points ahead
+    # 82.0, 70.6, 77.7, 78.8 %: the adaptation 7.6 to 18.4 points ahead (seed 1 with the gains following each
+    # pass: 90.5 % against 82.0 %)
     assert adaptive >= 85.0 and adaptive >= plain + 5.0, (adaptive, plain)
