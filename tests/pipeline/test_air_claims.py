@@ -1,16 +1,16 @@
 """The learned predictor ahead of the reactive baseline in air the project did not write (claims: run in CI).
 
 The chain in three shapes of the SITL's family (``pipelines/air/``), each a short one: a 150 s campaign designed
-from the plan, ingest, diagnose, labels beyond the augmented model, γ = 4, one round of NMPC, NMPC-observer, NDP-
-NMPC and NDP-NMPC-adaptive, and one of NDP-NMPC fed the SITL's own mean field (the oracle). The network is learned
-from the campaign's logs only; the truth is read after the flights, to score. The targets are the full benchmark's
-(``benchmarks/air_family.py``): NDP-NMPC's z RMSE at most 1.1 times the oracle's and at most NMPC-observer's, and
-NDP-NMPC-adaptive's at most 0.7 times NMPC-observer's. Measured at seed 1: trailing 1.41 cm against the oracle's
-1.61 cm and the observer's 4.58 cm (nmpc 15.39 cm; adaptive 1.63 cm, 0.36x the observer), relative_speed 1.40 cm
-against 1.36 cm and 4.13 cm (nmpc 14.49 cm); 60 to 80 s a shape on two cores. In the narrow jet, the family's
-hardest air, the adaptive target alone (NDP-NMPC misses the oracle's tenth there with the benchmark's 300 s
-campaigns, see the README): measured 2.00 cm against the observer's 3.93 cm (0.51x; NDP-NMPC 2.32 cm, the oracle
-2.31 cm, nmpc 17.68 cm).
+from the plan, ingest, diagnose, labels beyond the augmented model, γ = 4, one round of NMPC, NMPC-observer,
+NDP-NMPC and NDP-NMPC-adaptive, and one of NDP-NMPC fed the SITL's own mean field (the oracle). The network is
+learned from the campaign's logs only; the truth is read after the flights, to score. The targets are the full
+benchmark's (``benchmarks/air_family.py``): NDP-NMPC's z RMSE at most 1.1 times the oracle's and at most
+NMPC-observer's, and NDP-NMPC-adaptive's at most 0.7 times NMPC-observer's. Measured at seed 1: trailing 1.41 cm
+against the oracle's 1.61 cm and the observer's 4.58 cm (nmpc 15.39 cm; adaptive 1.63 cm, 0.36x the observer),
+relative_speed 1.40 cm against 1.36 cm and 4.13 cm (nmpc 14.49 cm); 60 to 80 s a shape on two cores. In the narrow
+jet, the family's hardest air, the adaptive target alone (NDP-NMPC misses the oracle's tenth there with the
+benchmark's 300 s campaigns, see the README): measured 2.00 cm against the observer's 3.93 cm (0.51x; NDP-NMPC 2.32
+cm, the oracle 2.31 cm, nmpc 17.68 cm).
 """
 
 from __future__ import annotations
