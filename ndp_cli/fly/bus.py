@@ -20,6 +20,8 @@ import dataclasses
 import socket
 import threading
 
+import numpy as np
+
 from ndp_cli.errors import NdpError
 from ndp_cli.fly import bus_auth
 from ndp_cli.fly.bus_checks import RecordChecks
@@ -118,7 +120,20 @@ class UdpBus(LocalBus):
 
     def publish(self, plan: SharedPlan) -> None:
         super().publish(plan)
-        self._send(bus_auth.KIND_PLAN, plan.vehicle, plan.encode())
+        self._send(bus_auth.KIND_PLAN, plan.vehicle, self._above_floor(plan).encode())
+
+    def _above_floor(self, plan: SharedPlan) -> SharedPlan:
+        """The plan as sent: no node below the room's floor. While its rotors spin up on the ground, a vehicle's
+        NMPC (whose model has no floor) predicts it sinking through the floor, and an autopilot's height estimate
+        at rest may read tenths of a metre low; the peers would refuse such a plan as outside the room and fly
+        without it. The floor holds the vehicle, so the nodes are put on it. In flight nothing changes."""
+        floor_m = float(self.checks.room_min_m[2])
+        z = plan.states[:, 2]
+        if not z.min() < floor_m:
+            return plan
+        states = plan.states.copy()
+        np.maximum(z, floor_m, out=states[:, 2])
+        return dataclasses.replace(plan, states=states)
 
     def announce(self, ready: Ready) -> None:
         self._send(bus_auth.KIND_READY, ready.vehicle, ready.encode())

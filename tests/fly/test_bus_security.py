@@ -345,6 +345,34 @@ def test_a_plan_at_t0_1e300_does_not_block_the_later_real_plans(plan, predictor)
         scene.close()
 
 
+
+def test_a_grounded_vehicles_plan_is_sent_on_the_floor_not_below_it(plan, predictor):
+    """A vehicle spinning up on the ground predicts itself sinking through the floor (the NMPC has no floor), its
+    height estimate at rest a little low: sent as it is, its peers would refuse it as outside the room and fly
+    without it. The floor holds the vehicle: the nodes below it are sent on it, the rest bit for bit, and the
+    sender's own plan is unchanged."""
+    scene = Scene(plan, predictor, FLYING_T_S)
+    try:
+        scene.fly_honest(0.1)
+        sinking = reference_plan(scene.uav1, 0.12)
+        states = sinking.states.copy()
+        states[:, 2] = -0.05 - np.linspace(0.0, 0.6, len(states))  # 0.6 m below the floor at the last node
+        states[:, 5] = -0.3
+        sinking = SharedPlan("uav1", sinking.t0_s, sinking.dt_s, states)
+        scene._deliver(lambda: scene.peer.publish(sinking), 0.125)
+        taken = scene.a.latest("uav1")
+        assert scene.a.refused == {} and taken.t0_s == sinking.t0_s
+        floor_m = plan.room.min_m[2]
+        np.testing.assert_array_equal(taken.states[:, 2], np.full(len(states), floor_m))
+        np.testing.assert_array_equal(taken.states[:, [0, 1, 3, 4, 5, 6, 7, 8, 9]],
+                                      states[:, [0, 1, 3, 4, 5, 6, 7, 8, 9]])
+        assert scene.peer.latest("uav1") is sinking  # what the sender's own process holds
+        flying = reference_plan(scene.uav1, 0.14)  # above the floor: the same bytes
+        scene._deliver(lambda: scene.peer.publish(flying), 0.145)
+        np.testing.assert_array_equal(scene.a.latest("uav1").states, flying.states)
+    finally:
+        scene.close()
+
 def test_a_flood_is_read_a_bounded_number_at_a_time_and_never_raises(plan, predictor):
     from ndp_cli.fly.bus import MAX_DATAGRAMS_PER_POLL
 
