@@ -48,6 +48,7 @@ def _lowpassed(x):
     lp = TustinLowpass(4 * T, T)
     return np.array([lp.update(row).copy() for row in x])
 
+
 def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
     t, net, v = _passes(60.0)
     gain, offset, drag = np.array([0.8, 1.0, 1.3]), np.array([0.0, 0.1, 0.45]), np.array([-0.4, 0.0, -0.15])
@@ -64,7 +65,6 @@ def test_a_scaled_prediction_converges_to_its_gain_offset_and_drag():
     np.testing.assert_allclose(seq, net[:5] * adapter.gain + adapter.offset_n + v[:5] * adapter.drag_nspm)
 
 
-
 def test_the_default_gain_follows_a_downwash_whose_error_changes_within_one_pass():
     """A narrow core or a trailing wake: the network under-predicts the leading half of every pass (0.7x) and
     over-predicts the trailing half (1.4x; no gain is right on average). The default follows that within each
@@ -73,8 +73,7 @@ def test_the_default_gain_follows_a_downwash_whose_error_changes_within_one_pass
     phase = (t % 6.0) - 3.0
     true_gain = np.where(phase < 0.0, 0.7, 1.4)
     truth = net * true_gain[:, None]
-    lp_truth = TustinLowpass(4 * T, T)
-    lp_truth = np.array([lp_truth.update(f).copy() for f in truth])  # what the (delayed) measurement can follow
+    lp_truth = _lowpassed(truth)  # what the (delayed) measurement can follow
     in_pass = np.abs(net[:, 2]) > 0.5
 
     def error_n(options):

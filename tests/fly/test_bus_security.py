@@ -345,7 +345,6 @@ def test_a_plan_at_t0_1e300_does_not_block_the_later_real_plans(plan, predictor)
         scene.close()
 
 
-
 def test_a_grounded_vehicles_plan_is_sent_on_the_floor_not_below_it(plan, predictor):
     """A vehicle spinning up on the ground predicts itself sinking through the floor (the NMPC has no floor), its
     height estimate at rest a little low: sent as it is, its peers would refuse it as outside the room and fly
@@ -372,6 +371,7 @@ def test_a_grounded_vehicles_plan_is_sent_on_the_floor_not_below_it(plan, predic
         np.testing.assert_array_equal(scene.a.latest("uav1").states, flying.states)
     finally:
         scene.close()
+
 
 def test_a_flood_is_read_a_bounded_number_at_a_time_and_never_raises(plan, predictor):
     from ndp_cli.fly.bus import MAX_DATAGRAMS_PER_POLL
