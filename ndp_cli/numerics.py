@@ -236,8 +236,12 @@ def _static_environment() -> dict[str, Any]:
             "simd_found": list(simd.get("found", [])),
         },
         "scipy": _scipy_build(),
-        "torch": _torch_build(),
     }
+
+
+@functools.lru_cache(maxsize=1)
+def _torch_static() -> dict[str, Any]:
+    return _torch_build()
 
 
 def _cpu_model() -> str:
@@ -324,16 +328,21 @@ def numeric_environment() -> dict[str, Any]:
     (torch's CPU capability, every loaded OpenBLAS's core); the thread counts and the variables that pin them;
     the library versions; and the deterministic mode. Never an input of a content hash: it describes where a
     result was computed, not what was computed.
-    """
-    import torch
 
+    torch is described only where this process loaded it: one that never imported it computed nothing with it
+    (its version is still under ``libraries``), and importing it only to describe it costs about 2 s.
+    """
     record = {key: (dict(value) if isinstance(value, dict) else value) for key, value in _static_environment().items()}
-    record["torch"] = dict(record["torch"]) | {
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "intra_op_threads": torch.get_num_threads(),
-        "interop_threads": torch.get_num_interop_threads(),
-        "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
-    }
+    torch = sys.modules.get("torch")
+    if torch is None:
+        record["torch"] = {"loaded": False}
+    else:
+        record["torch"] = {"loaded": True} | _torch_static() | {
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "intra_op_threads": torch.get_num_threads(),
+            "interop_threads": torch.get_num_interop_threads(),
+            "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
+        }
     record["numpy"] = dict(record["numpy"]) | {"simd_dispatch_active": _numpy_dispatch_active()}
     record["openblas_runtime"] = _openblas_runtime()
     record["environment"] = {name: os.environ.get(name) for name in (*THREAD_VARIABLES, *CODE_PATH_VARIABLES)}

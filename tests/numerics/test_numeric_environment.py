@@ -44,6 +44,21 @@ def test_every_manifest_records_the_numeric_environment():
     json.dumps(env)  # JSON as it stands
 
 
+def test_a_process_that_never_loaded_torch_records_it_as_not_loaded_and_does_not_import_it():
+    """A fly or ingest process computes nothing with torch: its manifest says so, and writing it imports none."""
+    import subprocess
+    import sys
+
+    code = ("import json, sys; from ndp_cli.artifacts import make_manifest, ENVIRONMENT_KEY; "
+            "env = make_manifest('fly', 1)[ENVIRONMENT_KEY]; "
+            "print(json.dumps([env['torch'], env['libraries']['torch'], 'torch' in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    record, version, imported = json.loads(out.stdout)
+    assert record == {"loaded": False} and not imported
+    assert version == importlib.metadata.version("torch")  # the installed version is still named
+    assert numerics.numeric_environment()["torch"]["loaded"] is True  # this process has torch
+
+
 def test_the_loaded_openblas_is_named_with_the_kernels_it_chose():
     if "openblas" not in np.show_config(mode="dicts")["Build Dependencies"]["blas"]["name"]:
         pytest.skip("numpy is not built with OpenBLAS here")
