@@ -20,7 +20,7 @@ Training keeps the schedule's last weights (``--keep last``): the validation los
 flights is flat within its noise from the first epochs on, so its minimum picks an early, shrunk network.
 
 Run: .venv/bin/python benchmarks/real_flights.py [--quick] [--work DIR] [--data DIR] [--gamma G] [--steps N]
-[--keep best|last] [--input-scaling none|data]
+[--keep best|last] [--input-scaling none|data] [--label-tau S]
 Last line: ``real_flights lofo_skill_z_min=... lofo_skill_z_median=... lofo_under_err_max=... loco_skill_z_a=...
 loco_skill_z_b=... label_pwm_err_max=... flights=6``
 """
@@ -157,6 +157,8 @@ def main() -> None:
     ap.add_argument("--keep", default="last", choices=("best", "last"),
                     help="which weights training keeps (default: the schedule's last; see the README)")
     ap.add_argument("--input-scaling", default="none", choices=("none", "data"))
+    ap.add_argument("--label-tau", type=float, default=None,
+                    help="the labels' differentiator time constant (s; default: ndp label's, 10 sample periods)")
     args = ap.parse_args()
     if not (args.data / "CARD.md").is_file():
         raise SystemExit(f"no development set at {args.data} (its CARD.md); give --data")
@@ -191,7 +193,8 @@ def run(args: argparse.Namespace, work: Path, steps: int) -> None:
         results[name]["clock"] = {ns: {"lag_s": c["lag_s"], "best_lag_s": c["best_lag_s"], "applied": c["applied"],
                                        "note": c["note"]} for ns, c in clock.items() if not c.get("reference")}
         label(work / name / "flight", work / name / "labels", vehicle_file, LabelOptions(
-            zero_phase=True, thrust_lag_s="auto", bias="apart", motor_limits="model", plots=False), overwrite=True)
+            zero_phase=True, thrust_lag_s="auto", bias="apart", motor_limits="model", plots=False,
+            tau_s=args.label_tau), overwrite=True)
         results[name]["labels"] = label_check(name, work, vehicle)
         if not args.quick:
             results[name]["diagnosis"] = diagnose_each(work / name / "flight", vehicle_file, work / name, r)
