@@ -52,7 +52,7 @@ from ndp_cli.link.convert import (
     frd_to_flu,
     ned_to_enu,
 )
-from ndp_cli.link.datagrams import parse_datagram
+from ndp_cli.link.datagrams import pack_message, parse_datagram
 from ndp_cli.link.dialect import DIALECT_NAME, MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink, mavutil
 from ndp_cli.link.events import event_severity, unpack_arguments
 from ndp_cli.link.guard import DEFAULT_MAX_BODY_RATE_RADPS, Screened, SetpointGuard
@@ -288,7 +288,7 @@ class Px4Client:
     # --- sending --------------------------------------------------------------------------------
     def _send(self, msg) -> None:
         if self._batch is not None:
-            self._batch.append(msg.pack(self.conn.mav))
+            self._batch.append(pack_message(self.conn.mav, msg))
         else:
             self.conn.mav.send(msg)
 

@@ -7,6 +7,12 @@ checks its CRC and unpacks its payload with the message class's own ``struct``, 
 (``tests/link/test_datagrams.py`` holds the two together). Anything it does not take whole (a torn or
 signed packet, a bad CRC, an unknown message, MAVLink 1, bytes already waiting in the parser, a parser
 with a callback or a signing key) it leaves to ``parse_buffer``, which then parses the datagram as before.
+
+The other way, :func:`pack_message` gives the bytes ``msg.pack(mav)`` gives, in one step: the class's
+``struct`` over the fields in wire order, the payload's trailing zeros dropped, the header and the CRC with
+the message's CRC extra byte. A message with a text field, a signing link or a parser without fastcrc is
+left to ``msg.pack`` (``tests/link/test_datagrams.py`` holds the two together for every message of the
+dialect).
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ import sys
 HEADER_LEN = 10  # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
 MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
 _plans: dict[type, tuple] = {}
+_pack_plans: dict[type, tuple | None] = {}
 _dialects: dict[type, tuple] = {}
 
 
@@ -97,3 +105,37 @@ def parse_datagram(mav, data: bytes) -> list | None:
         mav.expected_length = HEADER_LEN + 2
         mav.have_prefix_error = False
     return messages
+
+
+def _pack_plan(msgtype) -> tuple | None:
+    """How :func:`pack_message` packs the class: ((field, array length or 0) in wire order, the CRC extra byte,
+    the id's low 16 and high 8 bits); None for a class with a text field (left to its own ``pack``)."""
+    if msgtype in _pack_plans:
+        return _pack_plans[msgtype]
+    plan = None
+    wire_v2 = float(getattr(sys.modules[msgtype.__module__], "WIRE_PROTOCOL_VERSION", "1.0")) == 2.0
+    if wire_v2 and not any(c in msgtype.unpacker.format for c in "sc"):
+        plan = (tuple(zip(msgtype.ordered_fieldnames, msgtype.array_lengths, strict=True)),
+                bytes((msgtype.crc_extra,)), msgtype.id & 0xFFFF, msgtype.id >> 16)
+    _pack_plans[msgtype] = plan
+    return plan
+
+
+def pack_message(mav, msg) -> bytes:
+    """The packet ``msg.pack(mav)`` gives (MAVLink 2, unsigned; the parser's sequence number and ids)."""
+    plan = _pack_plan(type(msg))
+    crc16 = _dialect(mav)[1]
+    if plan is None or crc16 is None or mav.signing.sign_outgoing:
+        return msg.pack(mav)
+    fields, crc_extra, id_low, id_high = plan
+    values = msg.__dict__
+    args = []
+    for name, length in fields:
+        if length:
+            args.extend(values[name])
+        else:
+            args.append(values[name])
+    payload = msg.unpacker.pack(*args)
+    body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 keeps at least one payload byte
+    head = _HEADER.pack(MAGIC_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, id_low, id_high)
+    return head + body + _CRC.pack(crc16(crc_extra, crc16(head[1:] + body, 0xFFFF)))

@@ -24,7 +24,7 @@ import numpy as np
 
 from ndp_cli.link import px4
 from ndp_cli.link.convert import attitude_q_from_wire, enu_to_ned, frd_to_flu
-from ndp_cli.link.datagrams import parse_datagram
+from ndp_cli.link.datagrams import pack_message, parse_datagram
 from ndp_cli.link.dialect import MAV_CMD_NDP_LOCKSTEP_ADVANCE, mavlink
 
 DEFAULT_RATE_HZ = {
@@ -282,7 +282,7 @@ class VehicleEndpoint:
     # --- sending --------------------------------------------------------------------------------
     def _send(self, msg) -> None:
         """Queue a packet; :meth:`flush` sends the queue as one datagram (whole packets, as PX4 batches them)."""
-        packet = msg.pack(self.mav)
+        packet = pack_message(self.mav, msg)
         self._out.append(packet)
         self._out_bytes += len(packet)
         self.counters["sent"] += 1

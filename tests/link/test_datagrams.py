@@ -1,11 +1,12 @@
-"""The one-pass datagram decoder gives pymavlink's parse_buffer messages and counters, or leaves the datagram to it."""
+"""The one-pass datagram decoder gives pymavlink's parse_buffer messages and counters, or leaves the datagram to it;
+the one-step packer gives pymavlink's packets byte for byte."""
 
 import random
 import struct
 
 import pytest
 
-from ndp_cli.link.datagrams import parse_datagram
+from ndp_cli.link.datagrams import pack_message, parse_datagram
 from ndp_cli.link.dialect import mavlink
 
 INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
@@ -116,3 +117,30 @@ def test_a_datagram_after_a_torn_tail_goes_to_the_parser_that_holds_the_tail():
     a, b, taken = _both([p[0] + p[1][:20], p[1][20:] + p[2], p[2]])
     assert a == b
     assert taken == 1  # the third: the parser is empty again
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_every_message_of_the_dialect_packs_as_pymavlink_packs_it(seed):
+    """Random values (NaN, infinities, -0.0, subnormals, all-zero payloads whose last byte MAVLink 2 keeps), every
+    sequence number and system id: the same bytes as ``msg.pack``; text messages go to ``msg.pack`` itself."""
+    rng = random.Random(seed)
+    types = sorted({t for t in mavlink.mavlink_map.values()}, key=lambda t: t.id)
+    fast_path = 0
+    for k, msgtype in enumerate(types):
+        for zeros in (0.0, 0.5, 1.0):
+            msg = _random_message(rng, msgtype, zeros)
+            packer = _packer(seed * 1000 + k)
+            got = pack_message(packer, msg)
+            assert got == msg.pack(packer), msgtype.__name__
+            fast_path += "s" not in msgtype.unpacker.format and "c" not in msgtype.unpacker.format
+    assert fast_path > len(types)  # most messages take the one-step path
+
+
+def test_a_signing_link_packs_through_pymavlink():
+    mav = _packer(5)
+    mav.signing.secret_key = bytes(range(32))
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = 1
+    msg = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    got = pack_message(mav, msg)
+    assert got[2] & mavlink.MAVLINK_IFLAG_SIGNED and len(got) == 12 + 9 + 13  # header, payload, CRC and signature
