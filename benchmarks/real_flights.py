@@ -3,8 +3,9 @@
 For every flight of ``../shared/realdata/crazyflie_dev`` (its card's column map and vehicle file, the map
 extended in the work folder with the vehicle's name from the file name and the motor commands ``u1..u4[PWM]``
 as ``rotor1_cmd..rotor4_cmd``): ``ndp ingest`` (clocks refined on the vehicles' motion onsets),
-``ndp diagnose`` for each vehicle (what it names is reported as it is), ``ndp label`` (motors at their
-limits modelled, the thrust's lag fitted per vehicle, the bias of the samples apart from every neighbour),
+``ndp diagnose`` for each vehicle (what it names is reported as it is, and for each effect of the vehicle itself
+what it explains apart from every neighbour), ``ndp label`` (motors at their limits modelled, the thrust's lag
+fitted per vehicle, the bias of the samples apart from every neighbour),
 then leave-one-flight-out training (``ndp train`` on the other five flights, ``--test-labels`` the held-out
 one) and leave-one-collection-out (December 11 -> 20 and back).
 
@@ -256,7 +257,8 @@ def diagnose_each(flight_dir: Path, vehicle_file: Path, out: Path, ingested) -> 
         try:
             res = diagnose(flight_dir, vehicle_file, out / f"diagnose_{ns}",
                            options=DiagnoseOptions(figures=False, vehicle_name=ns), overwrite=True)
-            found[ns] = {"named": [e.name for e in res.named], "verdict": res.verdict}
+            found[ns] = {"named": [e.name for e in res.named], "verdict": res.verdict,
+                         "apart_gain": {e.name: e.apart_gain for e in res.named if e.apart_gain is not None}}
         except Exception as exc:  # noqa: BLE001 - reported, not fatal: the diagnosis is another stage's to fix
             found[ns] = {"named": [], "verdict": f"failed: {type(exc).__name__}: {exc}"}
     return found
@@ -293,6 +295,10 @@ def report(results: dict, loco: dict, work: Path, args, steps: int, t_prep: floa
                                       f"best {c['best_lag_s'] * 1e3:+.0f} ms)" for ns, c in r["clock"].items()))
         if "diagnosis" in r:
             print("  diagnosis: " + "; ".join(f"{ns}: {d['verdict']}" for ns, d in r["diagnosis"].items()))
+            apart = "; ".join(f"{ns} {n} {g:.0%}" for ns, d in r["diagnosis"].items()
+                              for n, g in d.get("apart_gain", {}).items())
+            if apart:
+                print("  own effects apart from every neighbour (cross-validated gain there): " + apart)
     print()
     for key, v in loco.items():
         per = ", ".join(f"{k[-22:]} {f['skill']['z']:.2f}" for k, f in v["flights"].items())

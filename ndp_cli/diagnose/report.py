@@ -85,6 +85,9 @@ def markdown(s: Mapping[str, Any]) -> str:
                 f"- acts mostly in: {e['regime']}",
                 f"- margin over the runner-up ({e['runner_up']}): {e['margin_over_runner_up']:.1%}",
             ]
+            if e.get("apart_gain") is not None:
+                lines.append(f"- apart from every neighbour (refitted where none is overhead): cross-validated gain "
+                             f"{e['apart_gain']:.1%} of the residual there")
             if tq is not None:
                 lines.append(f"- torque channels (reported, not used to choose): held-out gain {tq:.1%}")
             for alt, vals in e.get("ambiguous_with", {}).items():

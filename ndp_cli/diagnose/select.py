@@ -371,6 +371,7 @@ class CandidateScore:
     ambiguous_with: tuple[str, ...] = ()  # passing candidates with the same force signature
     share_in_regime: float | None = None  # of its fitted force's energy, inside the regime the residual lives in
     outside_gain: float | None = None  # cross-validated, outside that regime (when it acts mostly outside)
+    apart_gain: float | None = None  # an own-vehicle effect refitted apart from every neighbour, cross-validated there
     refitted_as: str | None = None  # at a bound: the wider family it was refitted in
     test_support: int | None = None  # held-out samples where it acts
 
@@ -573,6 +574,22 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
                 f"the residual lives {location.describe()}; {candidate.name} acts mostly outside it "
                 f"({1 - share:.0%} of its force) and explains {outside_gain:.1%} of the residual there (needs "
                 f"{opts.min_gain:.0%}): an effect of the whole flight for a residual of one regime"), **common)
+    if location is not None and not candidate.interaction and location.grid_masks:
+        # an effect of the vehicle itself holds where no neighbour is overhead too: named only for a residual it
+        # explains there, never for one that lives under a neighbour alone
+        near = location.mask(INTERACTION_REGIME)
+        n_near = sum(int((m & u).sum()) for m, u in zip(train, near, strict=True))
+        n_apart = sum(int((m & ~u).sum()) for m, u in zip(train, near, strict=True))
+        if n_near >= opts.min_support and n_apart >= opts.min_support:
+            same = location.regime == INTERACTION_REGIME and common.get("outside_gain") is not None
+            apart = common["outside_gain"] if same else _gain_outside(fs, candidate, full.flat, resid, opts, near,
+                                                                       train_folds)
+            common.update(apart_gain=apart)
+            if apart < opts.min_gain:
+                return CandidateScore(accepted=False, reason=(
+                    f"an effect of the vehicle itself, yet refitted apart from every neighbour it explains "
+                    f"{apart:.1%} of the residual there (needs {opts.min_gain:.0%}): what it fits lives under a "
+                    "neighbour"), **common)
     return CandidateScore(accepted=True, **common)
 
 
@@ -595,6 +612,13 @@ def _outside_check(fs: FitSet, candidate: Effect, flat: np.ndarray, resid: list[
     share = _energy_share(fs, candidate.with_values(flat), train, inside)
     if share >= 0.5:
         return share, None
+    return share, _gain_outside(fs, candidate, flat, resid, opts, inside, train_folds)
+
+
+def _gain_outside(fs: FitSet, candidate: Effect, flat: np.ndarray, resid: list[np.ndarray], opts: SelectOptions,
+                  inside: list[np.ndarray], train_folds: list[int]) -> float:
+    """The candidate's cross-validated gain on the training folds' samples outside ``inside``, refitted there."""
+    train = fs.masks(train_folds)
     fold_opts = dataclasses.replace(opts, max_nfev=max(opts.max_nfev // 3, 5))
     outside = [m & ~ins for m, ins in zip(train, inside, strict=True)]
     full = fit(fs, [candidate], outside, flat, fold_opts, resid)
@@ -606,7 +630,7 @@ def _outside_check(fs: FitSet, candidate: Effect, flat: np.ndarray, resid: list[
         f_k = fit(fs, [candidate], others, full.flat, fold_opts, resid)
         cv += sse(fs, [candidate], f_k.flat, held, resid)
         base += sse(fs, [], np.zeros(0), held, resid)
-    return share, _gain(cv, base)
+    return _gain(cv, base)
 
 
 def _signature(fs: FitSet, effect: Effect, masks: list[np.ndarray]) -> np.ndarray:

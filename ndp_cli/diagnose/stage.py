@@ -88,6 +88,7 @@ class NamedEffect:
     family: str = ""  # the physical effect this form is one of (downwash and downwash_plume: downwash)
     residual_lives: str = ""  # where the residual it was chosen on lived (the round's location)
     heldout_gain_where_it_acts: float | None = None
+    apart_gain: float | None = None  # an own-vehicle effect's cross-validated gain apart from every neighbour
     torque_heldout_gain: float | None = None  # reported only: candidates are chosen on the force channels
     ambiguous_with: Mapping[str, Mapping[str, float]] = dataclasses.field(default_factory=dict)
     kind: str = "force"  # "force": a term of the force model; "command": the thrust's response to its command
@@ -288,6 +289,7 @@ def _candidate_rows(r) -> list[dict]:
             "passes": c.accepted,
             "share_in_regime": c.share_in_regime,
             "outside_gain": c.outside_gain,
+            "apart_gain": c.apart_gain,
             "refitted_as": c.refitted_as,
             "reason": c.reason or ("chosen" if c.name == r.chosen else
                                    ("one explanation with " + r.chosen if c.name in r.ambiguous_with else
@@ -433,6 +435,7 @@ def diagnose(
                 family=e.family_name(),
                 residual_lives=rnd.location.describe() if rnd.location is not None else "",
                 heldout_gain_where_it_acts=best.test_local_gain,
+                apart_gain=best.apart_gain,
                 torque_heldout_gain=best.torque_test_gain,
                 ambiguous_with=alternatives,
             )

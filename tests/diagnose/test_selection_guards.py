@@ -21,8 +21,8 @@ runner = CliRunner()
 SHORT = {"duration_s": 24.0, "gap_s": (11.0, 11.3)}
 
 
-def _fitset(flight_folder, vehicle, case="null", seed=1, targets=None):
-    folder, _ = flight_folder(case, seed, **SHORT)
+def _fitset(flight_folder, vehicle, case="null", seed=1, targets=None, flight=SHORT):
+    folder, _ = flight_folder(case, seed, **flight)
     data = load_flight_data(folder, vehicle, vehicle_name="a")
     inputs = [p.inputs for p in data.pieces]
     resid = [gap.residual(x) for x in inputs] if targets is None else targets(inputs)
@@ -190,3 +190,36 @@ def test_a_point_source_jet_is_the_kernels_limit_not_a_bound(flight_folder, vehi
                                                                           "core_m": 0.3}))
     score = score_candidate(fs, [], EFFECTS["downwash"](), SelectOptions())
     assert not score.accepted and any("force_fraction" in b for b in score.at_bound)
+
+
+def test_an_own_vehicle_effect_is_not_named_for_a_residual_that_lives_under_a_neighbour(flight_folder, vehicle):
+    """A neighbour's wake alone (the kernel's pull, with noise) and only the vehicle's own effects to choose from,
+    with the locator's regime and the held-out fifth's veto out of it: a mass error fits part of the pull, but
+    refitted where no neighbour is overhead it explains nothing there, so it is refused. A bias that holds
+    everywhere (2 N along z; a mass error looks the same) is named, with what it explains apart from the
+    neighbour."""
+    from ndp_cli.diagnose.locate import LocateOptions
+
+    def targets(inputs, bias_n=0.0):
+        rng = np.random.default_rng(3)
+        out = []
+        for x in inputs:
+            f, _ = EFFECTS["downwash"]({"force_fraction": 0.3, "width_m": 0.3, "core_m": 0.3}).wrench(x)
+            f = f + rng.normal(0, 0.002, (x.n, 3)) + [0.0, 0.0, bias_n]
+            out.append(gap.smooth(x.t_s, np.concatenate([f, np.zeros_like(f)], axis=-1)))
+        return out
+
+    own = ["mass_error", "force_bias", "thrust_coefficient_error"]
+    unconfined = LocateOptions(max_sample_share=0.0)  # the locator names no regime
+    no_veto = SelectOptions(min_test_support=10**9)  # nor does the held-out fifth judge: the guard alone decides
+    fs, _ = _fitset(flight_folder, vehicle, case="downwash", targets=targets, flight={})
+    grid = [{k: v[fs.index[i]] for k, v in gap.regimes(x).items()} for i, x in enumerate(fs.inputs)]
+    assert sum(int(g["under_vehicle"].sum()) for g in grid) > 100  # the flight passes under its neighbour
+    chosen, rounds, _ = forward_select(fs, [EFFECTS[n]() for n in own], no_veto, grid, unconfined)
+    assert chosen == []
+    mass = next(s for s in rounds[0].scores if s.name == "mass_error")
+    assert mass.gain > 0.1 and mass.delta_bic < 0  # it explains part of the pull ...
+    assert mass.apart_gain < 0.05 and "apart from every neighbour" in mass.reason  # ... and nothing apart from it
+    fs, _ = _fitset(flight_folder, vehicle, case="downwash", targets=lambda x: targets(x, bias_n=2.0), flight={})
+    chosen, rounds, _ = forward_select(fs, [EFFECTS[n]() for n in own], no_veto, grid, unconfined)
+    assert chosen and chosen[0].name in own and rounds[0].scores[0].apart_gain > 0.5  # a bias, a mass: alike
