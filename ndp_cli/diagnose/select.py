@@ -588,7 +588,7 @@ def score_candidate(fs: FitSet, chosen: Sequence[Effect], candidate: Effect, opt
             if apart < opts.min_gain:
                 return CandidateScore(accepted=False, reason=(
                     f"an effect of the vehicle itself, yet refitted apart from every neighbour it explains "
-                    f"{apart:.1%} of the residual there (needs {opts.min_gain:.0%}): what it fits lives under a "
+                    f"{apart:.2%} of the residual there (needs {opts.min_gain:.0%}): what it fits lives under a "
                     "neighbour"), **common)
     return CandidateScore(accepted=True, **common)
 

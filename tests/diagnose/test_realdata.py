@@ -4,7 +4,7 @@ Under the neighbour the lower vehicle's PWM residual is -33 to -80 mN (10-25 % o
 apart; a global effect (mass, thrust coefficient, a bias) must not be named for it. Measured with the labels'
 thrust model (a motor at its floor makes no thrust, the fitted lag): December 11 swap, cf50 downwash (then
 force_bias, linear_drag), removing 66 % of the cross-validated residual; December 20 swap, cf50 downwash (then
-linear_drag) 55 % and cf51 downwash_plume (then linear_drag, battery_sag) 72 %. Their held-out fifths hold few
+rotor_drag) 55 % and cf51 downwash_plume (then linear_drag, battery_sag) 72 %. Their held-out fifths hold few
 passes under the neighbour (December 11: about 0 %, not judged). Runs when ``../shared/realdata/crazyflie_dev`` is
 present.
 """
