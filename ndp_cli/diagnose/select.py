@@ -27,7 +27,10 @@ cross-validated on it. A candidate passes when
 - no parameter of it correlates beyond ``max_correlation`` with a parameter of
   a chosen effect (the pair cannot be told apart);
 - the joint fit reduces the residual on the held-out fifth, overall and on the
-  held-out samples where the candidate acts.
+  held-out samples where the candidate acts;
+- on a flight that passes under a neighbour, an effect of the vehicle itself,
+  refitted apart from every neighbour, still removes ``min_gain`` of the
+  residual there (cross-validated).
 
 Candidates whose fitted force correlates beyond ``ambiguity_correlation`` with
 the one chosen, and that pass too, are one ambiguous explanation: they are
