@@ -2,6 +2,8 @@ import importlib.metadata
 import json
 import os
 import platform
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -46,9 +48,6 @@ def test_every_manifest_records_the_numeric_environment():
 
 def test_a_process_that_never_loaded_torch_records_it_as_not_loaded_and_does_not_import_it():
     """A fly or ingest process computes nothing with torch: its manifest says so, and writing it imports none."""
-    import subprocess
-    import sys
-
     code = ("import json, sys; from ndp_cli.artifacts import make_manifest, ENVIRONMENT_KEY; "
             "env = make_manifest('fly', 1)[ENVIRONMENT_KEY]; "
             "print(json.dumps([env['torch'], env['libraries']['torch'], 'torch' in sys.modules]))")
