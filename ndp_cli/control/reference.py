@@ -14,7 +14,9 @@ attitude and thrust it changes).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 from typing import Protocol
 
 import numpy as np
@@ -30,6 +32,42 @@ from ndp_cli.model.vehicle import Vehicle
 # thrust (a force bias) stops after one.
 _FEEDFORWARD_ITERATIONS = 2
 _FEEDFORWARD_TOL_N = 1e-9
+
+
+# Horizons kept per process: a five-vehicle round of the paper's timeline asks 5 x 1,930 of them (about 2.5 kB
+# each); least recently used first out.
+MEMO_HORIZONS = 16384
+
+
+class _HorizonMemo:
+    """Values of pure functions of a horizon's instants, by key, least recently used first out."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._values: collections.OrderedDict[bytes, object] = collections.OrderedDict()
+
+    def get(self, key: bytes):
+        value = self._values.get(key)
+        if value is not None:
+            self._values.move_to_end(key)
+        return value
+
+    def put(self, key: bytes, value) -> None:
+        self._values[key] = value
+        if len(self._values) > self.size:
+            self._values.popitem(last=False)
+
+    def clear(self) -> None:
+        self._values.clear()
+
+
+_FLAT_MEMO = _HorizonMemo(MEMO_HORIZONS)
+_REFERENCE_MEMO = _HorizonMemo(MEMO_HORIZONS)
+
+
+def _frozen(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
 
 
 class FlatTrajectory(Protocol):
@@ -76,15 +114,43 @@ class TrajectoryServer:
 
             fn = self.effects.force_function(horizon + 1)
             self._force = compile_functions([fn], "ndp_effects", key_extra=self.effects.signature())[fn.name()]
+        fingerprint = getattr(trajectory, "fingerprint", None)
+        self._flat_key = self._reference_key = None
+        if fingerprint is not None:
+            self._flat_key = bytes(fingerprint)
+            model = repr(vehicle) + "|" + (self.effects.signature() if self.effects is not None else "")
+            self._reference_key = self._flat_key + hashlib.blake2b(model.encode(), digest_size=16).digest()
 
     def reference(self, t_s: float, f_d_seq_W_n: np.ndarray | None = None) -> Reference:
         """Reference at ``t_s + k dt_pred``; with ``f_d_seq_W_n`` (N+1, 3) the inputs compensate it."""
         times = t_s + self.offsets_s
-        outputs = self.trajectory.flat_outputs(times)
+        if self._reference_key is not None and f_d_seq_W_n is None:
+            key = self._reference_key + times.tobytes()
+            ref = _REFERENCE_MEMO.get(key)
+            if ref is None:
+                ref = self._reference(times, None)
+                _frozen(ref.t_s, ref.states, ref.inputs)
+                _REFERENCE_MEMO.put(key, ref)
+            return ref
+        return self._reference(times, f_d_seq_W_n)
+
+    def _reference(self, times: np.ndarray, f_d_seq_W_n: np.ndarray | None) -> Reference:
+        outputs = self._flat_outputs(times)
         flat = flat_to_state(outputs, self.vehicle, f_d_seq_W_n)
         if self.effects is not None:
             flat = self._with_effects(outputs, flat, f_d_seq_W_n)
         return Reference(times, flat.state, flat.input)
+
+    def _flat_outputs(self, times: np.ndarray) -> FlatOutputs:
+        if self._flat_key is None:
+            return self.trajectory.flat_outputs(times)
+        key = self._flat_key + times.tobytes()
+        outputs = _FLAT_MEMO.get(key)
+        if outputs is None:
+            outputs = self.trajectory.flat_outputs(times)
+            _frozen(*(getattr(outputs, f.name) for f in dataclasses.fields(outputs)))
+            _FLAT_MEMO.put(key, outputs)
+        return outputs
 
     def _with_effects(self, outputs: FlatOutputs, flat: FlatState, f_d: np.ndarray | None) -> FlatState:
         base = np.zeros((len(flat.t_s), 3)) if f_d is None else np.asarray(f_d, dtype=float)

@@ -216,10 +216,12 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
             if networks or networks_augmented:
                 foreground = pools.enter_context(TaskPool(min(max(options.fly_workers, os.cpu_count() or 1),
                                                               len(networks + networks_augmented) * options.rounds)))
-                for c in networks:
-                    start(foreground, c)
+                # the augmented model's rounds are the slowest (its effects in every step): first in, so that the
+                # short rounds, not a long one, are left for one worker at the end
                 for c in networks_augmented:
                     start(foreground, c, augmented, ignore)
+                for c in networks:
+                    start(foreground, c)
             flown = {c: finish(c, False) for c in options.controllers}
             after = {c: finish(c, True) for c in options.augmented_controllers} if fly_augmented else None
         else:

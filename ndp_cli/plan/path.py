@@ -8,6 +8,8 @@ the start of the take-off, positions world ENU.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from ndp_cli.control.trajectory import (
@@ -58,6 +60,12 @@ class FlightPath:
             _Phase(t_end + plan.settle_s, np.stack([last, land]), np.array([plan.descent_s])),
         ]
         self.duration_s = self.phases[-1].t1_s
+        digest = hashlib.blake2b(np.float64(self.yaw_rad).tobytes(), digest_size=16)
+        for ph in self.phases:
+            digest.update(np.float64(ph.t0_s).tobytes())
+            for ax in ph.axes:
+                digest.update(ax.breaks_s.tobytes() + ax.coefficients.tobytes())
+        self.fingerprint = digest.digest()  # the path's numbers: equal fingerprints, equal flat outputs
 
     def derivative(self, t_s: np.ndarray | float, k: int) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
