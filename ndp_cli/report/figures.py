@@ -96,6 +96,21 @@ def _monotonic_segments(x: np.ndarray) -> list[slice]:
     return segs
 
 
+def _band_polygons(x: np.ndarray, low: np.ndarray, high: np.ndarray, color: str):
+    """The band between ``low`` and ``high`` over ``x`` as one collection: a polygon per stretch where ``x`` runs
+    one way (a hovering vehicle's x turns back and forth hundreds of times in a flight)."""
+    from matplotlib.collections import PolyCollection
+
+    polygons = []
+    for seg in _monotonic_segments(x):
+        xs, lo, hi = x[seg], low[seg], high[seg]
+        ok = np.isfinite(xs) & np.isfinite(lo) & np.isfinite(hi)
+        if np.count_nonzero(ok) >= 2:
+            xs, lo, hi = xs[ok], lo[ok], hi[ok]
+            polygons.append(np.column_stack([np.concatenate([xs, xs[::-1]]), np.concatenate([hi, lo[::-1]])]))
+    return PolyCollection(polygons, facecolors=color, alpha=0.25, linewidths=0)
+
+
 def fig7_tracking(runs: Sequence[RunResult], vehicle: str, path: Path) -> Path:
     """Fig. 7 analogue: x-z and t-z of each run against the reference, mean over rounds, min-max band."""
     fig = _figure(11.0, 4.2)
@@ -117,8 +132,7 @@ def fig7_tracking(runs: Sequence[RunResult], vehicle: str, path: Path) -> Path:
         n = len(r.vehicles[vehicle].tracks)
         ax_tz.fill_between(grid, b.min[:, 2], b.max[:, 2], color=color, alpha=0.25, lw=0)
         ax_tz.plot(grid, b.mean[:, 2], color=color, lw=1.4, label=f"{_label(r)} (mean of {n})")
-        for seg in _monotonic_segments(b.mean[:, 0]):
-            ax_xz.fill_between(b.mean[seg, 0], b.min[seg, 2], b.max[seg, 2], color=color, alpha=0.25, lw=0)
+        ax_xz.add_collection(_band_polygons(b.mean[:, 0], b.min[:, 2], b.max[:, 2], color))
         ax_xz.plot(b.mean[:, 0], b.mean[:, 2], color=color, lw=1.4)
     ax_xz.set_xlabel("x (m)")
     ax_xz.set_ylabel("z (m)")
