@@ -103,7 +103,7 @@ class TrajectoryServer:
     """Samples a flat trajectory for one vehicle's NMPC."""
 
     def __init__(self, trajectory: FlatTrajectory, vehicle: Vehicle, horizon: int = 20, dt_pred_s: float = 0.1,
-                 effects: ModelEffects | None = None):
+                 effects: ModelEffects | None = None, keep_horizons: bool = False):
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.offsets_s = dt_pred_s * np.arange(horizon + 1)
@@ -114,7 +114,7 @@ class TrajectoryServer:
 
             fn = self.effects.force_function(horizon + 1)
             self._force = compile_functions([fn], "ndp_effects", key_extra=self.effects.signature())[fn.name()]
-        fingerprint = getattr(trajectory, "fingerprint", None)
+        fingerprint = getattr(trajectory, "fingerprint", None) if keep_horizons else None
         self._flat_key = self._reference_key = None
         if fingerprint is not None:
             self._flat_key = bytes(fingerprint)

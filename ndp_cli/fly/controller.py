@@ -74,8 +74,10 @@ class Command:
 class VehicleController:
     def __init__(self, name: str, vehicle: Vehicle, path, options: ControllerOptions,
                  predictor: DownwashPredictor | None = None, nmpc_options: NmpcOptions | None = None,
-                 effects: ModelEffects | None = None):
-        """``effects``: the model's effects (None: those of ``vehicle.effects``; unusable ones are refused)."""
+                 effects: ModelEffects | None = None, keep_horizons: bool = False):
+        """``effects``: the model's effects (None: those of ``vehicle.effects``; unusable ones are refused);
+        ``keep_horizons``: the reference's horizons kept for the process's later rounds (lockstep rounds, which
+        ask for the same instants every time: :class:`~ndp_cli.control.reference.TrajectoryServer`)."""
         self.name = name
         self.vehicle = vehicle
         self.options = options
@@ -85,7 +87,7 @@ class VehicleController:
         self.effects = self.nmpc.effects
         self.hover_thrust_n = self.effects.hover_thrust_n()
         N, dt = self.nmpc.horizon, self.nmpc_options.dt_pred_s
-        self.server = TrajectoryServer(path, vehicle, N, dt, effects=self.effects)
+        self.server = TrajectoryServer(path, vehicle, N, dt, effects=self.effects, keep_horizons=keep_horizons)
         self.offsets_s = dt * np.arange(N + 1)
         self.estimator = HoverThrottleEstimator(
             vehicle, HoverThrottleOptions(sample_period_s=period, initial_hover_throttle=options.initial_hover_throttle)

@@ -26,8 +26,9 @@ STATUS = "px4-position"
 class Px4PositionController(VehicleController):
     """A :class:`~ndp_cli.fly.controller.VehicleController` whose command is the reference as a position target."""
 
-    def __init__(self, name, vehicle, path, options, predictor=None, nmpc_options=None, effects=None):
-        super().__init__(name, vehicle, path, options, None, nmpc_options, effects)
+    def __init__(self, name, vehicle, path, options, predictor=None, nmpc_options=None, effects=None,
+                 keep_horizons=False):
+        super().__init__(name, vehicle, path, options, None, nmpc_options, effects, keep_horizons)
         self.path = path
 
     def step(self, t_s: float, x_meas: np.ndarray, neighbours: list[SharedPlan], rpm=None,

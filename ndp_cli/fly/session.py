@@ -170,7 +170,8 @@ def round_controllers(plan: FlightPlan, options: FlyOptions, predictor: Downwash
     kind = VehicleController
     if options.controller in POSITION_CONTROLLERS:
         from ndp_cli.fly.px4_position import Px4PositionController as kind
-    return [kind(v.name, vehicle, FlightPath(plan, v), copts, predictor, effects=effects)
+    keep = bool(options.sitl and options.lockstep and not options.connect)  # the same instants every round
+    return [kind(v.name, vehicle, FlightPath(plan, v), copts, predictor, effects=effects, keep_horizons=keep)
             for v in (plan.vehicles[i] for i in flown_indices(plan, options))]
 
 
