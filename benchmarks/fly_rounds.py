@@ -1,12 +1,13 @@
-"""A process's later ``ndp fly`` rounds: the kept horizons against computing every reference anew.
+"""A process's later ``ndp fly`` rounds: the kept horizons and models against building them anew.
 
     .venv/bin/python benchmarks/fly_rounds.py [--pairs 5] [--controllers nmpc nmpc-observer] [--plan FILE]
 
 A lockstep round asks its trajectory servers for the same control instants every time, so the flight path's flat
 outputs (and, where no disturbance sequence is compensated, the whole reference) of a process's first round serve
-its later ones (``ndp_cli.control.reference``). Each pair flies one round of ``pipelines/paper_experiment.toml``
-(``--plan`` another; in-process lockstep SITL, seed 1) with nothing kept and one with the horizons of the round
-before it, in turn, in this process; a round that fills them is flown before each kept round and not counted.
+its later ones (``ndp_cli.control.reference``); the NMPC's model is built once a process too
+(``ndp_cli.control.nmpc.nmpc_functions``). Each pair flies one round of ``pipelines/paper_experiment.toml``
+(``--plan`` another; in-process lockstep SITL, seed 1) with nothing kept and one with what the round before it
+kept, in turn, in this process; a round that fills them is flown before each kept round and not counted.
 Figures: medians over the pairs of the round's CPU and wall seconds, and of the ratio kept / anew pair by pair. Both
 rounds' tracking tables are asserted equal in every column but the measured times.
 """
@@ -22,6 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 import ndp_cli.control.reference as reference
+from ndp_cli.control import codegen, nmpc
 from ndp_cli.fly.options import FlyOptions
 from ndp_cli.fly.stage import fly
 from ndp_cli.plan.files import load_plan
@@ -35,6 +37,9 @@ def _keep(on: bool) -> None:
         memo.size = reference.MEMO_HORIZONS if on else 0
         if not on:
             memo.clear()
+    if not on:  # a first round builds its NMPC's model too (each round's later vehicles of that kind reuse it)
+        nmpc._BUILT.clear()
+        codegen._LIBRARIES.clear()
 
 
 def _round(controller: str, plan_path: Path = PLAN) -> tuple[float, float, pd.DataFrame]:

@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 _REAL_P = ctypes.POINTER(ctypes.c_double)
+_LIBRARIES: dict[tuple, tuple[list, Path]] = {}  # this process's compiled function sets: (the functions, library)
 
 
 def cache_dir() -> Path:
@@ -182,6 +183,14 @@ def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = T
     cc = _compiler() if use_c else None
     if cc is None:
         return {f.name(): BoundFunction(f) for f in functions}
+    # The same function objects (a model built once per process, :func:`ndp_cli.control.nmpc.nmpc_functions`) give
+    # the same C source: its library is found without generating the source again.
+    seen_key = (tuple(id(f) for f in functions), prefix, cc, key_extra, tuple(map(str, extra_sources)), _flags_key(),
+                str(cache_dir()))
+    seen = _LIBRARIES.get(seen_key)
+    if seen is not None and all(a is b for a, b in zip(seen[0], functions, strict=True)) and seen[1].exists():
+        library = ctypes.CDLL(str(seen[1]))
+        return {f.name(): BoundFunction(f, library, seen[1]) for f in functions}
     with tempfile.TemporaryDirectory(prefix="ndp_cg_") as tmp:
         src_path = _generate(functions, prefix, tmp)
         target = _target(src_path.read_bytes(), cc, prefix, key_extra, extra_sources)
@@ -200,4 +209,5 @@ def compile_functions(functions: list[ca.Function], prefix: str, use_c: bool = T
                 return {f.name(): BoundFunction(f) for f in functions}
             os.replace(partial, target)
     library = ctypes.CDLL(str(target))
+    _LIBRARIES[seen_key] = (list(functions), target)  # the functions held, so that their ids stay theirs
     return {f.name(): BoundFunction(f, library, target) for f in functions}

@@ -126,17 +126,26 @@ def _copy_block(dst: np.ndarray, name: str, value: Any) -> None:
 
 CODE_PREFIX = "ndp_nmpc"  # the generated library's name in the cache (codegen.library_path)
 CODE_SOURCES = (BOX_QP_SOURCE,)  # hand-written C compiled into that library
+_BUILT: dict[str, tuple[list[Any], dict[str, Any]]] = {}  # nmpc_functions' models built in this process
 
 
 def nmpc_functions(vehicle: Vehicle, opt: NmpcOptions, effects: ModelEffects) -> tuple[list[Any], dict[str, Any]]:
-    """The CasADi functions ``[lin, riccati]`` an :class:`Nmpc` compiles, and their matrix patterns."""
+    """The CasADi functions ``[lin, riccati]`` an :class:`Nmpc` compiles, and their matrix patterns.
+
+    Built once per process for each vehicle, options and effects (every vehicle of a fleet of one kind, every
+    round): CasADi functions are immutable, and each :class:`Nmpc` binds its own buffers to them.
+    """
     from ndp_cli.control.ocp import build_functions, state_weights
 
-    Q = state_weights(opt.q_position, opt.q_velocity, opt.q_attitude)
-    R = [opt.r_thrust, opt.r_rate, opt.r_rate, opt.r_rate]
-    fns, patterns = build_functions(vehicle, opt.horizon, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q], R,
-                                    effects)
-    return [fns["lin"], fns["riccati"]], patterns
+    key = repr((vehicle, opt, effects.signature()))
+    built = _BUILT.get(key)
+    if built is None:
+        Q = state_weights(opt.q_position, opt.q_velocity, opt.q_attitude)
+        R = [opt.r_thrust, opt.r_rate, opt.r_rate, opt.r_rate]
+        fns, patterns = build_functions(vehicle, opt.horizon, opt.dt_pred_s, Q, [opt.terminal_scale * w for w in Q],
+                                        R, effects)
+        built = _BUILT[key] = ([fns["lin"], fns["riccati"]], patterns)
+    return list(built[0]), built[1]
 
 
 class Nmpc:

@@ -58,3 +58,28 @@ def test_bound_input_reads_the_given_array(tmp_path, monkeypatch):
     shared[0, 1] = 1.0
     bound()
     np.testing.assert_allclose(bound.outputs["s"][0, 1], np.sin(1.0))
+
+
+def test_one_model_is_built_once_a_process_and_each_nmpc_owns_its_buffers(vehicle):
+    from ndp_cli.control.nmpc import Nmpc, NmpcOptions
+    from ndp_cli.control.reference import hover_reference
+
+    opt = NmpcOptions(control_period_s=0.02)
+    first, second = Nmpc(vehicle, opt), Nmpc(vehicle, opt)
+    assert first._lin.function is second._lin.function  # built once
+    assert first._lin.inputs["Xr"] is not second._lin.inputs["Xr"]  # bound twice
+    heavier = Nmpc(vehicle.replace(mass_kg=1.2 * vehicle.mass_kg), opt)
+    assert heavier._lin.function is not first._lin.function
+
+    ref = hover_reference(vehicle, first.horizon, dt_pred_s=opt.dt_pred_s)
+    x0, x1 = ref.states[0].copy(), ref.states[0].copy()
+    x0[2] -= 0.2
+    x1[0] += 0.3
+    alone = Nmpc(vehicle, opt)
+    want = [alone.step(x0, ref).u.copy() for _ in range(3)]
+    got0, got1 = [], []
+    for _ in range(3):  # two instances stepped in turn: neither reads the other's plan
+        got0.append(first.step(x0, ref).u.copy())
+        got1.append(second.step(x1, ref).u.copy())
+    assert [g.tobytes() for g in got0] == [w.tobytes() for w in want]
+    assert got1[0].tobytes() != got0[0].tobytes()
