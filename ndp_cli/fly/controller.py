@@ -36,7 +36,7 @@ from ndp_cli.fly.bus_records import SharedPlan
 from ndp_cli.fly.estimation import ADAPTIVE, NAN_ROW, ONLINE_CONTROLLERS, OnlineDisturbance, rotor_thrust_n
 from ndp_cli.fly.predict import DownwashPredictor
 from ndp_cli.fly.throttle import RotorThrottleMap
-from ndp_cli.model.dynamics import thrust_axis_world
+from ndp_cli.model.dynamics import thrust_axis_up, thrust_axis_world
 from ndp_cli.model.vehicle import Vehicle
 
 CONTROLLERS = ("nmpc", "nmpc-observer", "ndp-nmpc", "ndp-nmpc-adaptive", "px4-position")
@@ -141,7 +141,7 @@ class VehicleController:
             self.rotor_map.update(self.last_throttle, rpm, True)
         if not self.options.hover_estimator or not in_air or self.last_throttle <= 0:
             return
-        cos_tilt = float(thrust_axis_world(q)[2])
+        cos_tilt = float(thrust_axis_up(q))
         if cos_tilt <= 0.1:
             return
         # The estimator measures m (a_z + g) / cos(tilt); a known vertical force is removed from it by

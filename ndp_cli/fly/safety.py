@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ndp_cli.errors import NdpError
-from ndp_cli.model.dynamics import thrust_axis_world
+from ndp_cli.model.dynamics import thrust_axis_up
 from ndp_cli.plan.experiment import FlightPlan, Room, SafetyLimits
 
 OK = "ok"
@@ -36,14 +36,14 @@ class Verdict:
 def telemetry_problem(position_W_m, q_WB, velocity_W_mps=None) -> str:
     """Why this telemetry cannot be flown on ("" when it can): non-finite values or a non-unit attitude."""
     p = np.asarray(position_W_m, dtype=float)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
+    if p.shape != (3,) or not np.isfinite(p).all():
         return f"position {p.tolist()}"
     if velocity_W_mps is not None:
         v = np.asarray(velocity_W_mps, dtype=float)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
+        if v.shape != (3,) or not np.isfinite(v).all():
             return f"velocity {v.tolist()}"
     q = np.asarray(q_WB, dtype=float)
-    if q.shape != (4,) or not np.all(np.isfinite(q)):
+    if q.shape != (4,) or not np.isfinite(q).all():
         return f"attitude {q.tolist()}"
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > UNIT_NORM_TOLERANCE:
@@ -54,7 +54,7 @@ def telemetry_problem(position_W_m, q_WB, velocity_W_mps=None) -> str:
 def tilt_deg_of(q_WB) -> float:
     """Angle between body z and world z in degrees, of a unit quaternion (call :func:`telemetry_problem` first)."""
     q = np.asarray(q_WB, dtype=float)
-    cos_tilt = float(thrust_axis_world(q / np.linalg.norm(q))[2])
+    cos_tilt = float(thrust_axis_up(q / np.linalg.norm(q)))
     return math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0)))
 
 

@@ -51,6 +51,13 @@ def thrust_axis_world(q: Any) -> Any:
     return _stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
 
 
+def thrust_axis_up(q: Any) -> Any:
+    """The world z (up) component of :func:`thrust_axis_world` alone (the same arithmetic): the tilt's cosine for
+    a unit ``q``."""
+    x, y = _parts(q, 4)[1:3]
+    return 1 - 2 * (x * x + y * y)
+
+
 def translational_acceleration(q: Any, f_c_n: Any, f_d_W_n: Any, vehicle: Vehicle) -> Any:
     """``v' = (R(q) e_z f_c + f_d) / m - g e_z`` in world ENU (m/s^2)."""
     zb = thrust_axis_world(q)

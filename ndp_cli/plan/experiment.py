@@ -45,7 +45,7 @@ class Room:
 
     def inside(self, p_m: np.ndarray) -> bool:
         p = np.asarray(p_m, dtype=float)
-        return bool(np.all(p >= self.fence_min_m) and np.all(p <= self.fence_max_m))
+        return bool((p >= self.fence_min_m).all() and (p <= self.fence_max_m).all())
 
 
 # The control rate: below 20 Hz the NMPC's body-rate commands, each held for a period, flip the paper's vehicle

@@ -109,3 +109,11 @@ def test_the_conversions_do_not_write_into_their_input():
     v = np.array([1.0, 2.0, 3.0])
     frames.flu_to_frd(v), frames.enu_to_ned(v)
     assert v.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_the_thrust_axis_up_component_is_the_thrust_axis_z_bit_for_bit():
+    from ndp_cli.model.dynamics import thrust_axis_up, thrust_axis_world
+
+    rng = np.random.default_rng(11)
+    for q in [*rng.normal(size=(200, 4)), np.array([1.0, -0.0, 0.0, 0.0]), np.array([np.nan, 0.1, 0.2, 0.3])]:
+        assert np.float64(thrust_axis_up(q)).tobytes() == np.float64(thrust_axis_world(q)[2]).tobytes()
