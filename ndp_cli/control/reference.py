@@ -61,6 +61,7 @@ class _HorizonMemo:
         self._values.clear()
 
 
+_FORCE_FUNCTIONS: dict[str, object] = {}  # the effects' force over a horizon, by vehicle, effects and length
 _FLAT_MEMO = _HorizonMemo(MEMO_HORIZONS)
 _REFERENCE_MEMO = _HorizonMemo(MEMO_HORIZONS)
 
@@ -112,7 +113,10 @@ class TrajectoryServer:
         if self.effects is not None:
             from ndp_cli.control.codegen import compile_functions
 
-            fn = self.effects.force_function(horizon + 1)
+            key = repr((self.effects.vehicle, self.effects.signature(), horizon + 1))
+            fn = _FORCE_FUNCTIONS.get(key)
+            if fn is None:  # built once a process: CasADi functions are immutable, each server binds its buffers
+                fn = _FORCE_FUNCTIONS[key] = self.effects.force_function(horizon + 1)
             self._force = compile_functions([fn], "ndp_effects", key_extra=self.effects.signature())[fn.name()]
         fingerprint = getattr(trajectory, "fingerprint", None) if keep_horizons else None
         self._flat_key = self._reference_key = None
