@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -42,12 +43,15 @@ class Reading:
     rpm: np.ndarray  # (n, 4) int
     battery_v: np.ndarray  # (n,)
 
-    @property
+    @functools.cached_property
     def velocity_B_mps(self) -> np.ndarray:
-        """Velocity in body FLU, as MAVROS's odometry twist carries it."""
+        """Velocity in body FLU, as MAVROS's odometry twist carries it (computed once a reading: every vehicle's
+        link reads its row; read-only)."""
         from ndp_cli.model.frames import quat_conjugate
 
-        return quat_rotate(quat_conjugate(self.q_WB), self.velocity_W_mps)
+        v = quat_rotate(quat_conjugate(self.q_WB), self.velocity_W_mps)
+        v.setflags(write=False)
+        return v
 
 
 class SensorModel:
