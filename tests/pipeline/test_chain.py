@@ -87,7 +87,8 @@ def test_the_demo_and_the_swarm_chain_run_one_list_of_stages_with_their_options(
 
 def test_the_overlapped_demo_starts_each_flight_once_its_inputs_exist(calls, monkeypatch, tmp_path):
     """Flights that need no model start before the campaign (the augmented nmpc once the diagnosis has named an
-    effect the NMPC holds), the network's flights after training; every run is assembled in the chain's order."""
+    effect the NMPC holds), the network's flights after training (the augmented model's, the slowest, first); every
+    run is assembled in the chain's order."""
     import ndp_cli.execution as execution
     import ndp_cli.fly.parallel as parallel
 
@@ -135,8 +136,9 @@ def test_the_overlapped_demo_starts_each_flight_once_its_inputs_exist(calls, mon
     assert steps[:6] == [("pool", 0), ("start", ("fly_nmpc", 0, ())), ("start", ("fly_nmpc-observer", 0, ())),
                          ("campaign", steps[3][1]), ("ingest", "flight"), ("diagnose", "diagnose")]
     assert steps[6:12] == [("start", ("fly_nmpc_augmented", 0, ("downwash",))), ("pool", 1),
+                           ("start", ("fly_ndp-nmpc_augmented", 1, ("downwash",))),  # the slowest rounds first
                            ("start", ("fly_ndp-nmpc", 1, ())), ("start", ("fly_ndp-nmpc-adaptive", 1, ())),
-                           ("start", ("fly_ndp-nmpc_augmented", 1, ("downwash",))), ("finish", "fly_nmpc")]
+                           ("finish", "fly_nmpc")]
     assert [v for s, v in steps if s == "finish"] == ["fly_nmpc", "fly_nmpc-observer", "fly_ndp-nmpc",
                                                       "fly_ndp-nmpc-adaptive", "fly_nmpc_augmented",
                                                       "fly_ndp-nmpc_augmented"]
