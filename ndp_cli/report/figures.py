@@ -98,7 +98,7 @@ def _monotonic_segments(x: np.ndarray) -> list[slice]:
 
 def _band_polygons(x: np.ndarray, low: np.ndarray, high: np.ndarray, color: str):
     """The band between ``low`` and ``high`` over ``x`` as one collection: a polygon per stretch where ``x`` runs
-    one way (a hovering vehicle's x turns back and forth hundreds of times in a flight)."""
+    one way (a hovering vehicle's x turns back and forth dozens of times in a flight)."""
     from matplotlib.collections import PolyCollection
 
     polygons = []

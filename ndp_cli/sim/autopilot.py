@@ -29,7 +29,7 @@ import os
 import numpy as np
 
 from ndp_cli.link import px4
-from ndp_cli.model.dynamics import thrust_axis_world
+from ndp_cli.model.dynamics import thrust_axis_up, thrust_axis_world
 from ndp_cli.model.frames import quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_euler
 from ndp_cli.model.vehicle import Vehicle
 from ndp_cli.sim.scenario import AutopilotOptions
@@ -83,7 +83,7 @@ class InnerCommand:
 
 def tilt_rad(q_WB: np.ndarray) -> float:
     """Angle between body z and world z."""
-    return float(math.acos(float(np.clip(thrust_axis_world(q_WB)[2], -1.0, 1.0))))
+    return float(math.acos(float(np.clip(thrust_axis_up(q_WB), -1.0, 1.0))))
 
 
 def attitude_rate_setpoint(q_WB: np.ndarray, q_sp: np.ndarray, gains: tuple[float, float, float],
