@@ -86,6 +86,17 @@ def linear_layers(model: torch.nn.Module) -> list[torch.nn.Linear]:
     return [m for m in model.modules() if isinstance(m, torch.nn.Linear)]
 
 
+def forward_layers(layers: list[torch.nn.Linear], x: torch.Tensor) -> torch.Tensor:
+    """:func:`build_mlp`'s forward over its :func:`linear_layers`, without the modules' calls: the same
+    operations in the same order, so the same bits and the same gradients."""
+    last = len(layers) - 1
+    for i, lin in enumerate(layers):
+        x = torch.nn.functional.linear(x, lin.weight, lin.bias)
+        if i < last:
+            x = torch.relu(x)
+    return x
+
+
 @torch.no_grad()
 def spectral_normalize_(model: torch.nn.Module, gamma: float) -> None:
     """Rescale, in place, every weight with σ(W) > γ to γ·W/σ(W); biases untouched; γ = 0: nothing."""
@@ -135,8 +146,13 @@ class PowerIterationNormalizer:
     def step(self) -> None:
         if self.gamma <= 0.0:
             return
+        gamma = np.float32(self.gamma)
         for lin, sigma in zip(self.layers, self._estimate(), strict=True):
-            lin.weight.mul_(torch.clamp(self.gamma / sigma, max=1.0))
+            # γ / σ as torch's float32 tensor arithmetic gives it (its reciprocal times γ), clamped at 1: a
+            # factor of 1 leaves the weights as they are, so that multiply is skipped
+            ratio = (np.float32(1.0) / np.float32(sigma.item())) * gamma
+            if ratio < 1.0:
+                lin.weight.mul_(float(ratio))
 
 
 def input_scaling(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

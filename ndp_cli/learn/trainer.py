@@ -17,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from ndp_cli.learn.adam import Adam
 from ndp_cli.learn.dataset import LabelData
 from ndp_cli.learn.network import (
     NetworkSpec,
@@ -24,7 +25,9 @@ from ndp_cli.learn.network import (
     build_mlp,
     check_gamma,
     fold_input_scaling_,
+    forward_layers,
     input_scaling,
+    linear_layers,
     spectral_normalize_,
     weights_numpy,
 )
@@ -160,7 +163,9 @@ def train_network(
         raise ValueError(f"neighbours must be one of {NEIGHBOURS}, got {neighbours!r}")
     device = resolve_device(device)
     torch.manual_seed(seed)
-    model = net = build_mlp(spec, seed).to(device)
+    net = build_mlp(spec, seed).to(device)
+    layers = linear_layers(net)
+    model = lambda xb: forward_layers(layers, xb)  # noqa: E731 - net(xb) without its module calls
     spectral_normalize_(net, gamma)  # the initial weights obey the bound too
     normalizer = PowerIterationNormalizer(net, gamma, seed=seed)
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
@@ -171,7 +176,7 @@ def train_network(
         shift_t, scale_t = as_t(scaling[0]), as_t(scaling[1])
 
         def model(xb):  # noqa: F811 - the network on scaled inputs
-            return net((xb - shift_t) / scale_t)
+            return forward_layers(layers, (xb - shift_t) / scale_t)
     if neighbours == "sum":
         if data.group_train is None:
             raise ValueError("neighbours='sum' needs label data loaded with groups")
@@ -214,10 +219,7 @@ def train_network(
     val_w = None if w_val is None or not len(w_val) else as_t(w_val / np.mean(w_val))
     draw_w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=device)
     batch = n_fit if schedule.batch_size is None else min(schedule.batch_size, n_fit)
-    if schedule.weight_decay > 0:
-        opt = torch.optim.AdamW(net.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
-    else:
-        opt = torch.optim.Adam(net.parameters(), lr=schedule.lr)
+    opt = Adam(net.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)  # AdamW where decay > 0
     gen = torch.Generator(device=device).manual_seed(seed)
     best_val, best_epoch, best_state = np.inf, -1, None
     history: list[dict[str, float]] = []
@@ -245,10 +247,9 @@ def train_network(
                 idx = order[start : start + batch]
                 xb, yb, mb = x_fit[idx], y_fit[idx], (None if m_fit is None else m_fit[idx])
             lr = schedule.lr_at(step / total_steps)  # the optimizer step alone sets the learning rate
-            for group in opt.param_groups:
-                group["lr"] = lr
+            opt.lr = lr
             step += 1
-            opt.zero_grad(set_to_none=True)
+            opt.zero_grad()
             loss = torch.nn.functional.mse_loss(forward(xb, mb), yb)
             loss.backward()
             opt.step()

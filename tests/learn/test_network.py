@@ -165,3 +165,42 @@ def test_the_schedule_depends_on_steps_alone_and_a_wall_cap_marks_the_run_incomp
     assert quiet.complete and loaded.complete and loaded.steps_run == loaded.steps_planned
     capped = train_network(data, 4.0, schedule.replace(max_wall_s=20.0), seed=3, device="cpu")
     assert capped.stopped_by == "wall" and not capped.complete and capped.steps_run < capped.steps_planned
+
+
+@pytest.mark.parametrize("gamma", [4.0, 1.25, 0.7, 3.3])
+def test_the_per_step_projection_is_the_clamped_tensor_rule_bit_for_bit(gamma):
+    """W <- W * min(1, γ/σ̂) with γ/σ̂ in float32 as torch's tensor arithmetic forms it, skipping a factor of 1."""
+    from ndp_cli.learn.network import PowerIterationNormalizer, linear_layers
+
+    nets = [build_mlp(NetworkSpec(), 2) for _ in range(2)]
+    fast, tensor_rule = (PowerIterationNormalizer(n, gamma, seed=2) for n in nets)
+    gen = torch.Generator().manual_seed(7)
+    projected = 0
+    for _ in range(100):
+        kicks = [torch.randn(lin.weight.shape, generator=gen) * 0.05 for lin in linear_layers(nets[0])]
+        with torch.no_grad():
+            for net in nets:
+                for lin, kick in zip(linear_layers(net), kicks, strict=True):
+                    lin.weight.add_(kick)
+        fast.step()
+        with torch.no_grad():
+            for lin, sigma in zip(tensor_rule.layers, tensor_rule._estimate(), strict=True):
+                projected += int(sigma > gamma)
+                lin.weight.mul_(torch.clamp(gamma / sigma, max=1.0))
+    assert projected > 50  # the rule did act
+    for a, b in zip(linear_layers(nets[0]), linear_layers(nets[1]), strict=True):
+        assert a.weight.detach().numpy().tobytes() == b.weight.detach().numpy().tobytes()
+
+
+def test_the_functional_forward_is_the_modules_forward_and_gradients_bit_for_bit():
+    from ndp_cli.learn.network import forward_layers, linear_layers
+
+    net = build_mlp(NetworkSpec(), 4)
+    x = torch.randn(64, 6, generator=torch.Generator().manual_seed(1))
+    grads = []
+    for fwd in (net, lambda z: forward_layers(linear_layers(net), z)):
+        net.zero_grad(set_to_none=True)
+        out = fwd(x)
+        (out**2).mean().backward()
+        grads.append([out.detach().numpy().tobytes()] + [p.grad.numpy().tobytes() for p in net.parameters()])
+    assert grads[0] == grads[1]
