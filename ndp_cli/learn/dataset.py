@@ -37,6 +37,9 @@ from ndp_cli.tables import (
     LABEL_TARGETS,
 )
 
+# How a vehicle's label meets its neighbours: "pairs", one row per ordered pair fitted alone; "sum", the rows of
+# one ego sample summed (every neighbour's force at once)
+NEIGHBOURS = ("pairs", "sum")
 LABEL_TABLE_NAMES = ("labels.parquet",)  # preferred names inside a label folder
 MIN_TRAIN_ROWS = 100
 MIN_TEST_ROWS = 20

@@ -37,6 +37,7 @@ from ndp_cli.artifacts import (
 from ndp_cli.errors import NdpError
 from ndp_cli.learn.dataset import (
     INPUT_UNITS,
+    NEIGHBOURS,
     TARGET_UNITS,
     LabelData,
     gated_rows,
@@ -107,8 +108,6 @@ class TrainOptions:
     inputs: str = "paper"
 
     def __post_init__(self) -> None:
-        from ndp_cli.learn.trainer import NEIGHBOURS
-
         if self.neighbours not in NEIGHBOURS:
             raise NdpError(f"expected one of {list(NEIGHBOURS)}, got {self.neighbours!r}", field="neighbours")
         if self.weighting not in WEIGHTINGS:

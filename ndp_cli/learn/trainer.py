@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ndp_cli.learn.adam import Adam
-from ndp_cli.learn.dataset import LabelData
+from ndp_cli.learn.dataset import NEIGHBOURS, LabelData
 from ndp_cli.learn.network import (
     NetworkSpec,
     PowerIterationNormalizer,
@@ -84,9 +84,6 @@ def focus_weights(x: np.ndarray, schedule: Schedule) -> np.ndarray | None:
         return None
     near = (x[:, 2] > 0.0) & (np.hypot(x[:, 0], x[:, 1]) < schedule.focus_radius_m)
     return np.where(near, schedule.focus_weight, 1.0)
-
-
-NEIGHBOURS = ("pairs", "sum")
 
 
 def ego_samples(x: np.ndarray, y: np.ndarray, group: np.ndarray,
