@@ -134,3 +134,13 @@ def test_a_train_run_keeps_bundles_trained_elsewhere(labels, tmp_path):
     assert json.loads(meta_path.read_text())[ENVIRONMENT_KEY]["cpu"]["model"] == "another machine"  # kept
     manifest = json.loads((tmp_path / "train" / "manifest.json").read_text())
     assert manifest[ENVIRONMENT_KEY]["cpu"]["model"] == numerics.numeric_environment()["cpu"]["model"]
+
+
+def test_the_chain_and_a_sweeps_options_import_no_torch():
+    """The chain's own process trains in workers: its stages' options, its bundles and its figures need no torch
+    (importing it there held the campaign back by about 2 s)."""
+    code = ("import sys; import ndp_cli.pipeline.chain; from ndp_cli.learn.sweep import TrainOptions; "
+            "TrainOptions(neighbours='sum'); import ndp_cli.learn.figures, ndp_cli.model.bundle; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
