@@ -91,6 +91,24 @@ def _reference(path: FlightPath, t_s: float) -> Reference:
     return Reference(flat.position_m[0], flat.velocity_mps[0], flat.acceleration_mps2[0], path.yaw_rad)
 
 
+class PathReference:
+    """A position pilot's reference along ``path``: at one instant (a call), or at many at once (:meth:`at_times`,
+    one evaluation of the path for all of them, each the bits of the call at its instant)."""
+
+    def __init__(self, path: FlightPath):
+        self.path = path
+
+    def __call__(self, t_s: float) -> Reference:
+        return _reference(self.path, t_s)
+
+    def at_times(self, t_s: np.ndarray) -> list[Reference]:
+        flat = self.path.flat_outputs(np.asarray(t_s, dtype=float))
+        rows = (flat.position_m, flat.velocity_mps, flat.acceleration_mps2)
+        for a in rows:
+            a.setflags(write=False)  # rows of one array serve many steps: no pilot may write into them
+        return [Reference(p, v, a, self.path.yaw_rad) for p, v, a in zip(*rows, strict=True)]
+
+
 def campaign_scenario(scenario: Scenario, plan: FlightPlan) -> Scenario:
     starts = tuple(tuple(float(c) for c in v.start_m) for v in plan.vehicles)
     return scenario.replace(vehicles=len(plan.vehicles), initial_positions_m=starts)
@@ -175,7 +193,7 @@ def _fly(folder: Path, plan: FlightPlan, scen: Scenario, opts: CampaignOptions, 
         if progress is not None and step % 100 == 0:
             progress(t_s, plan.flight_s)
 
-    streams = fly_references(scen, [lambda t, p=p: _reference(p, t) for p in paths], plan.flight_s, truth_path,
+    streams = fly_references(scen, [PathReference(p) for p in paths], plan.flight_s, truth_path,
                              pilots=[PositionPilot() for _ in paths], names=[v.name for v in plan.vehicles],
                              port_bases=port_bases, control_hz=opts.control_hz, land_timeout_s=opts.land_timeout_s,
                              report_path=report_path, on_step=on_step)

@@ -16,6 +16,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ndp_cli.logs.streams import VehicleStreams
 from ndp_cli.sim.inprocess import Pilot
 from ndp_cli.sim.scenario import Scenario
@@ -37,7 +39,8 @@ def fly_references(
     sitl_process: bool | None = None,
 ) -> list[VehicleStreams]:
     """Fly ``references`` (one per vehicle of ``scenario``, each with its one of ``pilots``) for ``duration_s``,
-    land, and return the streams.
+    land, and return the streams. A reference is called with each control instant (s); one with ``at_times(t)``
+    is asked for all of them at once, before the flight.
 
     ``on_step(step, t_s, clients)`` after each control step is flown; ``report_path``: where the SITL writes its
     report as it stops. ``sitl_process``: the SITL in its own process (:class:`~ndp_cli.sim.server.SitlProcess`)
@@ -83,12 +86,16 @@ def fly_references(
             c.start_offboard()
             c.arm()
         step = max(1, int(round(1.0 / (control_hz * dt))))  # frames per control period
+        frames = range(0, int(math.ceil(duration_s / dt)), step)
+        # a reference with at_times(t) gives every control instant's at once (the instants k dt, as below)
+        tables = [ref.at_times(np.arange(frames.start, frames.stop, step) * dt) if hasattr(ref, "at_times")
+                  else None for ref in references]
         try:
-            for k in range(0, int(math.ceil(duration_s / dt)), step):
+            for j, k in enumerate(frames):
                 t = k * dt
                 frame += step
-                for c, pilot, ref in zip(clients, pilots, references, strict=True):
-                    rates, thrust = pilot.command(c.state, ref(t), step * dt)
+                for c, pilot, ref, table in zip(clients, pilots, references, tables, strict=True):
+                    rates, thrust = pilot.command(c.state, ref(t) if table is None else table[j], step * dt)
                     with c.batch():
                         c.set_body_rates(rates, thrust)
                         c.grant(frame)

@@ -42,3 +42,28 @@ def test_the_evaluator_is_each_polynomials_evaluate():
     other = min_derivative_polynomial(rng.normal(size=3), np.array([1.0, 2.0]), 4)
     with pytest.raises(ValueError, match="share their breaks"):
         SharedBreaksEvaluator([min_derivative_polynomial(rng.normal(size=3), np.array([1.0, 3.0]), 4), other])
+
+
+def test_a_campaign_paths_references_at_once_are_the_instant_by_instant_bits():
+    """The campaign's pilots get every control instant's reference from one evaluation of the path."""
+    import math
+
+    from ndp_cli.campaign.collect import CampaignOptions, PathReference, campaign_plan
+    from ndp_cli.plan.path import FlightPath
+    from ndp_cli.sim.scenario import Scenario
+
+    plan = campaign_plan(CampaignOptions(duration_s=40.0, seed=3)).plan
+    dt = Scenario().frame_dt_s
+    frames = range(0, int(math.ceil(plan.flight_s / dt)), 2)
+    for vehicle in plan.vehicles:
+        ref = PathReference(FlightPath(plan, vehicle))
+        table = ref.at_times(np.arange(frames.start, frames.stop, 2) * dt)  # as fly_references asks
+        assert len(table) == len(frames) > 1000
+        for k, row in zip(frames, table, strict=True):
+            one = ref(k * dt)
+            for a, b in ((row.position_W_m, one.position_W_m), (row.velocity_W_mps, one.velocity_W_mps),
+                         (row.acceleration_W_mps2, one.acceleration_W_mps2)):
+                assert a.tobytes() == b.tobytes()
+            assert row.yaw_rad == one.yaw_rad
+        with pytest.raises(ValueError):
+            table[0].position_W_m[0] = 1.0  # rows of one array: read-only
