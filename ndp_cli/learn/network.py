@@ -148,6 +148,9 @@ class PowerIterationNormalizer:
             return
         gamma = np.float32(self.gamma)
         for lin, sigma in zip(self.layers, self._estimate(), strict=True):
+            if lin.weight.device.type != "cpu" or lin.weight.dtype != torch.float32:  # no host sync on a GPU
+                lin.weight.mul_(torch.clamp(self.gamma / sigma, max=1.0))
+                continue
             # γ / σ as torch's float32 tensor arithmetic gives it (its reciprocal times γ), clamped at 1: a
             # factor of 1 leaves the weights as they are, so that multiply is skipped
             ratio = (np.float32(1.0) / np.float32(sigma.item())) * gamma
