@@ -37,8 +37,8 @@ from ndp_cli.tables import (
     LABEL_TARGETS,
 )
 
-# How a vehicle's label meets its neighbours: "pairs", one row per ordered pair fitted alone; "sum", the rows of
-# one ego sample summed (every neighbour's force at once)
+# How the loss meets a vehicle's neighbours (ndp_cli.learn.trainer): "pairs", the paper's, every label row a sample;
+# "sum", every ego sample (a row per neighbour) one, the network summed over its rows against its force
 NEIGHBOURS = ("pairs", "sum")
 LABEL_TABLE_NAMES = ("labels.parquet",)  # preferred names inside a label folder
 MIN_TRAIN_ROWS = 100

@@ -75,8 +75,14 @@ def fly_references(
             raise
         for c in clients:
             c.on_wait = server.serve
+    step = max(1, int(round(1.0 / (control_hz * dt))))  # frames per control period
+    frames = range(0, int(math.ceil(duration_s / dt)), step)
     frame = 0
     try:
+        # a reference with at_times(t) gives every control instant's at once (the instants k dt, as below), before
+        # any vehicle is armed
+        tables = [ref.at_times(np.arange(frames.start, frames.stop, step) * dt) if hasattr(ref, "at_times")
+                  else None for ref in references]
         for c in clients:
             c.connect(10.0)
             request_recording_streams(c)
@@ -85,11 +91,6 @@ def fly_references(
             c.set_body_rates([0.0, 0.0, 0.0], 0.0)
             c.start_offboard()
             c.arm()
-        step = max(1, int(round(1.0 / (control_hz * dt))))  # frames per control period
-        frames = range(0, int(math.ceil(duration_s / dt)), step)
-        # a reference with at_times(t) gives every control instant's at once (the instants k dt, as below)
-        tables = [ref.at_times(np.arange(frames.start, frames.stop, step) * dt) if hasattr(ref, "at_times")
-                  else None for ref in references]
         try:
             for j, k in enumerate(frames):
                 t = k * dt
