@@ -4,7 +4,7 @@ Usage::
 
     nice -n 10 .venv/bin/python benchmarks/air_family.py [--shapes formula trailing ...] [--seeds 1 2 3]
         [--rounds 3] [--campaign-s 300] [--out runs/air_family] [--field-bundle DIR] [--reuse] [--train-seeds 1 2]
-        [--inputs paper|air]
+        [--inputs paper|air|wake] [--wake-speed MPS]
 
 For every shape (``pipelines/air/<shape>.toml``; ``formula`` is the built-in air; ``bundle`` a model
 bundle's network as the field: ``--field-bundle DIR``, else the network the chain learned here in the
@@ -25,7 +25,9 @@ applied (> 0: early), with their ratio in the zone. ``--reuse`` keeps a shape an
 ``--out``. ``--train-seeds``: γ trained again from each of these seeds on the chain's labels (the chain's options)
 and NDP-NMPC flown with each, beside the chain's own network (seed 0): the spread of the training alone against
 the gaps the targets measure. ``--inputs air``: the network (the chain's and every training seed's) also takes
-the lower vehicle's own velocity (:data:`ndp_cli.tables.INPUT_SETS`). Ends with one ``air_family key=value ...`` line.
+the lower vehicle's own velocity (:data:`ndp_cli.tables.INPUT_SETS`); ``--inputs wake``: the paper's six with the
+horizontal position where the neighbour was when its wake left it (:mod:`ndp_cli.model.wake`; ``--wake-speed``:
+its speed, else chosen from the labels). Ends with one ``air_family key=value ...`` line.
 """
 
 from __future__ import annotations
@@ -74,8 +76,11 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="keep a shape and seed already scored in --out")
     ap.add_argument("--train-seeds", nargs="*", type=int, default=[],
                     help="training seeds besides the chain's (0) to fly NDP-NMPC with, on the same labels")
-    ap.add_argument("--inputs", choices=("paper", "air"), default="paper",
-                    help="the network's inputs: the paper's relative state, or with the ego's own velocity ('air')")
+    ap.add_argument("--inputs", choices=("paper", "air", "wake"), default="paper",
+                    help="the network's inputs: the paper's relative state, with the ego's own velocity ('air'), or "
+                         "the paper's with the position where the neighbour's wake left it ('wake')")
+    ap.add_argument("--wake-speed", type=float, default=None,
+                    help="the 'wake' inputs' sinking speed (m/s; default: chosen from the chain's labels)")
     args = ap.parse_args()
 
     from ndp_cli.pipeline.air import AirOptions, lockstep_plan, run_air_chain
@@ -90,7 +95,8 @@ def main() -> None:
             folder = args.out / shape / f"seed{seed}"
             record = folder / "result.json"
             kept = json.loads(record.read_text()) if args.reuse and record.is_file() else None
-            if kept is not None and kept.get("inputs", "paper") == args.inputs:
+            if (kept is not None and kept.get("inputs", "paper") == args.inputs
+                    and kept.get("wake_speed_mps") == args.wake_speed):
                 results[shape][seed] = kept
                 print(f"{shape} seed {seed}: kept from {record}", flush=True)
                 continue
@@ -104,11 +110,12 @@ def main() -> None:
             t0 = time.perf_counter()
             res = run_air_chain(AirOptions(out=folder, scenario=_scenario(shape, args.out, field_bundle), seed=seed,
                                            rounds=args.rounds, campaign_s=args.campaign_s, plan=plan,
-                                           train_seeds=tuple(args.train_seeds), inputs=args.inputs),
+                                           train_seeds=tuple(args.train_seeds), inputs=args.inputs,
+                                           wake_speed_mps=args.wake_speed),
                                 progress=lambda stage, msg, s=shape, k=seed: print(f"  [{s} {k}] {stage}: {msg}",
                                                                                   flush=True))
             doc = res.to_dict() | {"wall_s": time.perf_counter() - t0, "field_bundle": str(field_bundle or ""),
-                                   "inputs": args.inputs}
+                                   "inputs": args.inputs, "wake_speed_mps": args.wake_speed}
             record.write_text(json.dumps(doc, indent=1))
             results[shape][seed] = doc
             print(f"{shape} seed {seed}: done in {doc['wall_s']:.0f} s", flush=True)

@@ -1,4 +1,4 @@
-"""Offline: networks whose horizontal input is the neighbour's place dz / w ago, against the paper's, on held-out labels.
+"""Offline: networks given the neighbour's place dz / w ago as their horizontal input, against the paper's inputs.
 
     .venv/bin/ndp demo --scenario pipelines/air/narrow_jet.toml --out runs/nj --rounds 1   # a chain's labels
     .venv/bin/python benchmarks/wake_offset.py runs/nj/labels [--speeds 8 6 4] [--seeds 0 1 2]
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -28,20 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ndp_cli.learn.dataset import load_labels  # noqa: E402
 from ndp_cli.learn.schedules import FAST  # noqa: E402
 from ndp_cli.model.bundle import mlp_forward  # noqa: E402
+from ndp_cli.model.wake import wake_features  # noqa: E402
 
 GAMMA = 4.0
 FOCUS_WEIGHT = 10.0
-
-
-def wake_features(x9: np.ndarray, wake_speed_mps: float | None) -> np.ndarray:
-    """The paper's six inputs from the ``air`` nine (Δp, Δv, the ego's velocity), the horizontal Δp moved to the
-    neighbour's place max(Δz, 0) / w earlier (first order in its velocity); None: the paper's as they are."""
-    out = x9[:, :6].copy()
-    if wake_speed_mps is not None:
-        dz = np.clip(x9[:, 2], 0.0, None)
-        neighbour_v = x9[:, 6:8] + x9[:, 3:5]
-        out[:, 0:2] -= (dz / wake_speed_mps)[:, None] * neighbour_v
-    return out
 
 
 def _score(labels: str, wake_speed_mps: float | None, seed: int) -> dict:
@@ -51,8 +42,8 @@ def _score(labels: str, wake_speed_mps: float | None, seed: int) -> dict:
 
     torch.set_num_threads(1)
     data = load_labels(labels, inputs="air")
-    fitted = dataclasses.replace(data, x_train=wake_features(data.x_train, wake_speed_mps),
-                                 x_test=wake_features(data.x_test, wake_speed_mps))
+    w = math.inf if wake_speed_mps is None else wake_speed_mps  # inf: the paper's inputs
+    fitted = dataclasses.replace(data, x_train=wake_features(data.x_train, w), x_test=wake_features(data.x_test, w))
     result = train_network(fitted, GAMMA, FAST.replace(focus_weight=FOCUS_WEIGHT), seed=seed, device="cpu")
     err = mlp_forward(result.weights, fitted.x_test) - fitted.y_test
     x = data.x_test

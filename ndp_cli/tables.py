@@ -34,8 +34,11 @@ REL_VELOCITY = ("dvx_mps", "dvy_mps", "dvz_mps")  # neighbour - ego, world ENU
 DISTURBANCE_FORCE = ("fdx_n", "fdy_n", "fdz_n")  # on the ego vehicle, world ENU
 LABEL_FEATURES = REL_POSITION + REL_VELOCITY  # the paper's network inputs
 # The network's input sets: the paper's (neighbour - ego position and velocity) and "air", which adds the ego's
-# own velocity (world ENU, m/s), so the neighbour's velocity relative to still air (v_own + dv) is an input too
-INPUT_SETS = {"paper": LABEL_FEATURES, "air": LABEL_FEATURES + VELOCITY}
+# own velocity (world ENU, m/s), so the neighbour's velocity relative to still air (v_own + dv) is an input too, and
+# "wake", the same columns as "air" that the network sees as the paper's six with the horizontal dp moved to where
+# the neighbour was when its wake left it (ndp_cli.model.wake)
+INPUT_SETS = {"paper": LABEL_FEATURES, "air": LABEL_FEATURES + VELOCITY, "wake": LABEL_FEATURES + VELOCITY}
+OWN_VELOCITY_INPUT_SETS = ("air", "wake")  # the input sets whose raw inputs hold the ego's velocity
 LABEL_TARGETS = DISTURBANCE_FORCE
 LABEL_COLUMNS = ("t_s", "vehicle", "neighbor") + LABEL_FEATURES + LABEL_TARGETS + ("split",)  # a pair table
 LABEL_EGO_STATE = POSITION + VELOCITY  # the ego's own position and velocity, world ENU

@@ -27,7 +27,9 @@ def register(app: typer.Typer) -> None:
                                       "campaign and flights (default: the [demo] table's, else the built-in air; "
                                       "pipelines/air/ holds a family of downwash fields)."),
         inputs: str = typer.Option(None, "--inputs", help="The network's inputs: 'paper' (neighbour - ego position "
-                                   "and velocity) or 'air' (and the ego's own velocity; default: the [demo] "
+                                   "and velocity), 'air' (and the ego's own velocity) or 'wake' (the air columns as "
+                                   "the paper's six, the position where the neighbour's wake left it; default: the "
+                                   "[demo] "
                                    "table's train_inputs, else paper)."),
         deterministic: bool = deterministic_option(),
     ) -> None:

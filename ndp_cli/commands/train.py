@@ -127,7 +127,12 @@ def register(app: typer.Typer) -> None:
         inputs: str = typer.Option(
             "paper", "--inputs", help="The network's inputs: 'paper', neighbour - ego position and velocity (6); "
             "'air', those and the ego's own velocity (9, world ENU; the label table's vx_mps, vy_mps, vz_mps), so "
-            "the neighbour's velocity relative to still air is an input too."
+            "the neighbour's velocity relative to still air is an input too; 'wake', the same nine seen as the "
+            "paper's six with the horizontal position where the neighbour was when its wake left it (--wake-speed)."
+        ),
+        wake_speed: float = typer.Option(
+            None, "--wake-speed", help="The 'wake' inputs' sinking speed (m/s; default: chosen from the labels, the "
+            "least held-out F_z error of a nearest-neighbour regression in the interaction region)."
         ),
         keep: str = typer.Option(
             "best", "--keep", help="'best': keep the weights of the lowest validation loss (blocks of the train "
@@ -178,6 +183,7 @@ def register(app: typer.Typer) -> None:
             executor=executor, ray_address=ray_address, coverage_plan=str(plan) if plan is not None else None,
             neighbours=neighbours, deterministic=deterministic, gate_height_m=gate_height, gate_radius_m=gate_radius,
             weighting=weighting, envelope=envelope, input_scaling=input_scaling, inputs=inputs,
+            wake_speed_mps=wake_speed,
         )
 
         def on_done(g: float, row: dict | None, error: str | None) -> None:

@@ -46,4 +46,4 @@ def plan_features(plan: FlightPlan, egos: list[int], rate_hz: float = SAMPLE_RAT
 def check_model(plan: FlightPlan, bundle: Bundle, vehicle: Vehicle, egos: list[int]) -> ForceCheck:
     """The bundle's largest force at the plan's relative states and over its support; an implausible one raises
     :class:`~ndp_cli.errors.ArtifactError` naming the bundle (nothing is armed)."""
-    return check_forces(bundle, vehicle.weight_n, plan_features(plan, egos, own_velocity=bundle.input_set == "air"))
+    return check_forces(bundle, vehicle.weight_n, plan_features(plan, egos, own_velocity=bundle.needs_own_velocity))

@@ -2,7 +2,7 @@
 
 At node k (time ``t + k dt_pred``) the input of the network is
 ``[p_other,k - p_ego,k, v_other,k - v_ego,k]`` (world ENU) from each neighbour's
-shared predicted states and the ego's own predicted states, and for a bundle of the ``air`` inputs
+shared predicted states and the ego's own predicted states, and for a bundle of the ``air`` or ``wake`` inputs
 (:data:`ndp_cli.tables.INPUT_SETS`) the ego's own predicted velocity ``v_ego,k`` after them; the output is the
 force on the ego (N, world ENU). A neighbour counts at a node only where its
 horizontal distance is within the gating radius (the authors' gating, 1 m);
@@ -36,7 +36,7 @@ class DownwashPredictor:
         if list(outputs) != list(LABEL_TARGETS):
             raise ArtifactError(f"outputs {outputs}; expected {list(LABEL_TARGETS)}", path=bundle_path,
                                 field="outputs")
-        self.own_velocity = self.bundle.input_set == "air"  # the ego's velocity is an input too
+        self.own_velocity = self.bundle.needs_own_velocity  # the ego's velocity is an input too
         self.gating_radius_m = float(gating_radius_m)
         self.above_only = bool(above_only)
         self.min_height_m = float(min_height_m)
@@ -137,7 +137,8 @@ class DownwashPredictor:
         if self._layers32 is None:
             self._layers32 = [(np.ascontiguousarray(w.T, dtype=np.float32), np.asarray(b, dtype=np.float32))
                               for w, b in self.bundle.weights]
-        h = x.astype(np.float32)
+        z = self.bundle.network_features(x)
+        h = z.astype(np.float32)
         for wt, b in self._layers32[:-1]:
             h = h @ wt
             h += b
@@ -145,4 +146,4 @@ class DownwashPredictor:
         wt, b = self._layers32[-1]
         f = (h @ wt + b).astype(np.float64)
         envelope = self.bundle.envelope  # the bound the bundle states, as Bundle.predict applies it
-        return f if envelope is None else envelope.apply(x, f)
+        return f if envelope is None else envelope.apply(z, f)

@@ -46,7 +46,8 @@ MIN_TEST_ROWS = 20
 SPLIT_VALUES = ("train", "test")
 
 FEATURE_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s")
-INPUT_UNITS = {"paper": FEATURE_UNITS, "air": FEATURE_UNITS + ("m/s",) * 3}  # per input set (tables.INPUT_SETS)
+# per input set (tables.INPUT_SETS)
+INPUT_UNITS = {"paper": FEATURE_UNITS, "air": FEATURE_UNITS + ("m/s",) * 3, "wake": FEATURE_UNITS + ("m/s",) * 3}
 SIGMA_COLUMN = "fd_sigma_n"
 TARGET_UNITS = ("N", "N", "N")
 
@@ -57,7 +58,7 @@ class LabelData:
 
     path: Path  # the parquet file read (the first, when several were)
     sha256: str  # hash of that file's bytes (several files: of their hashes, in order)
-    x_train: np.ndarray  # (n_train, 6) features (9 with the "air" inputs)
+    x_train: np.ndarray  # (n_train, 6) features (9 with the "air" and "wake" inputs)
     y_train: np.ndarray  # (n_train, 3) force, N
     x_test: np.ndarray
     y_test: np.ndarray
@@ -265,9 +266,9 @@ def _read_checked(table_path: Path, features: tuple[str, ...] = LABEL_FEATURES) 
         )
     absent = [c for c in features if c not in columns]
     if absent:
-        raise InputDataError(f"missing column(s) {', '.join(absent)}; the 'air' inputs need the ego's velocity "
-                             f"({', '.join(features[len(LABEL_FEATURES):])}) in the label table", path=table_path,
-                             field=absent[0])
+        raise InputDataError(f"missing column(s) {', '.join(absent)}; the 'air' and 'wake' inputs need the ego's "
+                             f"velocity ({', '.join(features[len(LABEL_FEATURES):])}) in the label table",
+                             path=table_path, field=absent[0])
     paired = table["neighbor"].astype(str).to_numpy() != ""
     if not paired.any():
         raise InputDataError(

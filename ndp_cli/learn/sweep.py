@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -47,7 +48,8 @@ from ndp_cli.learn.dataset import (
 from ndp_cli.learn.figures import DEFAULT_HEIGHTS_M
 from ndp_cli.learn.schedules import FAST, Schedule
 from ndp_cli.learn.support import SupportOptions
-from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.model.wake import N_NETWORK_FEATURES, check_wake_speed, choose_wake_speed, wake_features
+from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS, OWN_VELOCITY_INPUT_SETS
 
 STAGE = "train"
 WEIGHTINGS = ("none", "uncertainty")
@@ -55,7 +57,8 @@ INPUT_SCALINGS = ("none", "data")
 # At these values (the training as it is without them) options stay out of the inputs hash: adding an option
 # leaves the hash of a run that does not use it as it was
 HASH_QUIET_DEFAULTS = {"neighbours": "pairs", "deterministic": False, "gate_height_m": None, "gate_radius_m": None,
-                       "envelope": True, "weighting": "none", "input_scaling": "none", "inputs": "paper"}
+                       "envelope": True, "weighting": "none", "input_scaling": "none", "inputs": "paper",
+                       "wake_speed_mps": None}
 METRICS_JSON = "metrics.json"
 FIGURE_PNG = "fz_maps.png"
 SWEEP_SCHEMA_VERSION = 1
@@ -105,7 +108,11 @@ class TrainOptions:
     input_scaling: str = "none"
     # The network's inputs (ndp_cli.tables.INPUT_SETS): "paper", neighbour - ego position and velocity; "air",
     # those and the ego's own velocity (world ENU), so the neighbour's velocity relative to still air is seen
+    # "wake": the air columns, seen as the paper's six with the horizontal dp where the neighbour was when its wake
+    # left it (ndp_cli.model.wake)
     inputs: str = "paper"
+    # The "wake" inputs' sinking speed (m/s); None: chosen from the labels (ndp_cli.model.wake.choose_wake_speed)
+    wake_speed_mps: float | None = None
 
     def __post_init__(self) -> None:
         if self.neighbours not in NEIGHBOURS:
@@ -114,6 +121,13 @@ class TrainOptions:
             raise NdpError(f"expected one of {list(WEIGHTINGS)}, got {self.weighting!r}", field="weighting")
         if self.inputs not in INPUT_SETS:
             raise NdpError(f"expected one of {list(INPUT_SETS)}, got {self.inputs!r}", field="inputs")
+        if self.wake_speed_mps is not None:
+            try:
+                check_wake_speed(self.wake_speed_mps)
+            except ValueError as exc:
+                raise NdpError(str(exc).partition(": ")[2], field="wake_speed_mps") from exc
+            if self.inputs != "wake":
+                raise NdpError(f"a wake speed is for the 'wake' inputs, not {self.inputs!r}", field="wake_speed_mps")
         if self.input_scaling not in INPUT_SCALINGS:
             raise NdpError(f"expected one of {list(INPUT_SCALINGS)}, got {self.input_scaling!r}",
                            field="input_scaling")
@@ -193,8 +207,9 @@ def plan_workers(n_gammas: int, workers: int | None, device: str) -> tuple[int, 
     return n, 1
 
 
-def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any], inputs: str = "paper") -> dict[str, Any]:
-    return {
+def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any], inputs: str = "paper",
+                 input_map: dict[str, Any] | None = None) -> dict[str, Any]:
+    return ({} if input_map is None else {"input_map": input_map}) | {
         "stage": "train",
         "tool": "ndp",
         "tool_version": __version__,
@@ -211,7 +226,7 @@ def _bundle_meta(data: LabelData, result: Any, row: dict[str, Any], inputs: str 
         "inputs": [{"name": n, "unit": u} for n, u in zip(INPUT_SETS[inputs], INPUT_UNITS[inputs], strict=True)],
         "outputs": [{"name": n, "unit": u} for n, u in zip(LABEL_TARGETS, TARGET_UNITS, strict=True)],
         "frames": "inputs neighbour - ego, world ENU" + (" (vx_mps, vy_mps, vz_mps: the ego's own velocity)"
-                                                        if inputs == "air" else "")
+                                                        if inputs in OWN_VELOCITY_INPUT_SETS else "")
                   + "; outputs disturbance force on the ego, world ENU",
         "labels": {"path": str(data.path), "sha256": data.sha256},
         "seed": result.seed,
@@ -239,9 +254,12 @@ def train_gamma(
         numerics.enable_deterministic()
         numerics.configure_torch()
     t0 = time.perf_counter()
-    spec = NetworkSpec(n_in=len(INPUT_SETS[options.inputs]), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
+    spec = NetworkSpec(n_in=network_width(options.inputs), hidden=tuple(options.hidden), n_out=len(LABEL_TARGETS))
     gate_train = gated_rows(data.x_train, options.gate_height_m, options.gate_radius_m)
     gate_test = gated_rows(data.x_test, options.gate_height_m, options.gate_radius_m)
+    input_map = None
+    if options.inputs == "wake":  # the network trains, and is scored and bounded, on its own six features
+        input_map, data = wake_input_map(data, options, gate_train)
     if not gate_train.any():
         raise NdpError(f"no train row has its neighbour inside the gate (above by more than {options.gate_height_m} m "
                        f"within {options.gate_radius_m} m)", field="gate_height_m")
@@ -314,7 +332,7 @@ def train_gamma(
         row["neighbours"] = "sum"
         row["split"]["ego_samples"] = {"train": int(data.group_train.max()) + 1 if len(data.group_train) else 0,
                                        "test": int(data.group_test.max()) + 1 if len(data.group_test) else 0}
-    meta = _bundle_meta(data, result, row, options.inputs)
+    meta = _bundle_meta(data, result, row, options.inputs, input_map)
     if envelope is not None:
         meta["envelope"] = envelope.to_dict()
     if options.gate_height_m is not None or options.gate_radius_m is not None:
@@ -327,6 +345,33 @@ def train_gamma(
     write_bundle(target, result.weights, meta, state_dict=result.state_dict)
     load_bundle(target)  # what was written reads back
     return row
+
+
+def network_width(inputs: str) -> int:
+    """The network's own input width for the input set ``inputs`` (the ``wake`` set's six features of nine)."""
+    return N_NETWORK_FEATURES if inputs == "wake" else len(INPUT_SETS[inputs])
+
+
+def wake_input_map(data: LabelData, options: TrainOptions, gate_train: np.ndarray) -> tuple[dict[str, Any],
+                                                                                          LabelData]:
+    """The ``wake`` bundle's ``input_map`` (its speed: the option, else chosen from the gated train rows with the
+    schedule's validation blocks held out) and ``data`` with its features as the network sees them."""
+    from ndp_cli.learn.trainer import validation_mask
+
+    if options.wake_speed_mps is not None:
+        speed, scores, how = float(options.wake_speed_mps), None, "given"
+    else:
+        x, fz = data.x_train[gate_train], data.y_train[gate_train, 2]
+        speed, scores = choose_wake_speed(x, fz, ~validation_mask(len(x), options.schedule))
+        how = ("chosen from the labels: the least held-out F_z error of a nearest-neighbour regression in the "
+               "interaction region (ndp_cli.model.wake.choose_wake_speed)")
+    spec = {"kind": "wake", "wake_speed_mps": speed if math.isfinite(speed) else None, "how": how,
+            "rule": "features: dp_xy - (max(dp_z, 0) / wake_speed_mps) (v_ego + dv)_xy, dp_z, dv (world ENU)"}
+    if scores is not None:
+        spec["heldout_fz_mse_n2"] = scores
+    fitted = dataclasses.replace(data, x_train=wake_features(data.x_train, speed),
+                                 x_test=wake_features(data.x_test, speed))
+    return spec, fitted
 
 
 def _complete_run(out: Path) -> bool:
@@ -525,7 +570,7 @@ def _metrics(data: LabelData, options: TrainOptions, seeds: tuple[int, ...], n_p
             ),
         },
         "schedule": dataclasses.asdict(options.schedule),
-        "network": {"sizes": [len(INPUT_SETS[options.inputs]), *options.hidden, len(LABEL_TARGETS)],
+        "network": {"sizes": [network_width(options.inputs), *options.hidden, len(LABEL_TARGETS)],
                     "activation": "relu"},
         "seeds": list(seeds),
         "device": options.device,

@@ -6,8 +6,10 @@ label data's hash, metrics) and ``model.pt`` (the torch state dict). The network
 maps raw inputs (neighbour - ego position m and velocity m/s, world ENU) to the
 raw disturbance force on the ego (N, world ENU): ReLU between layers, linear output. The inputs are one of
 :data:`ndp_cli.tables.INPUT_SETS`, as the meta's ``inputs`` name them: the paper's six, or ``air``, those and the
-ego's own velocity (m/s, world ENU); a bundle that names none is the paper's. :meth:`Bundle.features` builds a
-bundle's inputs from the relative state and the ego's velocity.
+ego's own velocity (m/s, world ENU); a bundle that names none is the paper's. A ``wake`` bundle (the meta's
+``input_map``, :mod:`ndp_cli.model.wake`) takes the ``air`` nine and its network sees six features made of them:
+:meth:`Bundle.network_features`; its envelope and training support are in those features.
+:meth:`Bundle.features` builds a bundle's inputs from the relative state and the ego's velocity.
 A bundle that states an ``envelope`` (:mod:`ndp_cli.model.envelope`: its training support, a fade
 beyond it and a bound on |F|) answers within it, in :meth:`Bundle.predict` and :meth:`Bundle.casadi`
 alike; :meth:`Bundle.predict_raw` is the bare network. Loading needs neither torch nor a GPU.
@@ -26,7 +28,8 @@ import numpy as np
 from ndp_cli.artifacts import atomic_path, json_text
 from ndp_cli.errors import ArtifactError
 from ndp_cli.model.envelope import Envelope, envelope_from_meta
-from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS
+from ndp_cli.model.wake import N_NETWORK_FEATURES, check_wake_speed, wake_features, wake_features_casadi
+from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS, OWN_VELOCITY_INPUT_SETS
 
 BUNDLE_SCHEMA_VERSION = 1
 MODEL_NPZ = "model.npz"
@@ -65,6 +68,7 @@ class Bundle:
         self._wt = [np.ascontiguousarray(w.T, dtype=np.float64) for w, _ in weights]
         self._b = [np.ascontiguousarray(b, dtype=np.float64) for _, b in weights]
         self._hidden = list(zip(self._wt[:-1], self._b[:-1], strict=True))
+        self.wake_speed_mps = wake_speed(meta)  # None: the raw inputs are the network's
 
     @property
     def gamma(self) -> float:
@@ -79,9 +83,27 @@ class Bundle:
         return input_names(self.meta)
 
     @property
+    def n_inputs(self) -> int:
+        """The number of raw inputs :meth:`predict` takes: the network's own width ``sizes[0]``, or for a ``wake``
+        bundle the nine its features are made of."""
+        return self.sizes[0] if self.wake_speed_mps is None else len(self.input_names)
+
+    @property
     def input_set(self) -> str:
         """The key of :data:`ndp_cli.tables.INPUT_SETS` whose columns are the inputs."""
+        if self.wake_speed_mps is not None:
+            return "wake"
         return next(k for k, v in INPUT_SETS.items() if v == self.input_names)
+
+    @property
+    def needs_own_velocity(self) -> bool:
+        """Whether the raw inputs hold the ego's own velocity after the relative state."""
+        return self.input_set in OWN_VELOCITY_INPUT_SETS
+
+    def network_features(self, x: np.ndarray) -> np.ndarray:
+        """The network's features (..., sizes[0]) from raw inputs ``x`` (..., n_inputs): themselves, or for a
+        ``wake`` bundle :func:`ndp_cli.model.wake.wake_features`."""
+        return x if self.wake_speed_mps is None else wake_features(x, self.wake_speed_mps)
 
     def features(self, relative: np.ndarray, own_velocity_mps: np.ndarray | None = None) -> np.ndarray:
         """The network's inputs (..., n_in) from the relative state ``relative`` (..., 6: neighbour - ego position m
@@ -89,7 +111,7 @@ class Bundle:
         rel = np.asarray(relative, dtype=np.float64)
         if rel.shape[-1] != len(LABEL_FEATURES):
             raise ValueError(f"expected relative states (..., {len(LABEL_FEATURES)}), got shape {rel.shape}")
-        n_own = self.sizes[0] - len(LABEL_FEATURES)
+        n_own = self.n_inputs - len(LABEL_FEATURES)
         if n_own == 0:
             return rel
         if own_velocity_mps is None:
@@ -101,14 +123,19 @@ class Bundle:
         """Force (N) for inputs ``x`` of shape (..., n_in) (:attr:`input_names`), within the bundle's envelope;
         e.g. a (21, 6) horizon gives (21, 3)."""
         h = x if (type(x) is np.ndarray and x.dtype == np.float64) else np.asarray(x, dtype=np.float64)
-        if h.shape[-1] != self.sizes[0]:
-            raise ValueError(f"{self.path}: expected inputs (..., {self.sizes[0]}) ({', '.join(self.input_names)}), "
+        if h.shape[-1] != self.n_inputs:
+            raise ValueError(f"{self.path}: expected inputs (..., {self.n_inputs}) ({', '.join(self.input_names)}), "
                              f"got shape {h.shape}")
-        f = self.predict_raw(h)
-        return f if self.envelope is None else self.envelope.apply(h, f)
+        return self.predict_features(self.network_features(h))
+
+    def predict_features(self, z: np.ndarray) -> np.ndarray:
+        """Force (N) for the network's own features ``z`` (..., sizes[0]; :meth:`network_features`), within the
+        envelope (stated in those features)."""
+        f = self.predict_raw(z)
+        return f if self.envelope is None else self.envelope.apply(z, f)
 
     def predict_raw(self, x: np.ndarray) -> np.ndarray:
-        """The bare network's force (N) for inputs ``x`` (..., n_in), with no envelope."""
+        """The bare network's force (N) for its features ``x`` (..., sizes[0]), with no envelope."""
         h = x if (type(x) is np.ndarray and x.dtype == np.float64) else np.asarray(x, dtype=np.float64)
         for wt, b in self._hidden:
             h = h @ wt
@@ -121,9 +148,11 @@ class Bundle:
         velocity is the NMPC's state), within the bundle's envelope as :meth:`predict`: a (3, n) expression."""
         import casadi as ca
 
-        if x.shape[0] != self.sizes[0]:
-            raise ValueError(f"{self.path}: expected inputs ({self.sizes[0]}, n), got {x.shape}")
+        if x.shape[0] != self.n_inputs:
+            raise ValueError(f"{self.path}: expected inputs ({self.n_inputs}, n), got {x.shape}")
         n_cols = x.shape[1]
+        if self.wake_speed_mps is not None:
+            x = wake_features_casadi(x, self.wake_speed_mps)
         h = x
         for i, (w, b) in enumerate(self.weights):
             h = ca.mtimes(ca.DM(w), h) + ca.repmat(ca.DM(b), 1, n_cols)
@@ -141,7 +170,7 @@ class Bundle:
 
         if symbolic not in ("SX", "MX"):
             raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}")
-        x = getattr(ca, symbolic).sym("x", self.sizes[0], n_points)
+        x = getattr(ca, symbolic).sym("x", self.n_inputs, n_points)
         return ca.Function(name, [x], [self.casadi(x)], ["features"], ["force_n"])
 
 
@@ -229,12 +258,21 @@ def load_bundle(path: str | Path) -> Bundle:
         sets = "; ".join(f"{k}: {list(v)}" for k, v in INPUT_SETS.items())
         raise ArtifactError(f"inputs {list(names)}; expected one of the input sets ({sets})", path=meta_path,
                             field="inputs")
-    if sizes[0] != len(names) or sizes[-1] != len(LABEL_TARGETS):
+    try:
+        wake = wake_speed(meta)
+    except ValueError as exc:
+        raise ArtifactError(str(exc), path=meta_path, field="input_map") from exc
+    if wake is not None and names != INPUT_SETS["wake"]:
+        raise ArtifactError(f"a wake input map over inputs {list(names)}; expected {list(INPUT_SETS['wake'])}",
+                            path=meta_path, field="inputs")
+    width = N_NETWORK_FEATURES if wake is not None else len(names)
+    if sizes[0] != width or sizes[-1] != len(LABEL_TARGETS):
         last = len(weights) - 1
         raise ArtifactError(
-            f"the network maps {sizes[0]} inputs to {sizes[-1]} outputs; expected {len(names)} features "
-            f"({', '.join(names)}) to {len(LABEL_TARGETS)} force components ({', '.join(LABEL_TARGETS)})",
-            path=npz_path, field="W0" if sizes[0] != len(names) else f"W{last}")
+            f"the network maps {sizes[0]} inputs to {sizes[-1]} outputs; expected {width} features "
+            f"({', '.join(names) if wake is None else 'the wake features of ' + ', '.join(names)}) to "
+            f"{len(LABEL_TARGETS)} force components ({', '.join(LABEL_TARGETS)})",
+            path=npz_path, field="W0" if sizes[0] != width else f"W{last}")
     if gamma > 0:
         # Trained on scaled inputs, γ bounds the first layer in those units: W0 diag(std) (the folded scaling)
         std = _input_std(meta, sizes[0], meta_path)
@@ -252,7 +290,7 @@ def load_bundle(path: str | Path) -> Bundle:
         if isinstance(envelope, str):
             field, _, why = envelope.partition(": ")
             raise ArtifactError(why, path=meta_path, field=field)
-    for key, width in (("inputs", sizes[0]), ("outputs", sizes[-1])):
+    for key, width in (("inputs", len(names)), ("outputs", sizes[-1])):
         if key not in meta:
             continue
         cols = meta[key]
@@ -273,6 +311,20 @@ def input_names(meta: dict[str, Any]) -> tuple[str, ...]:
     if not isinstance(cols, list) or not cols:
         return LABEL_FEATURES
     return tuple(c.get("name") if isinstance(c, dict) else None for c in cols)
+
+
+def wake_speed(meta: dict[str, Any]) -> float | None:
+    """The wake speed (m/s) of a ``wake`` bundle's ``input_map`` (its ``wake_speed_mps``; null: inf, no shift), or
+    None (no map: the raw inputs are the network's); ``ValueError`` for a map of another kind or a speed that is
+    not finite and > 0."""
+    spec = meta.get("input_map")
+    if spec is None:
+        return None
+    if not isinstance(spec, dict) or spec.get("kind") != "wake":
+        raise ValueError(f"input_map: expected {{\"kind\": \"wake\", \"wake_speed_mps\": ...}}, got {spec!r}")
+    if spec.get("wake_speed_mps", 0) is None:
+        return math.inf
+    return check_wake_speed(spec.get("wake_speed_mps"), "input_map.wake_speed_mps")
 
 
 def load_field_bundle(path: str | Path) -> Bundle:
@@ -354,16 +406,19 @@ def support_box(bundle: Bundle) -> tuple[np.ndarray, np.ndarray] | None:
 
 def check_forces(bundle: Bundle, weight_n: float, plan_features: np.ndarray | None = None,
                  fraction: float = MAX_FORCE_WEIGHT_FRACTION) -> ForceCheck:
-    """The bundle's largest |F| over a grid of its training support's box and at ``plan_features`` (n, n_in).
+    """The bundle's largest |F| over a grid of its training support's box and at ``plan_features`` (n, n_inputs; the
+    raw inputs), both in the network's own features (where the support box and the ``at_features`` are).
 
     Without a recorded support the box is the one the plan's features span. Refused, an
     :class:`~ndp_cli.errors.ArtifactError` naming the bundle's ``model.npz``: a force that is not finite, or
     one above ``fraction`` of ``weight_n`` (the vehicle's weight).
     """
-    width = bundle.sizes[0]
-    plan = np.zeros((0, width)) if plan_features is None else np.asarray(plan_features, float)
-    if plan.ndim != 2 or plan.shape[1] != width:
-        raise ValueError(f"expected the plan's inputs (n, {width}) for {bundle.path}, got shape {plan.shape}")
+    width = bundle.sizes[0]  # the grid and the box are in the network's own features
+    plan = np.zeros((0, bundle.n_inputs)) if plan_features is None else np.asarray(plan_features, float)
+    if plan.ndim != 2 or plan.shape[1] != bundle.n_inputs:
+        raise ValueError(f"expected the plan's inputs (n, {bundle.n_inputs}) for {bundle.path}, got shape "
+                         f"{plan.shape}")
+    plan = bundle.network_features(plan)
     recorded = support_box(bundle)
     box = recorded if recorded is not None or not len(plan) else (plan.min(axis=0), plan.max(axis=0))
     parts, names = [], []
@@ -381,7 +436,7 @@ def check_forces(bundle: Bundle, weight_n: float, plan_features: np.ndarray | No
     n_points = 0
     for x, name in zip(parts, names, strict=True):
         with np.errstate(over="ignore", invalid="ignore"):
-            force = np.linalg.norm(bundle.predict(x), axis=1)
+            force = np.linalg.norm(bundle.predict_features(x), axis=1)
         n_points += len(x)
         bad = ~np.isfinite(force)
         k = int(np.argmax(bad)) if bad.any() else int(np.argmax(force))

@@ -9,6 +9,7 @@ controller gave its NMPC against the downwash the SITL applied in the same fligh
 Nothing the chain learns or flies with reads the truth; the oracle is the scoring device. With
 ``train_seeds`` the flown γ is trained again from each seed on the chain's labels and flown as NDP-NMPC
 (:func:`_seed_run`): the spread of the training draw beside the chain's one network.
+:func:`retrained_runs` does the same later on a chain already run, with other training options.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class AirOptions:
     # and NDP-NMPC flown with it, to set the chain's one draw beside the spread of the training alone
     train_seeds: tuple[int, ...] = ()
     inputs: str = "paper"  # the network's input set (ndp_cli.tables.INPUT_SETS), the chain's and the seeds' alike
+    wake_speed_mps: float | None = None  # the "wake" inputs' speed (m/s); None: chosen from the labels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +137,7 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
                                   rounds=options.rounds, campaign_s=options.campaign_s, gammas=options.gammas,
                                   fly_gamma=options.gammas[0], controllers=options.controllers,
                                   augmented_controllers=(), fly_workers=1, plan=options.plan,
-                                  train_inputs=options.inputs)
+                                  train_inputs=options.inputs, train_wake_speed_mps=options.wake_speed_mps)
     tapes: dict[str, _TruthTape] = {}
 
     def observe(folder: str) -> dict[str, Any]:
@@ -177,8 +179,30 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
                      (demo.diagnosis or {}).get("verdict"), dict(demo.stage_wall_s), spread)
 
 
+def retrained_runs(options: AirOptions, lower: str, tag: str,
+                   progress: Callable[[str, str], None] | None = None) -> dict[int, dict[str, Any]]:
+    """:func:`_seed_run` for each of ``options.train_seeds`` on the chain that :func:`run_air_chain` already ran in
+    ``options.out`` (its labels, plan and flight seed), trained with ``options.inputs`` and
+    ``options.wake_speed_mps``; the folders carry ``tag`` (``train_<tag>seed<N>``), beside the chain's own."""
+    from ndp_cli.model.vehicle import load_vehicle
+    from ndp_cli.plan.files import load_plan
+    from ndp_cli.sim.mean_field import MeanField
+    from ndp_cli.sim.scenario import load_scenario
+
+    say = progress or (lambda stage, msg: None)
+    demo_opts = load_demo_options(options.config, out=Path(options.out) / "chain", scenario=options.scenario,
+                                  seed=options.seed, rounds=options.rounds, campaign_s=options.campaign_s,
+                                  gammas=options.gammas, fly_gamma=options.gammas[0], controllers=options.controllers,
+                                  augmented_controllers=(), fly_workers=1, plan=options.plan,
+                                  train_inputs=options.inputs, train_wake_speed_mps=options.wake_speed_mps)
+    plan = load_plan(demo_opts.plan)
+    field = MeanField(load_scenario(options.scenario), load_vehicle())
+    index = [v.name for v in plan.vehicles].index(lower)
+    return {k: _seed_run(k, options, demo_opts, plan, field, lower, index, say, tag) for k in options.train_seeds}
+
+
 def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str, index: int,
-              say: Callable[[str, str], None]) -> dict[str, Any]:
+              say: Callable[[str, str], None], tag: str = "") -> dict[str, Any]:
     """The flown γ trained from ``seed`` on the chain's labels with the chain's training options, and NDP-NMPC
     flown with it (the chain's rounds and flight seed): its z RMSE, prediction timing and plan-state fidelity."""
     from ndp_cli.errors import NdpError
@@ -191,12 +215,13 @@ def _seed_run(seed: int, options: AirOptions, demo_opts, plan, field, lower: str
     out = Path(options.out)
     gamma = options.gammas[0]
     say(f"train seed {seed}", "start")
-    run_sweep(out / "chain" / "labels", out / f"train_seed{seed}",
+    run_sweep(out / "chain" / "labels", out / f"train_{tag}seed{seed}",
               TrainOptions(gammas=(gamma,), schedule=FAST.replace(focus_weight=demo_opts.train_focus_weight),
-                           coverage_plan=str(demo_opts.plan), seed=seed, inputs=options.inputs), overwrite=True)
-    model = out / f"train_seed{seed}" / bundle_name(gamma)
+                           coverage_plan=str(demo_opts.plan), seed=seed, inputs=options.inputs,
+                           wake_speed_mps=options.wake_speed_mps), overwrite=True)
+    model = out / f"train_{tag}seed{seed}" / bundle_name(gamma)
     tape = _TruthTape()
-    res = fly(demo_opts.plan, out / f"fly_ndp-nmpc_seed{seed}",
+    res = fly(demo_opts.plan, out / f"fly_ndp-nmpc_{tag}seed{seed}",
               FlyOptions(controller="ndp-nmpc", model=model, rounds=options.rounds, seed=options.seed,
                          scenario=options.scenario),
               session_hook=tape.session_hook, on_step=tape.on_step, overwrite=True)

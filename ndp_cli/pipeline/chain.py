@@ -40,6 +40,7 @@ class ChainOptions:
     neighbours: str | None = None  # the training loss (None: the training's default)
     train_focus_weight: float = 10.0
     train_inputs: str = "paper"  # the network's input set (ndp_cli.tables.INPUT_SETS)
+    train_wake_speed_mps: float | None = None  # the "wake" inputs' speed (m/s); None: chosen from the labels
     rounds: int = 3
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
     augmented_controllers: tuple[str, ...] = ()  # flown again with the diagnosis's augmented model
@@ -202,7 +203,8 @@ def run_chain(out: Path, options: ChainOptions, progress: Callable[[str, str], N
             out / "labels", out / "train",
             TrainOptions(gammas=tuple(options.gammas),
                          schedule=FAST.replace(focus_weight=options.train_focus_weight),
-                         coverage_plan=str(options.plan), inputs=options.train_inputs, **loss),
+                         coverage_plan=str(options.plan), inputs=options.train_inputs,
+                         wake_speed_mps=options.train_wake_speed_mps, **loss),
             on_done=lambda g, row, err: say("train", f"γ = {g:g} {'failed: ' + err if err else 'done'}")))
         if not (model / "model.npz").is_file():
             reasons = "; ".join(f"γ={f['gamma']}: {f['error']}" for f in sweep.failures) or "no bundle written"

@@ -27,6 +27,7 @@ from typing import Any
 from ndp_cli.artifacts import write_json_atomic
 from ndp_cli.errors import InputDataError
 from ndp_cli.model.tomlio import read_toml
+from ndp_cli.model.wake import check_wake_speed
 from ndp_cli.pipeline.folder import kept_until_done
 from ndp_cli.tables import INPUT_SETS
 
@@ -57,9 +58,11 @@ class DemoOptions:
     # Training: minibatches draw the rows in the interaction region (neighbour above, within 1 m
     # horizontally) this many times as often as the rest (``Schedule.focus_weight``; 1: plain shuffling).
     train_focus_weight: float = 10.0
-    # The network's inputs (ndp_cli.tables.INPUT_SETS): "paper" (neighbour - ego position and velocity) or "air"
-    # (and the ego's own velocity, world ENU)
+    # The network's inputs (ndp_cli.tables.INPUT_SETS): "paper" (neighbour - ego position and velocity), "air"
+    # (and the ego's own velocity, world ENU) or "wake" (those columns as the paper's six, the horizontal position
+    # where the neighbour was when its wake left it; its speed chosen from the labels)
     train_inputs: str = "paper"
+    train_wake_speed_mps: float | None = None  # the "wake" inputs' sinking speed (m/s); None: chosen from the labels
     controllers: tuple[str, ...] = FLOWN  # flown in this order; nmpc and ndp-nmpc always among them
     fly_workers: int = 1  # >1: each controller's rounds as parallel tasks on the local executor
     # The flights that need no model beside the campaign, diagnosis and training on a background process pool,
@@ -82,6 +85,14 @@ class DemoOptions:
         if self.train_inputs not in INPUT_SETS:
             raise InputDataError(f"expected one of {list(INPUT_SETS)}, got {self.train_inputs!r}",
                                  field="train_inputs")
+        if self.train_wake_speed_mps is not None:
+            if self.train_inputs != "wake":
+                raise InputDataError(f"a wake speed is for train_inputs = 'wake', not {self.train_inputs!r}",
+                                     field="train_wake_speed_mps")
+            try:
+                check_wake_speed(self.train_wake_speed_mps)
+            except ValueError as exc:
+                raise InputDataError(str(exc).partition(": ")[2], field="train_wake_speed_mps") from exc
         if self.campaign_style not in ("cover", "paper"):
             raise InputDataError(f"expected 'cover' or 'paper', got {self.campaign_style!r}", field="campaign_style")
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -171,7 +182,7 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         campaign_style=options.campaign_style, scenario=options.scenario, diagnose=options.diagnose,
         label_zero_phase=options.label_zero_phase, label_tau_s=options.label_tau_s, gammas=tuple(options.gammas),
         fly_gamma=options.fly_gamma, train_focus_weight=options.train_focus_weight,
-        train_inputs=options.train_inputs, rounds=options.rounds,
+        train_inputs=options.train_inputs, train_wake_speed_mps=options.train_wake_speed_mps, rounds=options.rounds,
         fly_workers=options.fly_workers, augmented_controllers=options.augmented_controllers,
         overlap=options.overlap),
         progress, campaign_progress, observe)
@@ -204,7 +215,8 @@ def _run_stages(out: Path, options: DemoOptions, progress: Callable[[str, str], 
         "plan": str(options.plan), "report": str(chain.report.html), "label_zero_phase": options.label_zero_phase,
         "label_tau_s": options.label_tau_s, "train_focus_weight": options.train_focus_weight,
         "fly_workers": options.fly_workers, "diagnosis": diagnosis_doc, "air": air,
-    } | ({} if options.train_inputs == "paper" else {"train_inputs": options.train_inputs}))
+    } | ({} if options.train_inputs == "paper" else {"train_inputs": options.train_inputs})
+      | ({} if options.train_wake_speed_mps is None else {"train_wake_speed_mps": options.train_wake_speed_mps}))
     return DemoResult(out, comparison, chain.report.html, walls, summaries, coverage, comparisons, diagnosis_doc)
 
 
