@@ -8,8 +8,9 @@ velocity; :data:`ndp_cli.tables.INPUT_SETS`). A neighbour at rest gives the pape
 speed only matters where the pair moves.
 
 The speed is chosen from the labels (:func:`choose_wake_speed`): of :data:`WAKE_SPEED_CANDIDATES_MPS` the one whose
-nearest-neighbour regression of the interaction region's F_z on the six features has the least held-out error.
-Nothing of the simulator's air is read.
+shifted relative position alone best predicts the interaction region's F_z on held-out rows (a nearest-neighbour
+regression): where the wake is carried by the air, the force is a function of where the neighbour was, and the
+network, which pools its relative velocities, needs it to be. Nothing of the simulator's air is read.
 """
 
 from __future__ import annotations
@@ -24,12 +25,10 @@ N_NETWORK_FEATURES = 6  # Δp (shifted horizontally), Δv
 # A small quadrotor's hover induced velocity is 4-10 m/s (momentum theory, v_h = sqrt(T / (2 rho A))), and a round
 # jet slows below its rotor, so the mean over 0.3-1 m falls below v_h.
 WAKE_SPEED_CANDIDATES_MPS = (math.inf, 10.0, 8.0, 6.0, 4.0, 3.0)
-# The interaction region whose held-out F_z picks the speed: the neighbour above by 0.2-1.0 m within 0.4 m
-CHOICE_DZ_M = (0.2, 1.0)
+# The interaction region whose held-out F_z picks the speed: the neighbour above by 0.3-0.9 m within 0.4 m
+CHOICE_DZ_M = (0.3, 0.9)
 CHOICE_RADIUS_M = 0.4
-CHOICE_K = 12  # neighbours of the regression
-# Feature scales of the regression's distance (m for Δp, m/s for Δv), as the focus weights' units
-CHOICE_SCALE = np.array([0.1, 0.1, 0.1, 0.25, 0.25, 0.25])
+CHOICE_K = 30  # neighbours of the regression, in the (shifted) relative position alone (m)
 
 
 def check_wake_speed(wake_speed_mps: Any, where: str = "wake_speed_mps") -> float:
@@ -68,8 +67,9 @@ def choose_wake_speed(x_train: np.ndarray, fz_train: np.ndarray, fit: np.ndarray
 
     ``x_train`` (n, 9) raw inputs, ``fz_train`` (n,) their vertical force (N), ``fit`` (n,) bool: the rows a
     regression is fitted on (the rest are held out). The regression is the mean F_z of the ``CHOICE_K`` nearest fit
-    rows in the scaled features; both sets are restricted to the interaction region. Ties keep the earlier (faster)
-    candidate, so a field that does not depend on the pair's motion keeps the paper's inputs.
+    rows in the shifted relative position (Δp_h', Δz); both sets are restricted to the interaction region. Ties
+    keep the earlier (faster) candidate, so a field that does not depend on the pair's motion keeps the paper's
+    inputs.
     """
     from scipy.spatial import cKDTree
 
@@ -84,7 +84,7 @@ def choose_wake_speed(x_train: np.ndarray, fz_train: np.ndarray, fit: np.ndarray
         return math.inf, scores
     best, best_mse = math.inf, math.inf
     for w in candidates:
-        z = wake_features(x_train, w) / CHOICE_SCALE
+        z = wake_features(x_train, w)[:, 0:3]
         _, idx = cKDTree(z[on]).query(z[off], k=CHOICE_K)
         mse = float(np.mean((fz_train[on][idx].mean(axis=1) - fz_train[off]) ** 2))
         scores["inf" if math.isinf(w) else f"{w:g}"] = mse
