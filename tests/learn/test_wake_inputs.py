@@ -194,3 +194,26 @@ def test_a_given_wake_speed_is_the_bundles(wake_labels, tmp_path):
     b = load_bundle(tmp_path / "t" / "gamma_4")
     assert b.wake_speed_mps == 4.5 and b.meta["input_map"]["how"] == "given"
     assert resolve_label_table(wake_labels).is_file()
+
+
+def test_ndp_train_and_the_demo_take_a_wake_speed_and_refuse_a_bad_one(wake_labels, tmp_path):
+    from typer.testing import CliRunner
+
+    from ndp_cli.cli import app
+    from ndp_cli.errors import InputDataError
+    from ndp_cli.pipeline.demo import DemoOptions
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["train", str(wake_labels), "--out", str(tmp_path / "t"), "--gamma", "4", "--steps",
+                              "50", "--hidden", "8,8", "--inputs", "wake", "--wake-speed", "7", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert load_bundle(tmp_path / "t" / "gamma_4").wake_speed_mps == 7.0
+    res = runner.invoke(app, ["train", str(wake_labels), "--out", str(tmp_path / "u"), "--inputs", "wake",
+                              "--wake-speed", "-2"])
+    assert res.exit_code != 0 and "wake_speed_mps" in res.output and "-2" in res.output
+    assert not (tmp_path / "u").exists()
+    with pytest.raises(InputDataError, match="train_inputs = 'wake'"):
+        DemoOptions(train_wake_speed_mps=6.0)
+    with pytest.raises(InputDataError, match="field 'train_wake_speed_mps'"):
+        DemoOptions(train_inputs="wake", train_wake_speed_mps=0.0)
+    assert DemoOptions(train_inputs="wake", train_wake_speed_mps=6.0).train_wake_speed_mps == 6.0
