@@ -21,7 +21,7 @@ Training keeps the schedule's last weights (``--keep last``): the validation los
 flights is flat within its noise from the first epochs on, so its minimum picks an early, shrunk network.
 
 Run: .venv/bin/python benchmarks/real_flights.py [--quick] [--work DIR] [--data DIR] [--gamma G] [--steps N]
-[--keep best|last] [--input-scaling none|data] [--label-tau S]
+[--keep best|last] [--input-scaling none|data] [--label-tau S] [--inputs paper|wake] [--wake-speed MPS]
 Last line: ``real_flights lofo_skill_z_min=... lofo_skill_z_median=... lofo_under_err_max=... loco_skill_z_a=...
 loco_skill_z_b=... label_pwm_err_max=... flights=6``
 """
@@ -124,7 +124,6 @@ def held_out(bundle_dir: Path, label_dirs: list[Path]) -> dict:
     """The bundle on held-out label tables: skill per axis over each flight's ego samples, and under each neighbour."""
     from ndp_cli.learn.dataset import gated_rows
     from ndp_cli.model.bundle import load_bundle
-    from ndp_cli.tables import LABEL_FEATURES
 
     bundle = load_bundle(bundle_dir)
     gate = bundle.meta.get("gate", {})
@@ -132,7 +131,7 @@ def held_out(bundle_dir: Path, label_dirs: list[Path]) -> dict:
     for d in label_dirs:
         t = pd.read_parquet(d / "labels.parquet")
         t = t[t["neighbor"] != ""].reset_index(drop=True)
-        x = t[list(LABEL_FEATURES)].to_numpy(float)
+        x = t[list(bundle.input_names)].to_numpy(float)  # the paper's features, or those and the ego's velocity
         inside = gated_rows(x, gate.get("min_height_m"), gate.get("radius_m"))
         p = bundle.predict(x) * inside[:, None]
         t = t.assign(px=p[:, 0], py=p[:, 1], pz=p[:, 2])
@@ -158,6 +157,10 @@ def main() -> None:
     ap.add_argument("--keep", default="last", choices=("best", "last"),
                     help="which weights training keeps (default: the schedule's last; see the README)")
     ap.add_argument("--input-scaling", default="none", choices=("none", "data"))
+    ap.add_argument("--inputs", default="paper", choices=("paper", "wake"),
+                    help="the network's inputs: the paper's, or 'wake' (the neighbour's place when its wake left it)")
+    ap.add_argument("--wake-speed", type=float, default=None,
+                    help="the wake inputs' sinking speed (m/s; default: chosen from the training labels)")
     ap.add_argument("--label-tau", type=float, default=None,
                     help="the labels' differentiator time constant (s; default: ndp label's, 10 sample periods)")
     args = ap.parse_args()
@@ -204,7 +207,8 @@ def run(args: argparse.Namespace, work: Path, steps: int) -> None:
     options = TrainOptions(
         gammas=(args.gamma,), schedule=FAST.replace(min_steps=steps, max_steps=steps, keep=args.keep), workers=1,
         device="cpu", hidden=tuple(int(v) for v in args.hidden.split(",")), neighbours="sum",
-        gate_height_m=GATE_HEIGHT_M, weighting="uncertainty", input_scaling=args.input_scaling)
+        gate_height_m=GATE_HEIGHT_M, weighting="uncertainty", input_scaling=args.input_scaling, inputs=args.inputs,
+        wake_speed_mps=args.wake_speed)
     bundle = bundle_name(args.gamma)
     label_dirs = {name: work / name / "labels" for name in logs}
     t0 = time.perf_counter()
@@ -233,14 +237,13 @@ def pooled_skill(bundle_dir: Path, label_dirs: list[Path]) -> float:
     per = []
     from ndp_cli.learn.dataset import gated_rows
     from ndp_cli.model.bundle import load_bundle
-    from ndp_cli.tables import LABEL_FEATURES
 
     bundle = load_bundle(bundle_dir)
     gate = bundle.meta.get("gate", {})
     for k, d in enumerate(label_dirs):
         t = pd.read_parquet(d / "labels.parquet")
         t = t[t["neighbor"] != ""]
-        x = t[list(LABEL_FEATURES)].to_numpy(float)
+        x = t[list(bundle.input_names)].to_numpy(float)  # the paper's features, or those and the ego's velocity
         t = t.assign(pz=bundle.predict(x)[:, 2] * gated_rows(x, gate.get("min_height_m"), gate.get("radius_m")),
                      _k=k)
         per.append(t.groupby(["_k", "vehicle", "t_s"]).agg(fz=("fdz_n", "first"), pz=("pz", "sum")))

@@ -47,7 +47,8 @@ def main() -> None:
             for speed in ["paper", *args.speeds]:
                 inputs = "paper" if speed == "paper" else "wake"
                 wake = None if speed in ("paper", "auto") else float(speed)
-                options = AirOptions(out=folder, scenario=_scenario(shape, args.out, None), seed=seed,
+                field = Path(record["field_bundle"]) if record.get("field_bundle") else None  # the bundle shape's
+                options = AirOptions(out=folder, scenario=_scenario(shape, args.out, field), seed=seed,
                                      rounds=len(record["z_rounds_m"]["nmpc"]), plan=args.out / "paper_experiment.toml",
                                      train_seeds=tuple(args.train_seeds), inputs=inputs, wake_speed_mps=wake)
                 runs = retrained_runs(options, record["lower"], tag=f"{inputs}{'' if inputs == 'paper' else speed}_")
