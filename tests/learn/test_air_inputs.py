@@ -13,9 +13,10 @@ from ndp_cli.fly.bus_records import SharedPlan
 from ndp_cli.fly.predict import DownwashPredictor
 from ndp_cli.learn.dataset import load_labels, resolve_label_table
 from ndp_cli.learn.schedules import FAST
-from ndp_cli.learn.sweep import TrainOptions, run_sweep
+from ndp_cli.learn.sweep import TrainOptions
 from ndp_cli.model.bundle import check_forces, load_bundle, write_bundle
 from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS, VELOCITY
+from tests.learn.conftest import train_one_bundle
 
 SHORT = FAST.replace(min_steps=300, max_steps=300)
 AIR = INPUT_SETS["air"]
@@ -37,10 +38,7 @@ def air_labels(small_labels, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def air_bundle(air_labels, tmp_path_factory):
-    out = tmp_path_factory.mktemp("air_train") / "t"
-    run_sweep(air_labels, out, TrainOptions(gammas=(4.0,), schedule=SHORT, workers=1, hidden=(32, 32),
-                                            inputs="air"))
-    return load_bundle(out / "gamma_4")
+    return train_one_bundle(air_labels, tmp_path_factory.mktemp("air_train"), "air")
 
 
 def test_training_on_the_air_inputs_writes_a_nine_input_bundle_that_states_them(air_bundle, air_labels):

@@ -19,6 +19,7 @@ from ndp_cli.learn.sweep import TrainOptions, run_sweep
 from ndp_cli.model.bundle import check_forces, load_bundle, mlp_forward, write_bundle
 from ndp_cli.model.wake import choose_wake_speed, wake_features, wake_features_casadi
 from ndp_cli.tables import INPUT_SETS, VELOCITY
+from tests.learn.conftest import train_one_bundle
 
 SHORT = FAST.replace(min_steps=300, max_steps=300)
 
@@ -97,10 +98,7 @@ def wake_labels(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def wake_bundle(wake_labels, tmp_path_factory):
-    out = tmp_path_factory.mktemp("wake_train") / "t"
-    run_sweep(wake_labels, out, TrainOptions(gammas=(4.0,), schedule=SHORT, workers=1, hidden=(32, 32),
-                                             inputs="wake"))
-    return load_bundle(out / "gamma_4")
+    return train_one_bundle(wake_labels, tmp_path_factory.mktemp("wake_train"), "wake")
 
 
 def test_training_on_the_wake_inputs_writes_a_six_feature_network_over_nine_inputs(wake_bundle):
