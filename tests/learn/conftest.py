@@ -19,3 +19,10 @@ def train_one_bundle(labels, folder, inputs: str):
     run_sweep(labels, folder / "t", TrainOptions(gammas=(4.0,), schedule=short, workers=1, hidden=(32, 32),
                                                  inputs=inputs))
     return load_bundle(folder / "t" / "gamma_4")
+
+
+def write_label_table(table, folder):
+    """``table`` as ``folder/labels.parquet``; its path."""
+    path = folder / "labels.parquet"
+    table.to_parquet(path)
+    return path

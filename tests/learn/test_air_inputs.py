@@ -16,7 +16,7 @@ from ndp_cli.learn.schedules import FAST
 from ndp_cli.learn.sweep import TrainOptions
 from ndp_cli.model.bundle import check_forces, load_bundle, write_bundle
 from ndp_cli.tables import INPUT_SETS, LABEL_FEATURES, LABEL_TARGETS, VELOCITY
-from tests.learn.conftest import train_one_bundle
+from tests.learn.conftest import train_one_bundle, write_label_table
 
 SHORT = FAST.replace(min_steps=300, max_steps=300)
 AIR = INPUT_SETS["air"]
@@ -31,9 +31,7 @@ def air_labels(small_labels, tmp_path_factory):
     table = table.assign(**{c: own[:, k] for k, c in enumerate(VELOCITY)})
     # the force grows with the ego's speed along x: a field the paper's inputs cannot see
     table["fdz_n"] = table["fdz_n"] * (1.0 + 0.3 * np.abs(own[:, 0]))
-    path = tmp_path_factory.mktemp("air_labels") / "labels.parquet"
-    table.to_parquet(path)
-    return path
+    return write_label_table(table, tmp_path_factory.mktemp("air_labels"))
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from ndp_cli.learn.sweep import TrainOptions, run_sweep
 from ndp_cli.model.bundle import check_forces, load_bundle, mlp_forward, write_bundle
 from ndp_cli.model.wake import choose_wake_speed, wake_features, wake_features_casadi
 from ndp_cli.tables import INPUT_SETS, VELOCITY
-from tests.learn.conftest import train_one_bundle
+from tests.learn.conftest import train_one_bundle, write_label_table
 
 SHORT = FAST.replace(min_steps=300, max_steps=300)
 
@@ -91,9 +91,7 @@ def wake_labels(tmp_path_factory):
                           "fdx_n": 0.0, "fdy_n": 0.0, "fdz_n": fz,
                           "split": np.where((np.arange(n) // 100) % 5 == 4, "test", "train")})
     table = table.assign(**{c: x[:, 6 + k] for k, c in enumerate(VELOCITY)})
-    path = tmp_path_factory.mktemp("wake_labels") / "labels.parquet"
-    table.to_parquet(path)
-    return path
+    return write_label_table(table, tmp_path_factory.mktemp("wake_labels"))
 
 
 @pytest.fixture(scope="module")
