@@ -121,6 +121,15 @@ def _hooks(*hooks: Callable | None) -> Callable:
     return hook
 
 
+def _chain_options(options: AirOptions):
+    """The demo's options for the chain of ``options`` (its folder ``out/chain``), as run and as retrained."""
+    return load_demo_options(options.config, out=Path(options.out) / "chain", scenario=options.scenario,
+                             seed=options.seed, rounds=options.rounds, campaign_s=options.campaign_s,
+                             gammas=options.gammas, fly_gamma=options.gammas[0], controllers=options.controllers,
+                             augmented_controllers=(), fly_workers=1, plan=options.plan, train_inputs=options.inputs,
+                             train_wake_speed_mps=options.wake_speed_mps)
+
+
 def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | None = None) -> AirResult:
     """The chain in ``options.scenario``'s air, the oracle beside it, and its scores (see the module)."""
     from ndp_cli.fly.options import FlyOptions
@@ -133,11 +142,7 @@ def run_air_chain(options: AirOptions, progress: Callable[[str, str], None] | No
 
     say = progress or (lambda stage, msg: None)
     out = Path(options.out)
-    demo_opts = load_demo_options(options.config, out=out / "chain", scenario=options.scenario, seed=options.seed,
-                                  rounds=options.rounds, campaign_s=options.campaign_s, gammas=options.gammas,
-                                  fly_gamma=options.gammas[0], controllers=options.controllers,
-                                  augmented_controllers=(), fly_workers=1, plan=options.plan,
-                                  train_inputs=options.inputs, train_wake_speed_mps=options.wake_speed_mps)
+    demo_opts = _chain_options(options)
     tapes: dict[str, _TruthTape] = {}
 
     def observe(folder: str) -> dict[str, Any]:
@@ -190,11 +195,7 @@ def retrained_runs(options: AirOptions, lower: str, tag: str,
     from ndp_cli.sim.scenario import load_scenario
 
     say = progress or (lambda stage, msg: None)
-    demo_opts = load_demo_options(options.config, out=Path(options.out) / "chain", scenario=options.scenario,
-                                  seed=options.seed, rounds=options.rounds, campaign_s=options.campaign_s,
-                                  gammas=options.gammas, fly_gamma=options.gammas[0], controllers=options.controllers,
-                                  augmented_controllers=(), fly_workers=1, plan=options.plan,
-                                  train_inputs=options.inputs, train_wake_speed_mps=options.wake_speed_mps)
+    demo_opts = _chain_options(options)
     plan = load_plan(demo_opts.plan)
     field = MeanField(load_scenario(options.scenario), load_vehicle())
     index = [v.name for v in plan.vehicles].index(lower)
