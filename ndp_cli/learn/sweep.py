@@ -125,7 +125,7 @@ class TrainOptions:
             try:
                 check_wake_speed(self.wake_speed_mps)
             except ValueError as exc:
-                raise NdpError(str(exc).partition(": ")[2], field="wake_speed_mps") from exc
+                raise NdpError(str(exc), field="wake_speed_mps") from exc
             if self.inputs != "wake":
                 raise NdpError(f"a wake speed is for the 'wake' inputs, not {self.inputs!r}", field="wake_speed_mps")
         if self.input_scaling not in INPUT_SCALINGS:

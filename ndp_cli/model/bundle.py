@@ -324,7 +324,10 @@ def wake_speed(meta: dict[str, Any]) -> float | None:
         raise ValueError(f"input_map: expected {{\"kind\": \"wake\", \"wake_speed_mps\": ...}}, got {spec!r}")
     if spec.get("wake_speed_mps", 0) is None:
         return math.inf
-    return check_wake_speed(spec.get("wake_speed_mps"), "input_map.wake_speed_mps")
+    try:
+        return check_wake_speed(spec.get("wake_speed_mps"))
+    except ValueError as exc:
+        raise ValueError(f"input_map.wake_speed_mps: {exc}") from None
 
 
 def load_field_bundle(path: str | Path) -> Bundle:

@@ -31,11 +31,11 @@ CHOICE_RADIUS_M = 0.4
 CHOICE_K = 30  # neighbours of the regression, in the (shifted) relative position alone (m)
 
 
-def check_wake_speed(wake_speed_mps: Any, where: str = "wake_speed_mps") -> float:
-    """``wake_speed_mps`` as a float: finite and > 0 (m/s), else ``ValueError`` naming ``where``."""
+def check_wake_speed(wake_speed_mps: Any) -> float:
+    """``wake_speed_mps`` as a float: finite and > 0 (m/s), else ``ValueError`` saying what was expected."""
     if isinstance(wake_speed_mps, bool) or not isinstance(wake_speed_mps, (int, float)) \
             or not math.isfinite(wake_speed_mps) or wake_speed_mps <= 0:
-        raise ValueError(f"{where}: expected a finite wake speed > 0 (m/s), got {wake_speed_mps!r}")
+        raise ValueError(f"expected a finite wake speed > 0 (m/s), got {wake_speed_mps!r}")
     return float(wake_speed_mps)
 
 

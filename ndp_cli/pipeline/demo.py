@@ -92,7 +92,7 @@ class DemoOptions:
             try:
                 check_wake_speed(self.train_wake_speed_mps)
             except ValueError as exc:
-                raise InputDataError(str(exc).partition(": ")[2], field="train_wake_speed_mps") from exc
+                raise InputDataError(str(exc), field="train_wake_speed_mps") from exc
         if self.campaign_style not in ("cover", "paper"):
             raise InputDataError(f"expected 'cover' or 'paper', got {self.campaign_style!r}", field="campaign_style")
         object.__setattr__(self, "controllers", tuple(self.controllers))
